@@ -1,0 +1,360 @@
+"""The ``grasplog`` command: parses arguments, calls library functions, prints.
+
+Exit codes (DESIGN.md §3): 0 success; 1 a negative result (diff out of tolerance, a
+failed check); 2 unusable input or arguments; 3 partial success (``recover`` kept some
+but not all messages). Errors print one line, never a traceback (set
+``GRASPLOG_DEBUG=1`` to see one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from grasplog import __version__
+from grasplog.errors import GrasplogError
+
+__all__ = ["main"]
+
+EXIT_OK = 0
+EXIT_NEGATIVE = 1
+EXIT_USAGE = 2
+EXIT_PARTIAL = 3
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits 2 with one line (its default prints usage too)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"grasplog: error: {message} (see `{self.prog} --help`)\n")
+
+
+def _add(sub: Any, name: str, help_text: str, example: str, handler: Handler) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=help_text,
+        description=help_text,
+        epilog=f"example:\n  {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.set_defaults(handler=handler)
+    return p
+
+
+def _config_args(p: argparse.ArgumentParser, *, segmenter: bool = True) -> None:
+    p.add_argument("--config", metavar="FILE", help="partial TOML pipeline config (see `grasplog config`)")
+    p.add_argument(
+        "--set",
+        dest="assignments",
+        metavar="STAGE.PARAM=VALUE",
+        action="append",
+        default=[],
+        help="override one parameter, TOML-typed (repeatable), e.g. --set refine.kernel_px=5",
+    )
+    if segmenter:
+        p.add_argument("--segmenter", metavar="NAME", help="classical, learned or torchscript:PATH")
+
+
+def _resolve(args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:
+    from grasplog.pipeline.config import apply_overrides
+
+    return apply_overrides(
+        base, config_file=args.config, assignments=args.assignments, segmenter=getattr(args, "segmenter", None)
+    )
+
+
+# --------------------------------------------------------------------------- handlers
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from grasplog.replay.info import describe_session
+
+    print(describe_session(args.session, as_json=args.json))
+    return EXIT_OK
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from grasplog.replay.recover import recover_session
+
+    report = recover_session(args.session, args.output)
+    print(report.summary())
+    return EXIT_OK if report.complete else EXIT_PARTIAL
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    config = _resolve(args)
+    print(config.to_toml(comments=not args.no_comments), end="")
+    return EXIT_OK
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from grasplog.pipeline.single import plan_frame
+
+    result = plan_frame(
+        rgb_path=args.rgb,
+        depth_path=args.depth,
+        camera_path=args.camera,
+        config=_resolve(args),
+        out_json=args.out,
+        overlay_png=args.overlay,
+    )
+    if args.out is None:
+        print(json.dumps(result, indent=2))
+    else:
+        n = len(result["objects"])
+        print(f"{n} object(s), target {result['target_id']}; wrote {args.out}")
+    if args.overlay:
+        print(f"overlay: {args.overlay}")
+    return EXIT_OK
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from grasplog.recorder.live import RecordOptions, record
+
+    options = RecordOptions(
+        output=Path(args.output),
+        demo=args.demo,
+        source=args.source,
+        arm=args.arm,
+        camera_mount=args.camera_mount,
+        seed=args.seed,
+        color_encoding=args.color_encoding,
+        duration_s=args.duration_s,
+        config=_resolve(args),
+        show_progress=True,
+    )
+    report = record(options)
+    print(report.summary())
+    return EXIT_OK
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from grasplog.replay.calibrate import calibrate_session
+
+    report = calibrate_session(args.session)
+    print(report.summary())
+    if args.output:
+        Path(args.output).write_text(report.to_json(), encoding="utf-8")
+        print(f"wrote {args.output}")
+    return EXIT_OK
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from grasplog.datasets.training import TrainOptions, train_segmenter
+
+    options = TrainOptions(
+        output=Path(args.output),
+        scenes=args.scenes,
+        epochs=args.epochs,
+        seed=args.seed,
+        threads=args.threads,
+        augment=not args.no_augment,
+        replace_background=not args.no_background_replacement,
+        show_progress=True,
+    )
+    report = train_segmenter(options)
+    print(report.summary())
+    return EXIT_OK
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from grasplog.replay.engine import ReplayOptions, replay_session
+
+    options = ReplayOptions(
+        session=Path(args.session),
+        output=Path(args.output) if args.output else None,
+        config_file=args.config,
+        assignments=tuple(args.assignments),
+        segmenter=args.segmenter,
+        all_frames=args.all,
+        check=args.check,
+        tolerances=args.tolerances,
+        show_progress=True,
+    )
+    report = replay_session(options)
+    print(report.summary())
+    return EXIT_NEGATIVE if args.check and not report.ok else EXIT_OK
+
+
+def _cmd_diff(args: argparse.Namespace) -> int:
+    from grasplog.replay.diff import diff_sessions
+
+    report = diff_sessions(args.golden, args.candidate, tolerances=args.tolerances)
+    print(report.to_json() if args.json else report.table())
+    if args.rrd:
+        from grasplog.view.diffview import save_diff_view
+
+        save_diff_view(report, args.rrd)
+        print(f"rerun recording: {args.rrd}")
+    return EXIT_OK if report.ok else EXIT_NEGATIVE
+
+
+def _cmd_golden_accept(args: argparse.Namespace) -> int:
+    from grasplog.replay.golden import accept_golden
+
+    result = accept_golden(args.replay, args.golden, force=args.force)
+    print(result.summary())
+    return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from grasplog.replay.report import write_report
+
+    result = write_report(args.session, args.replays, out_dir=args.output, show_progress=True)
+    print(result.summary())
+    return EXIT_OK
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from grasplog.view.session import view_session
+
+    mode = "serve" if args.serve else "spawn" if args.spawn else "save"
+    save = args.save or (str(Path(args.session).with_suffix(".rrd")) if mode == "save" else None)
+    message = view_session(args.session, mode=mode, save_path=save)
+    print(message)
+    return EXIT_OK
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from grasplog.demo import run_demo
+
+    print(run_demo(Path(args.out)))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="grasplog",
+        description="Record, replay and analyse vision-guided robot grasping sessions.",
+        epilog="example:\n  grasplog record --demo -o demo.mcap && grasplog info demo.mcap",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"grasplog {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = _add(sub, "record", "record a live or simulated session, every stage logged", "grasplog record --demo -o demo.mcap", _cmd_record)
+    p.add_argument("-o", "--output", required=True, metavar="SESSION.mcap")
+    p.add_argument("--demo", action="store_true", help="the seed papers' experiments on the simulated cell")
+    p.add_argument("--source", default="synthetic", help="synthetic, folder:DIR or realsense (default synthetic)")
+    p.add_argument("--arm", default="tm5_900", help="tm5_900, tm5_700 or open_manipulator_p (default tm5_900)")
+    p.add_argument("--camera-mount", default="fixed", choices=("fixed", "hand"), help="eye-to-hand or eye-in-hand")
+    p.add_argument("--seed", type=int, default=0, help="scenario seed (the demo is byte-reproducible for a seed)")
+    p.add_argument("--color-encoding", default="raw", choices=("raw", "jpeg"), help="record colour losslessly or as JPEG")
+    p.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (live sources)")
+    _config_args(p)
+
+    p = _add(sub, "info", "topics, types, counts, rates, duration, drops, metadata", "grasplog info demo.mcap", _cmd_info)
+    p.add_argument("session")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    p = _add(sub, "recover", "rewrite a damaged session keeping every intact message", "grasplog recover broken.mcap -o fixed.mcap", _cmd_recover)
+    p.add_argument("session")
+    p.add_argument("-o", "--output", required=True)
+
+    p = _add(
+        sub,
+        "plan",
+        "run the pipeline on one frame",
+        "grasplog plan --rgb c.png --depth d.png --camera cam.json --out r.json --overlay o.png",
+        _cmd_plan,
+    )
+    p.add_argument("--rgb", required=True, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", required=True, help="16-bit PNG (scaled by depth_scale_m) or .npy in metres")
+    p.add_argument("--camera", required=True, help="CAMERA.json with width, height, fx, fy, cx, cy, depth_scale_m")
+    p.add_argument("--out", default=None, help="write RESULT.json here (default: print it)")
+    p.add_argument("--overlay", default=None, help="write masks, grasps and the target drawn on the image")
+    _config_args(p)
+
+    p = _add(sub, "config", "print the full default pipeline config as TOML", "grasplog config > pipeline.toml", _cmd_config)
+    p.add_argument("--no-comments", action="store_true")
+    _config_args(p)
+
+    p = _add(sub, "calibrate", "solve camera → world → base from calibration-square placements", "grasplog calibrate demo.mcap -o calib.json", _cmd_calibrate)
+    p.add_argument("session")
+    p.add_argument("-o", "--output", default=None)
+
+    p = _add(sub, "train", "train a learned stage on generated scenes", "grasplog train segmenter --scenes 2000 --epochs 8 -o seg.pt", _cmd_train)
+    p.add_argument("what", choices=("segmenter",))
+    p.add_argument("-o", "--output", required=True)
+    p.add_argument("--scenes", type=int, default=2000)
+    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-augment", action="store_true", help="ablation: no augmentation")
+    p.add_argument("--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds")
+
+    p = _add(sub, "replay", "rerun the pipeline offline from a session", "grasplog replay demo.mcap -o replay.mcap --check", _cmd_replay)
+    p.add_argument("session")
+    p.add_argument("-o", "--output", default=None)
+    p.add_argument("--all", action="store_true", help="run on every colour frame, not only those with recorded outputs")
+    p.add_argument("--check", action="store_true", help="diff against the session's own recorded outputs")
+    p.add_argument("--tolerances", default=None, metavar="T.toml", help="tolerance policy for --check")
+    _config_args(p)
+
+    p = _add(sub, "diff", "compare a candidate session with a golden, name the first divergence", "grasplog diff golden.mcap replay.mcap", _cmd_diff)
+    p.add_argument("golden")
+    p.add_argument("candidate")
+    p.add_argument("--tolerances", default=None, metavar="T.toml")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--rrd", default=None, metavar="OUT.rrd", help="golden and candidate side by side in Rerun")
+
+    p = _add(sub, "golden", "manage golden sessions", "grasplog golden accept replay.mcap --as tests/golden/demo", _cmd_golden_accept)
+    gsub = p.add_subparsers(dest="golden_command", metavar="ACTION", parser_class=_Parser, required=True)
+    g = _add(gsub, "accept", "promote a reviewed replay to golden (shows the diff first)", "grasplog golden accept replay.mcap --as tests/golden/demo", _cmd_golden_accept)
+    g.add_argument("replay")
+    g.add_argument("--as", dest="golden", required=True, metavar="GOLDEN")
+    g.add_argument("--force", action="store_true", help="accept even when the input hash changed")
+
+    p = _add(sub, "report", "the papers' tables, plots, CSV and HTML from sessions", "grasplog report demo.mcap replay.mcap -o report/", _cmd_report)
+    p.add_argument("session")
+    p.add_argument("replays", nargs="*")
+    p.add_argument("-o", "--output", required=True)
+
+    p = _add(sub, "view", "the session in Rerun with a blueprint", "grasplog view demo.mcap --save demo.rrd", _cmd_view)
+    p.add_argument("session")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--save", default=None, metavar="OUT.rrd")
+    mode.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
+    mode.add_argument("--serve", action="store_true", help="serve the recording to a web viewer (Ctrl-C stops)")
+
+    p = _add(sub, "demo", "record, replay, diff, report and view the demo scenario", "grasplog demo --out demo-out", _cmd_demo)
+    p.add_argument("--out", default="demo-out")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``grasplog`` console script."""
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "handler", None) is None:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.handler(args))
+    except GrasplogError as err:
+        print(f"grasplog: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("grasplog: interrupted", file=sys.stderr)
+        return 130
+    except (OSError, ValueError) as err:
+        if os.environ.get("GRASPLOG_DEBUG"):
+            raise
+        print(f"grasplog: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as err:
+        if os.environ.get("GRASPLOG_DEBUG"):
+            raise
+        print(f"grasplog: internal error: {type(err).__name__}: {err} (rerun with GRASPLOG_DEBUG=1 for a traceback)", file=sys.stderr)
+        return EXIT_USAGE

@@ -1,0 +1,5 @@
+"""grasplog.replay."""
+
+from __future__ import annotations
+
+__all__: list[str] = []

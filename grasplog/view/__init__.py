@@ -1,0 +1,5 @@
+"""grasplog.view."""
+
+from __future__ import annotations
+
+__all__: list[str] = []
