@@ -66,7 +66,10 @@ def _resolve(args: argparse.Namespace, base: dict[str, Any] | None = None) -> An
     from grasplog.pipeline.config import apply_overrides
 
     return apply_overrides(
-        base, config_file=args.config, assignments=args.assignments, segmenter=getattr(args, "segmenter", None)
+        base,
+        config_file=args.config,
+        assignments=args.assignments,
+        segmenter=getattr(args, "segmenter", None),
     )
 
 
@@ -242,22 +245,52 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"grasplog {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    p = _add(sub, "record", "record a live or simulated session, every stage logged", "grasplog record --demo -o demo.mcap", _cmd_record)
+    p = _add(
+        sub,
+        "record",
+        "record a live or simulated session, every stage logged",
+        "grasplog record --demo -o demo.mcap",
+        _cmd_record,
+    )
     p.add_argument("-o", "--output", required=True, metavar="SESSION.mcap")
     p.add_argument("--demo", action="store_true", help="the seed papers' experiments on the simulated cell")
-    p.add_argument("--source", default="synthetic", help="synthetic, folder:DIR or realsense (default synthetic)")
-    p.add_argument("--arm", default="tm5_900", help="tm5_900, tm5_700 or open_manipulator_p (default tm5_900)")
-    p.add_argument("--camera-mount", default="fixed", choices=("fixed", "hand"), help="eye-to-hand or eye-in-hand")
-    p.add_argument("--seed", type=int, default=0, help="scenario seed (the demo is byte-reproducible for a seed)")
-    p.add_argument("--color-encoding", default="raw", choices=("raw", "jpeg"), help="record colour losslessly or as JPEG")
-    p.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (live sources)")
+    p.add_argument(
+        "--source", default="synthetic", help="synthetic, folder:DIR or realsense (default synthetic)"
+    )
+    p.add_argument(
+        "--arm", default="tm5_900", help="tm5_900, tm5_700 or open_manipulator_p (default tm5_900)"
+    )
+    p.add_argument(
+        "--camera-mount", default="fixed", choices=("fixed", "hand"), help="eye-to-hand or eye-in-hand"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="scenario seed (the demo is byte-reproducible for a seed)"
+    )
+    p.add_argument(
+        "--color-encoding", default="raw", choices=("raw", "jpeg"), help="record colour losslessly or as JPEG"
+    )
+    p.add_argument(
+        "--duration-s", type=float, default=None, help="stop after this many seconds (live sources)"
+    )
     _config_args(p)
 
-    p = _add(sub, "info", "topics, types, counts, rates, duration, drops, metadata", "grasplog info demo.mcap", _cmd_info)
+    p = _add(
+        sub,
+        "info",
+        "topics, types, counts, rates, duration, drops, metadata",
+        "grasplog info demo.mcap",
+        _cmd_info,
+    )
     p.add_argument("session")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-    p = _add(sub, "recover", "rewrite a damaged session keeping every intact message", "grasplog recover broken.mcap -o fixed.mcap", _cmd_recover)
+    p = _add(
+        sub,
+        "recover",
+        "rewrite a damaged session keeping every intact message",
+        "grasplog recover broken.mcap -o fixed.mcap",
+        _cmd_recover,
+    )
     p.add_argument("session")
     p.add_argument("-o", "--output", required=True)
 
@@ -270,20 +303,40 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--rgb", required=True, help="colour image (PNG/JPEG)")
     p.add_argument("--depth", required=True, help="16-bit PNG (scaled by depth_scale_m) or .npy in metres")
-    p.add_argument("--camera", required=True, help="CAMERA.json with width, height, fx, fy, cx, cy, depth_scale_m")
+    p.add_argument(
+        "--camera", required=True, help="CAMERA.json with width, height, fx, fy, cx, cy, depth_scale_m"
+    )
     p.add_argument("--out", default=None, help="write RESULT.json here (default: print it)")
     p.add_argument("--overlay", default=None, help="write masks, grasps and the target drawn on the image")
     _config_args(p)
 
-    p = _add(sub, "config", "print the full default pipeline config as TOML", "grasplog config > pipeline.toml", _cmd_config)
+    p = _add(
+        sub,
+        "config",
+        "print the full default pipeline config as TOML",
+        "grasplog config > pipeline.toml",
+        _cmd_config,
+    )
     p.add_argument("--no-comments", action="store_true")
     _config_args(p)
 
-    p = _add(sub, "calibrate", "solve camera → world → base from calibration-square placements", "grasplog calibrate demo.mcap -o calib.json", _cmd_calibrate)
+    p = _add(
+        sub,
+        "calibrate",
+        "solve camera → world → base from calibration-square placements",
+        "grasplog calibrate demo.mcap -o calib.json",
+        _cmd_calibrate,
+    )
     p.add_argument("session")
     p.add_argument("-o", "--output", default=None)
 
-    p = _add(sub, "train", "train a learned stage on generated scenes", "grasplog train segmenter --scenes 2000 --epochs 8 -o seg.pt", _cmd_train)
+    p = _add(
+        sub,
+        "train",
+        "train a learned stage on generated scenes",
+        "grasplog train segmenter --scenes 2000 --epochs 8 -o seg.pt",
+        _cmd_train,
+    )
     p.add_argument("what", choices=("segmenter",))
     p.add_argument("-o", "--output", required=True)
     p.add_argument("--scenes", type=int, default=2000)
@@ -291,43 +344,93 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-augment", action="store_true", help="ablation: no augmentation")
-    p.add_argument("--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds")
+    p.add_argument(
+        "--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds"
+    )
 
-    p = _add(sub, "replay", "rerun the pipeline offline from a session", "grasplog replay demo.mcap -o replay.mcap --check", _cmd_replay)
+    p = _add(
+        sub,
+        "replay",
+        "rerun the pipeline offline from a session",
+        "grasplog replay demo.mcap -o replay.mcap --check",
+        _cmd_replay,
+    )
     p.add_argument("session")
     p.add_argument("-o", "--output", default=None)
-    p.add_argument("--all", action="store_true", help="run on every colour frame, not only those with recorded outputs")
+    p.add_argument(
+        "--all", action="store_true", help="run on every colour frame, not only those with recorded outputs"
+    )
     p.add_argument("--check", action="store_true", help="diff against the session's own recorded outputs")
     p.add_argument("--tolerances", default=None, metavar="T.toml", help="tolerance policy for --check")
     _config_args(p)
 
-    p = _add(sub, "diff", "compare a candidate session with a golden, name the first divergence", "grasplog diff golden.mcap replay.mcap", _cmd_diff)
+    p = _add(
+        sub,
+        "diff",
+        "compare a candidate session with a golden, name the first divergence",
+        "grasplog diff golden.mcap replay.mcap",
+        _cmd_diff,
+    )
     p.add_argument("golden")
     p.add_argument("candidate")
     p.add_argument("--tolerances", default=None, metavar="T.toml")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--rrd", default=None, metavar="OUT.rrd", help="golden and candidate side by side in Rerun")
+    p.add_argument(
+        "--rrd", default=None, metavar="OUT.rrd", help="golden and candidate side by side in Rerun"
+    )
 
-    p = _add(sub, "golden", "manage golden sessions", "grasplog golden accept replay.mcap --as tests/golden/demo", _cmd_golden_accept)
+    p = _add(
+        sub,
+        "golden",
+        "manage golden sessions",
+        "grasplog golden accept replay.mcap --as tests/golden/demo",
+        _cmd_golden_accept,
+    )
     gsub = p.add_subparsers(dest="golden_command", metavar="ACTION", parser_class=_Parser, required=True)
-    g = _add(gsub, "accept", "promote a reviewed replay to golden (shows the diff first)", "grasplog golden accept replay.mcap --as tests/golden/demo", _cmd_golden_accept)
+    g = _add(
+        gsub,
+        "accept",
+        "promote a reviewed replay to golden (shows the diff first)",
+        "grasplog golden accept replay.mcap --as tests/golden/demo",
+        _cmd_golden_accept,
+    )
     g.add_argument("replay")
     g.add_argument("--as", dest="golden", required=True, metavar="GOLDEN")
     g.add_argument("--force", action="store_true", help="accept even when the input hash changed")
 
-    p = _add(sub, "report", "the papers' tables, plots, CSV and HTML from sessions", "grasplog report demo.mcap replay.mcap -o report/", _cmd_report)
+    p = _add(
+        sub,
+        "report",
+        "the papers' tables, plots, CSV and HTML from sessions",
+        "grasplog report demo.mcap replay.mcap -o report/",
+        _cmd_report,
+    )
     p.add_argument("session")
     p.add_argument("replays", nargs="*")
     p.add_argument("-o", "--output", required=True)
 
-    p = _add(sub, "view", "the session in Rerun with a blueprint", "grasplog view demo.mcap --save demo.rrd", _cmd_view)
+    p = _add(
+        sub,
+        "view",
+        "the session in Rerun with a blueprint",
+        "grasplog view demo.mcap --save demo.rrd",
+        _cmd_view,
+    )
     p.add_argument("session")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--save", default=None, metavar="OUT.rrd")
     mode.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
-    mode.add_argument("--serve", action="store_true", help="serve the recording to a web viewer (Ctrl-C stops)")
+    mode.add_argument(
+        "--serve", action="store_true", help="serve the recording to a web viewer (Ctrl-C stops)"
+    )
 
-    p = _add(sub, "demo", "record, replay, diff, report and view the demo scenario", "grasplog demo --out demo-out", _cmd_demo)
+    p = _add(
+        sub,
+        "demo",
+        "record, replay, diff, report and view the demo scenario",
+        "grasplog demo --out demo-out",
+        _cmd_demo,
+    )
     p.add_argument("--out", default="demo-out")
     return parser
 
@@ -356,5 +459,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as err:
         if os.environ.get("GRASPLOG_DEBUG"):
             raise
-        print(f"grasplog: internal error: {type(err).__name__}: {err} (rerun with GRASPLOG_DEBUG=1 for a traceback)", file=sys.stderr)
+        print(
+            f"grasplog: internal error: {type(err).__name__}: {err} (rerun with GRASPLOG_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
         return EXIT_USAGE

@@ -10,7 +10,14 @@ __all__ = ["progress"]
 _T = TypeVar("_T")
 
 
-def progress(items: Iterable[_T], *, total: int | None = None, desc: str = "", unit: str = "it", enabled: bool | None = None) -> Iterator[_T]:
+def progress(
+    items: Iterable[_T],
+    *,
+    total: int | None = None,
+    desc: str = "",
+    unit: str = "it",
+    enabled: bool | None = None,
+) -> Iterator[_T]:
     """Wrap ``items`` in a tqdm bar on stderr (auto-disabled when stderr is not a TTY).
 
     ``enabled=False`` forces it off (library callers and tests); ``None`` decides by TTY.
@@ -18,4 +25,6 @@ def progress(items: Iterable[_T], *, total: int | None = None, desc: str = "", u
     from tqdm import tqdm
 
     disable = None if enabled is None else not enabled
-    yield from tqdm(items, total=total, desc=desc, unit=unit, disable=disable, leave=False, dynamic_ncols=True)
+    yield from tqdm(
+        items, total=total, desc=desc, unit=unit, disable=disable, leave=False, dynamic_ncols=True
+    )

@@ -46,9 +46,9 @@ __all__ = [
     "InstanceImage",
     "JointTrajectory",
     "Matrix4",
-    "Observation",
     "ObjectDepth",
     "ObjectDepthArray",
+    "Observation",
     "PipelineOutput",
     "Pose",
     "Segmenter",
@@ -71,9 +71,7 @@ BoolMask = npt.NDArray[np.bool_]
 Matrix4 = npt.NDArray[np.float64]
 
 Category = Literal["long", "circle", "columnar", "blade"]
-Subcategory = Literal[
-    "long", "hollow", "solid", "plain", "with_handle", "blade_with_grasp", "round_grasp"
-]
+Subcategory = Literal["long", "hollow", "solid", "plain", "with_handle", "blade_with_grasp", "round_grasp"]
 CATEGORIES: tuple[Category, ...] = ("long", "circle", "columnar", "blade")
 SUBCATEGORIES: tuple[Subcategory, ...] = (
     "long",
@@ -190,9 +188,7 @@ class CameraCalibration:
 
     color: CameraIntrinsics
     depth: CameraIntrinsics
-    color_to_depth: FloatArray = field(
-        default_factory=lambda: np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    )
+    color_to_depth: FloatArray = field(default_factory=lambda: np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
     depth_scale_m: float = 0.001
     native_depth_unit_m: float = 0.001
     mount: CameraMount = "fixed"
@@ -265,8 +261,7 @@ class DepthImage:
         """Depth in metres, float32, with 0 where the value is missing."""
         if self.raw.dtype == np.uint16:
             return self.raw.astype(np.float32) * np.float32(self.depth_scale_m)
-        out = np.nan_to_num(self.raw.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-        return out
+        return np.nan_to_num(self.raw.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
 
     def valid(self) -> BoolMask:
         """Pixels holding a measured depth."""

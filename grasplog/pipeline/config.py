@@ -12,6 +12,7 @@ import ast
 import dataclasses
 import hashlib
 import inspect
+import itertools
 import json
 import tomllib
 import types
@@ -112,7 +113,7 @@ def field_docs(cls: type[Any]) -> dict[str, str]:
     except (OSError, TypeError, SyntaxError):
         return docs
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    for node, nxt in zip(body, body[1:], strict=False):
+    for node, nxt in itertools.pairwise(body):
         if (
             isinstance(node, ast.AnnAssign)
             and isinstance(node.target, ast.Name)
@@ -127,7 +128,7 @@ def field_docs(cls: type[Any]) -> dict[str, str]:
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
     """Check ``value`` against a config field's type (ints widen to floats)."""
     if isinstance(annotation, str):
-        annotation = eval(annotation, vars(typing) | vars(types))  # noqa: S307 - our own annotations
+        annotation = eval(annotation, vars(typing) | vars(types))
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
     if annotation is bool:
@@ -151,7 +152,9 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(args) == len(value):
-            return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+            return tuple(
+                _coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
     elif origin in (typing.Union, types.UnionType):
         for a in args:
             try:
@@ -196,7 +199,10 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
     ..., ...}}``. Choosing another ``impl`` for a slot discards the parameters the
     lower layers gave for the previous implementation.
     """
-    merged: dict[str, dict[str, Any]] = {"pipeline": {}, **{slot: {"impl": impl} for slot, impl in DEFAULT_IMPLEMENTATIONS.items()}}
+    merged: dict[str, dict[str, Any]] = {
+        "pipeline": {},
+        **{slot: {"impl": impl} for slot, impl in DEFAULT_IMPLEMENTATIONS.items()},
+    }
     for layer in layers:
         for section, values in layer.items():
             if section not in merged:
@@ -226,7 +232,9 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
             msg = f"{slot}.impl must be a string, got {impl!r}"
             raise ConfigError(msg)
         info = get_stage(slot, impl)
-        stages.append(StageConfig(slot=slot, impl=impl, params=_build_params(info.config_cls, values, slot, impl)))
+        stages.append(
+            StageConfig(slot=slot, impl=impl, params=_build_params(info.config_cls, values, slot, impl))
+        )
     return PipelineConfig(context=context, stages=tuple(stages))
 
 

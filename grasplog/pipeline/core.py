@@ -52,7 +52,9 @@ class Pipeline:
                 info.extend(get())
         return tuple(info)
 
-    def run(self, observation: Observation, *, timer: Callable[[], int] = time.perf_counter_ns) -> PipelineOutput:
+    def run(
+        self, observation: Observation, *, timer: Callable[[], int] = time.perf_counter_ns
+    ) -> PipelineOutput:
         """Every stage's output for ``observation``, stamped with its colour stamp."""
         status: list[tuple[str, StageStatus, str]] = []
         latency: list[tuple[str, int]] = []
@@ -76,8 +78,7 @@ class Pipeline:
             return result
 
         def skip_rest(slots: tuple[str, ...], reason: str) -> None:
-            for slot in slots:
-                status.append((slot, "skipped", reason))
+            status.extend((slot, "skipped", reason) for slot in slots)
 
         segmented = call("segment", lambda: self._stages["segment"].segment(observation))
         if segmented is None:

@@ -73,7 +73,7 @@ class StageInfo:
 
 _REGISTRY: dict[tuple[str, str], StageInfo] = {}
 
-_T = TypeVar("_T")
+_T = TypeVar("_T", bound=Callable[..., Any])
 
 
 def register(slot: str, name: str, config_cls: type[Any]) -> Callable[[_T], _T]:
@@ -91,7 +91,9 @@ def register(slot: str, name: str, config_cls: type[Any]) -> Callable[[_T], _T]:
             msg = f"{slot}.{name} is registered twice ({_REGISTRY[key].factory!r} and {cls!r})"
             raise ConfigError(msg)
         doc = (getattr(cls, "__doc__", "") or "").strip().splitlines()
-        _REGISTRY[key] = StageInfo(slot=slot, name=name, config_cls=config_cls, factory=cls, summary=doc[0] if doc else "")  # type: ignore[arg-type]
+        _REGISTRY[key] = StageInfo(
+            slot=slot, name=name, config_cls=config_cls, factory=cls, summary=doc[0] if doc else ""
+        )
         return cls
 
     return deco
