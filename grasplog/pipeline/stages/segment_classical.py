@@ -1,1 +1,403 @@
-"""Placeholder until the stage lands."""
+"""segment.classical: instance masks from depth and colour, no model.
+
+The frame is sampled every ``step`` pixels (``work_width_px`` wide). On that grid:
+
+1. the table plane is fitted to the depth (RANSAC, local seeded generator, least squares);
+2. what stands higher than ``height_threshold_mm`` above it is foreground; with
+   ``color_foreground`` a pixel lying on the plane whose colour is rare on the table
+   (a knife blade, a washer) is foreground too;
+3. depth discontinuities between neighbours (``depth_jump_mm``) are cut, so that a stacked
+   object separates from the one below it; connected pieces are the first instances; a
+   piece enclosed by a higher one (the inside of a mug seen over its rim) joins it;
+4. each piece whose distance transform has several cores (touching objects with a neck)
+   is split by a watershed on the colour image seeded by those cores;
+5. pixels with no depth whose colour is rare on the table are filled into the adjacent
+   instance (the depth shadow beside an object);
+6. each instance is upsampled to the full frame within its box.
+
+Instances are numbered 1..n by box top-left. The score is ``0.5 + 0.5 ×`` the share of
+the mask that is measured above the table (depth support).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.errors import ConfigError
+from grasplog.pipeline.depthmap import depth_in_color_frame
+from grasplog.pipeline.masks import bbox_of_mask, ordered_detections, upsample_label_crop
+from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.tableplane import TablePlane, fit_table_plane, pixel_rays, plane_heights_m
+from grasplog.types import Detection, DetectionArray, Observation
+
+__all__ = ["ClassicalSegmentConfig", "ClassicalSegmenter", "TableSegmentation", "segment_table_scene"]
+
+I32 = npt.NDArray[np.int32]
+F32 = npt.NDArray[np.float32]
+Mask = npt.NDArray[np.bool_]
+
+#: Stage index of segment in the chain; the RANSAC generator is ``default_rng((seed, 0))``.
+_STAGE_INDEX = 0
+
+
+@dataclass(frozen=True)
+class ClassicalSegmentConfig:
+    """Parameters of the model-free segmenter (lengths in mm at the table, sizes in px)."""
+
+    work_width_px: int = 320
+    """Width the segmenter works at (px); the frame is sampled every round(width / this) px."""
+    height_threshold_mm: float = 5.0
+    """Minimum height above the table plane of an object pixel (mm)."""
+    max_height_mm: float = 600.0
+    """Pixels higher than this above the table are not objects (mm)."""
+    plane_inlier_mm: float = 6.0
+    """RANSAC inlier distance of the table plane (mm)."""
+    ransac_iterations: int = 96
+    """RANSAC plane hypotheses per frame."""
+    ransac_samples: int = 2000
+    """Depth points sampled for RANSAC (the least-squares refinement uses all)."""
+    depth_jump_mm: float = 12.0
+    """A depth step larger than this between neighbouring work pixels separates objects (mm)."""
+    depth_jump_rel: float = 0.02
+    """... or larger than this fraction of the depth, whichever is larger."""
+    color_foreground: bool = True
+    """Also take pixels on the plane whose colour is rare on the table (thin objects)."""
+    table_color_share: float = 0.0005
+    """A colour bin holding less than this share of the table's pixels is 'not table'."""
+    hole_fill_px: int = 24
+    """Fill missing depth by colour up to this distance from an instance (full-res px)."""
+    min_area_px: int = 150
+    """Smallest instance kept (full-res px)."""
+    core_fraction: float = 0.5
+    """A distance-transform core is where the distance is at least this fraction of the peak."""
+    min_core_px: float = 6.0
+    """A core must be at least this far from the instance's edge to seed a split (full-res px)."""
+    merge_enclosed_fraction: float = 0.7
+    """A piece whose rim is at least this share of one higher instance joins it."""
+    max_instances: int = 64
+    """At most this many instances (the largest are kept)."""
+
+    def validate(self) -> None:
+        """Refuse values no frame could work with."""
+        checks = [
+            ("work_width_px", self.work_width_px >= 16),
+            ("height_threshold_mm", self.height_threshold_mm > 0),
+            ("max_height_mm", self.max_height_mm > self.height_threshold_mm),
+            ("plane_inlier_mm", self.plane_inlier_mm > 0),
+            ("ransac_iterations", self.ransac_iterations >= 1),
+            ("ransac_samples", self.ransac_samples >= 3),
+            ("depth_jump_mm", self.depth_jump_mm > 0),
+            ("depth_jump_rel", self.depth_jump_rel >= 0),
+            ("table_color_share", 0 <= self.table_color_share < 1),
+            ("hole_fill_px", self.hole_fill_px >= 0),
+            ("min_area_px", self.min_area_px >= 1),
+            ("core_fraction", 0 < self.core_fraction < 1),
+            ("min_core_px", self.min_core_px >= 0),
+            ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
+            ("max_instances", self.max_instances >= 1),
+        ]
+        bad = [name for name, ok in checks if not ok]
+        if bad:
+            msg = f"segment (classical) parameter(s) out of range: {', '.join(bad)}; see `grasplog config` for their meaning"
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TableSegmentation:
+    """The work-grid result: labels (0 = none), heights (m, NaN = no depth), the plane, the step."""
+
+    labels: I32
+    heights_m: F32
+    plane: TablePlane | None
+    step: int
+
+
+def _table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> Mask:
+    """Pixels whose (L, a, b) bin holds less than ``share`` of the table pixels (smoothed)."""
+    idx = (lab[:, :, 0].astype(np.int32) >> 5) * 256 + (lab[:, :, 1].astype(np.int32) >> 4) * 16 + (
+        lab[:, :, 2].astype(np.int32) >> 4
+    )
+    counts = np.bincount(idx[table], minlength=2048).astype(np.float64).reshape(8, 16, 16)
+    total = counts.sum()
+    if total <= 0:
+        return np.zeros(lab.shape[:2], dtype=np.bool_)
+    # Let each bin lend to its neighbours so quantisation does not flag table pixels.
+    padded = np.pad(counts, 1)
+    smooth = np.zeros_like(counts)
+    for dl in range(3):
+        for da in range(3):
+            for db in range(3):
+                smooth += padded[dl : dl + 8, da : da + 16, db : db + 16]
+    rare_bins = (smooth / (27.0 * total) < share).reshape(-1)
+    return np.asarray(rare_bins[idx], dtype=np.bool_)
+
+
+def _depth_cuts(depth_m: F32, *, jump_m: float, jump_rel: float) -> Mask:
+    """The farther pixel of every neighbouring pair whose depths differ by a jump."""
+    cuts = np.zeros(depth_m.shape, dtype=np.bool_)
+    for axis in (0, 1):
+        a = depth_m[:-1, :] if axis == 0 else depth_m[:, :-1]
+        b = depth_m[1:, :] if axis == 0 else depth_m[:, 1:]
+        both = (a > 0) & (b > 0)
+        limit = np.maximum(np.float32(jump_m), np.float32(jump_rel) * np.minimum(a, b))
+        jump = both & (np.abs(a - b) > limit)
+        a_far = jump & (a > b)
+        b_far = jump & (b >= a)
+        if axis == 0:
+            cuts[:-1, :] |= a_far
+            cuts[1:, :] |= b_far
+        else:
+            cuts[:, :-1] |= a_far
+            cuts[:, 1:] |= b_far
+    return cuts
+
+
+def _propagate(labels: I32, allowed: Mask, iterations: int) -> I32:
+    """Grow labels into ``allowed`` unlabelled pixels, one pixel per iteration (max label wins)."""
+    if iterations <= 0:
+        return labels
+    lab16 = labels.astype(np.uint16)
+    kernel = np.ones((3, 3), dtype=np.uint8)
+    for _ in range(iterations):
+        grown = cv2.dilate(lab16, kernel)
+        take = allowed & (lab16 == 0) & (grown > 0)
+        if not np.any(take):
+            break
+        lab16[take] = grown[take]
+    return lab16.astype(np.int32)
+
+
+def _merge_enclosed(labels: I32, heights_m: F32, fraction: float) -> I32:
+    """Join every piece whose rim is mostly one other, higher piece into that piece."""
+    n = int(labels.max())
+    if n < 2:
+        return labels
+    kernel = np.ones((3, 3), dtype=np.uint8)
+    changed = True
+    while changed:
+        changed = False
+        for label in range(1, n + 1):
+            piece = labels == label
+            if not np.any(piece):
+                continue
+            x0, y0, x1, y1 = bbox_of_mask(piece)
+            x0, y0 = max(0, x0 - 2), max(0, y0 - 2)
+            x1, y1 = min(labels.shape[1], x1 + 2), min(labels.shape[0], y1 + 2)
+            sub = piece[y0:y1, x0:x1].astype(np.uint8)
+            ring = cv2.dilate(sub, kernel, iterations=2).astype(np.bool_) & ~sub.astype(np.bool_)
+            ring_labels = labels[y0:y1, x0:x1][ring]
+            if ring_labels.size == 0:
+                continue
+            others = ring_labels[(ring_labels != label) & (ring_labels > 0)]
+            if others.size == 0:
+                continue
+            values, counts = np.unique(others, return_counts=True)
+            best = int(values[int(np.argmax(counts))])
+            if counts.max() < fraction * ring_labels.size:
+                continue
+            h_sub = heights_m[y0:y1, x0:x1]
+            h_ring = h_sub[ring & (labels[y0:y1, x0:x1] == best)]
+            inner = sub.astype(np.bool_) & ~cv2.erode(sub, kernel).astype(np.bool_)
+            h_inner = h_sub[inner]
+            h_ring = h_ring[np.isfinite(h_ring)]
+            h_inner = h_inner[np.isfinite(h_inner)]
+            if h_ring.size and h_inner.size and float(np.median(h_ring)) > float(np.median(h_inner)):
+                labels[labels == label] = best
+                changed = True
+    return labels
+
+
+def _split_by_cores(
+    labels: I32, color: npt.NDArray[np.uint8], *, core_fraction: float, min_core_px: float
+) -> I32:
+    """Split every piece with several distance-transform cores by a colour watershed."""
+    out = labels.copy()
+    next_label = int(labels.max()) + 1
+    for label in range(1, int(labels.max()) + 1):
+        piece = labels == label
+        if not np.any(piece):
+            continue
+        x0, y0, x1, y1 = bbox_of_mask(piece)
+        x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
+        x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
+        sub = piece[y0:y1, x0:x1].astype(np.uint8)
+        dist = cv2.distanceTransform(sub, cv2.DIST_L2, 3)
+        peak = float(dist.max())
+        if peak < max(min_core_px, 1.0):
+            continue
+        cores = (dist >= max(min_core_px, core_fraction * peak)).astype(np.uint8)
+        n_cores, core_labels = cv2.connectedComponents(cores, connectivity=8)
+        if n_cores <= 2:  # background + one core
+            continue
+        markers = core_labels.astype(np.int32)
+        markers[sub == 0] = n_cores  # everything outside the piece floods as one basin
+        crop = np.ascontiguousarray(color[y0:y1, x0:x1])
+        cv2.watershed(crop, markers)
+        region = out[y0:y1, x0:x1]
+        inside = sub.astype(np.bool_)
+        # Watershed lines (-1) inside the piece go to the first core; they are 1 px wide.
+        markers[(markers == -1) & inside] = 1
+        for k in range(2, n_cores):
+            region[inside & (markers == k)] = next_label
+            next_label += 1
+    return out
+
+
+def segment_table_scene(
+    color_rgb: npt.NDArray[np.uint8],
+    depth_m: F32,
+    *,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    config: ClassicalSegmentConfig,
+    seed: int,
+) -> TableSegmentation:
+    """Labels on the work grid of a colour frame and its depth in colour pixels (m, 0 = missing)."""
+    from grasplog.types import CameraIntrinsics
+
+    height, width = depth_m.shape
+    step = max(1, round(width / config.work_width_px))
+    z = np.ascontiguousarray(depth_m[::step, ::step])
+    color = np.ascontiguousarray(color_rgb[::step, ::step])
+    intr = CameraIntrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
+    ray_x, ray_y = pixel_rays(intr, height=height, width=width, step=step)
+    rng = np.random.default_rng((seed, _STAGE_INDEX))
+    plane = fit_table_plane(
+        z,
+        ray_x,
+        ray_y,
+        rng=rng,
+        iterations=config.ransac_iterations,
+        inlier_m=config.plane_inlier_mm / 1000.0,
+        max_samples=config.ransac_samples,
+    )
+    empty = np.zeros(z.shape, dtype=np.int32)
+    if plane is None:
+        return TableSegmentation(labels=empty, heights_m=np.full(z.shape, np.nan, np.float32), plane=None, step=step)
+    h = plane_heights_m(z, ray_x, ray_y, plane)
+    valid = np.isfinite(h)
+    h0 = np.where(valid, h, np.float32(0.0))
+    thr = config.height_threshold_mm / 1000.0
+    above = valid & (h0 > thr) & (h0 < config.max_height_mm / 1000.0)
+    table = valid & (np.abs(h0) <= config.plane_inlier_mm / 1000.0)
+    lab = cv2.cvtColor(color, cv2.COLOR_RGB2LAB)
+    rare = _table_color_rare(lab, table, config.table_color_share)
+    fg = above.copy()
+    if config.color_foreground:
+        flat_rare = valid & (h0 > -thr) & ~above & rare
+        flat_rare = cv2.morphologyEx(flat_rare.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        fg |= flat_rare
+    fg_u8 = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    fg = fg_u8 > 0
+    cuts = _depth_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
+    core = fg & ~cuts
+    _, labels = cv2.connectedComponents(core.astype(np.uint8), connectivity=4)
+    labels = labels.astype(np.int32)
+    min_area_work = max(1, config.min_area_px // (step * step))
+    labels = _drop_small(labels, max(2, min_area_work // 4))
+    labels = _propagate(labels, fg, 2)
+    labels = _merge_enclosed(labels, h, config.merge_enclosed_fraction)
+    labels = _split_by_cores(
+        labels, color, core_fraction=config.core_fraction, min_core_px=config.min_core_px / step
+    )
+    fill = ~valid & rare
+    labels = _propagate(labels, fill | fg, max(0, round(config.hole_fill_px / step)))
+    labels = _drop_small(labels, min_area_work)
+    return TableSegmentation(labels=labels, heights_m=h, plane=plane, step=step)
+
+
+def _drop_small(labels: I32, min_area: int) -> I32:
+    """Relabel 1..k in order of first appearance, dropping pieces smaller than ``min_area``."""
+    n = int(labels.max())
+    if n == 0:
+        return labels
+    counts = np.bincount(labels.reshape(-1), minlength=n + 1)
+    keep = counts >= min_area
+    keep[0] = False
+    remap = np.zeros(n + 1, dtype=np.int32)
+    remap[np.flatnonzero(keep)] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    return remap[labels]
+
+
+@register("segment", "classical", ClassicalSegmentConfig)
+class ClassicalSegmenter:
+    """Model-free instances: table plane from depth, height, depth jumps, colour watershed."""
+
+    name = "classical"
+
+    def __init__(self, config: ClassicalSegmentConfig, context: StageContext) -> None:
+        self.config = config
+        self.context = context
+
+    def model_info(self) -> tuple[tuple[str, str], ...]:
+        """No model: nothing to record."""
+        return ()
+
+    def segment(self, observation: Observation) -> DetectionArray:
+        """Instances of one observation (full-frame bool masks, boxes, scores, ids 1..n)."""
+        from grasplog.pipeline.base import StageSkipped
+
+        if observation.depth is None:
+            msg = "the classical segmenter needs depth and this frame has none"
+            raise StageSkipped(msg)
+        depth_m = depth_in_color_frame(observation)
+        intr = observation.calibration.color
+        width, height = observation.color.width, observation.color.height
+        result = segment_table_scene(
+            np.ascontiguousarray(observation.color.rgb()),
+            depth_m,
+            fx=intr.fx * width / intr.width,
+            fy=intr.fy * height / intr.height,
+            cx=intr.cx * width / intr.width,
+            cy=intr.cy * height / intr.height,
+            config=self.config,
+            seed=self.context.seed,
+        )
+        detections = self._detections(result, width=width, height=height)
+        return DetectionArray(
+            stamp_ns=observation.stamp_ns,
+            width=width,
+            height=height,
+            detections=detections,
+            frame_id=observation.color.frame_id,
+        )
+
+    def _detections(self, result: TableSegmentation, *, width: int, height: int) -> tuple[Detection, ...]:
+        labels, step = result.labels, result.step
+        n = int(labels.max())
+        if n == 0:
+            return ()
+        thr = self.config.height_threshold_mm / 1000.0
+        h0 = np.nan_to_num(result.heights_m, nan=-1.0)
+        dets: list[Detection] = []
+        for label in range(1, n + 1):
+            piece = labels == label
+            x0, y0, x1, y1 = bbox_of_mask(piece)
+            if x1 == 0:
+                continue
+            support = float(np.count_nonzero(piece & (h0 > thr))) / float(np.count_nonzero(piece))
+            mask = upsample_label_crop(labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height)
+            area = int(np.count_nonzero(mask))
+            if area < self.config.min_area_px:
+                continue
+            dets.append(
+                Detection(
+                    instance_id=label,
+                    bbox_px=bbox_of_mask(mask),
+                    category="columnar",
+                    subcategory="plain",
+                    score=round(0.5 + 0.5 * support, 6),
+                    mask=mask,
+                    class_name="",
+                )
+            )
+        if len(dets) > self.config.max_instances:
+            dets.sort(key=lambda d: -int(np.count_nonzero(d.mask)))
+            dets = dets[: self.config.max_instances]
+        return ordered_detections(dets)

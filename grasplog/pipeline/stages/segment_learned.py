@@ -1,1 +1,169 @@
-"""Placeholder until the stage lands."""
+"""segment.learned: grasplog's own torch instance segmenter and type classifier.
+
+The network (:mod:`grasplog.pipeline.learned.model`) is trained by
+``grasplog train segmenter`` on the synthetic cell's scenes and shipped in
+``grasplog/models/``. It predicts instance masks, seed 000's subcategory (hence the
+category) and the object kind (``Detection.class_name``) from colour and depth.
+
+Torch is imported only when the stage is built. Building pins torch's intra-op thread
+count to the pipeline's ``threads`` and, when ``deterministic`` is set, asks torch for
+deterministic algorithms: outputs are bit-identical only at a fixed thread count, so the
+thread count is part of the recorded config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from grasplog.errors import ConfigError, ModelError
+from grasplog.pipeline.registry import StageContext, register
+from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
+
+if TYPE_CHECKING:
+    from grasplog.pipeline.learned.model import SegmenterNet
+
+__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
+
+
+@dataclass(frozen=True, slots=True)
+class LearnedSegmentConfig:
+    """Parameters of the learned segmenter."""
+
+    weights: str = "segmenter-v1"
+    """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
+    score_threshold: float = 0.3
+    """Detections scoring below this (peak height × class confidence) are dropped."""
+    fg_threshold: float = 0.5
+    """Foreground probability above which a pixel belongs to an object."""
+    center_threshold: float = 0.25
+    """Smallest object-centre heatmap peak that starts an instance."""
+    min_area_px: int = 80
+    """Smallest instance kept (colour-frame pixels)."""
+    max_instances: int = 48
+    """At most this many instances per frame."""
+
+    def validate(self) -> None:
+        for name in ("score_threshold", "fg_threshold", "center_threshold"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                msg = f"segment.{name} must be in [0, 1), got {value}"
+                raise ConfigError(msg)
+        if self.min_area_px < 1 or self.max_instances < 1:
+            msg = f"segment.min_area_px and segment.max_instances must be >= 1, got {self.min_area_px} and {self.max_instances}"
+            raise ConfigError(msg)
+
+
+def configure_torch(context: StageContext) -> None:
+    """Pin torch's threads and determinism to the pipeline's run settings."""
+    import torch
+
+    torch.set_num_threads(context.threads)
+    torch.use_deterministic_algorithms(context.deterministic)
+
+
+def _resolve_weights(weights: str) -> tuple[Path, str | None, str]:
+    """(path, expected sha256 or None, model name) of a shipped name or a file path."""
+    from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, shipped_path
+
+    for entry in SHIPPED_WEIGHTS:
+        if entry.name == weights:
+            return shipped_path(weights), entry.sha256, entry.name
+    path = Path(weights).expanduser()
+    if path.suffix in (".pt", ".pth") or path.exists():
+        return path, None, path.stem
+    known = ", ".join(e.name for e in SHIPPED_WEIGHTS) or "none yet"
+    msg = f"segment.weights {weights!r} is neither shipped weights ({known}) nor a weights file; train one with `grasplog train segmenter -o seg.pt`"
+    raise ModelError(msg)
+
+
+@register("segment", "learned", LearnedSegmentConfig)
+class LearnedSegmenter:
+    """Learned instance segmenter + type classifier (grasplog's own torch model)."""
+
+    name = "learned"
+
+    def __init__(self, config: LearnedSegmentConfig, context: StageContext) -> None:
+        import torch
+
+        from grasplog.pipeline.learned.inference import DecodeParams
+        from grasplog.pipeline.learned.model import build_model
+        from grasplog.pipeline.learned.weights import load_checkpoint
+
+        configure_torch(context)
+        self.config = config
+        path, expected, self._model_name = _resolve_weights(config.weights)
+        checkpoint = load_checkpoint(path, expected_sha256=expected)
+        self._sha256 = checkpoint.sha256
+        self.spec = checkpoint.spec
+        model = build_model(self.spec)
+        try:
+            model.load_state_dict(checkpoint.state_dict)
+        except RuntimeError as err:
+            msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
+            raise ModelError(msg) from err
+        model.eval()
+        self._model: SegmenterNet = model.to(memory_format=torch.channels_last)
+        self._params = DecodeParams(
+            fg_threshold=config.fg_threshold,
+            center_threshold=config.center_threshold,
+            min_area_px=config.min_area_px,
+            max_instances=config.max_instances,
+        )
+        for sub in self.spec.subcategories:
+            if sub not in SUBCATEGORY_TO_CATEGORY:
+                msg = f"the weights in {path} predict an unknown subcategory {sub!r}; expected names from grasplog.types.SUBCATEGORIES"
+                raise ModelError(msg)
+
+    def model_info(self) -> tuple[tuple[str, str], ...]:
+        """(model name, sha256) of the weights in use."""
+        return ((f"segment.learned/{self._model_name}", self._sha256),)
+
+    def forward_raw(self, observation: Observation) -> Any:
+        """The network's raw output tensor for an observation (1×C×h×w)."""
+        import torch
+
+        from grasplog.pipeline.learned.inference import prepare_input
+
+        depth_m = None
+        if observation.depth is not None:
+            from grasplog.pipeline.depthmap import depth_in_color_frame
+
+            depth_m = depth_in_color_frame(observation)
+        x = torch.from_numpy(prepare_input(self.spec, observation.color.rgb(), depth_m))[None]
+        with torch.inference_mode():
+            return self._model(x.contiguous(memory_format=torch.channels_last))
+
+    def segment(self, observation: Observation) -> DetectionArray:
+        """Instances of the observation, highest score first, ids 1..N."""
+        from grasplog.pipeline.learned.inference import decode_outputs
+
+        raw = self.forward_raw(observation)
+        color = observation.color
+        instances = decode_outputs(
+            self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
+        )
+        detections: list[Detection] = []
+        for inst in instances:
+            if inst.score < self.config.score_threshold:
+                continue
+            sub: Subcategory = self.spec.subcategories[inst.subcategory_index]  # type: ignore[assignment]
+            detections.append(
+                Detection(
+                    instance_id=len(detections) + 1,
+                    bbox_px=inst.bbox_px,
+                    category=SUBCATEGORY_TO_CATEGORY[sub],
+                    subcategory=sub,
+                    score=inst.score,
+                    mask=inst.mask,
+                    class_name=self.spec.kinds[inst.kind_index],
+                )
+            )
+        return DetectionArray(
+            stamp_ns=observation.stamp_ns,
+            width=color.width,
+            height=color.height,
+            detections=tuple(detections),
+            frame_id=color.frame_id,
+        )

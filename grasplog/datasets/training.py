@@ -1,0 +1,450 @@
+"""Training the learned segmenter on scenes generated on the fly (``grasplog train segmenter``).
+
+Scenes come from the synthetic cell (:func:`grasplog.datasets.synthetic.make_scene`),
+rendered at 640×480 and reduced to the network's input resolution once, in the first
+epoch, then kept in memory (about 0.5 MB a scene). Every epoch draws a fresh
+augmentation of every scene (seed 000 §II.A): rotation, scale, flip, brightness,
+sharpening, noise, and background replacement by compositing ``I = αF + (1 - α)B``
+(seed 000 eq. 1) over procedural backgrounds (:mod:`grasplog.datasets.backgrounds`-like
+textures drawn here from the sample's own generator), then a random crop.
+
+Determinism: scene ``i`` of a run has seed ``seed * 1_000_000 + i`` (training never uses
+seeds at or above :data:`EVAL_SEED_BASE`, which the benchmarks use); every random draw
+comes from ``np.random.default_rng((seed, epoch, index))``; the network is initialised
+from ``torch.manual_seed(seed)`` inside ``torch.random.fork_rng`` (the caller's global
+generator is left untouched); torch runs with ``threads`` intra-op threads and
+deterministic algorithms. The same options on the same machine and torch build give
+bit-identical weights.
+
+A JSON-lines metrics log is written beside the weights (``W.pt`` → ``W.metrics.jsonl``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.errors import DatasetError, InputError
+
+if TYPE_CHECKING:
+    from grasplog.pipeline.learned.model import ModelSpec
+
+__all__ = [
+    "EVAL_SEED_BASE",
+    "TRAIN_PRESETS",
+    "SceneFactory",
+    "TrainOptions",
+    "TrainReport",
+    "TrainingSample",
+    "augment_sample",
+    "sample_from_scene",
+    "synthetic_scene_factory",
+    "train_scene_seed",
+    "train_segmenter",
+]
+
+#: Scene seeds from here on are reserved for evaluation (never drawn in training).
+EVAL_SEED_BASE: Final = 1 << 40
+
+#: Synthetic presets cycled through by training scene index.
+TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools", "stacked", "tools")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrainingSample:
+    """One labelled frame at the network's input resolution.
+
+    Attributes:
+        rgb: h×w×3 uint8 colour.
+        depth_mm: h×w uint16 depth on the colour grid in millimetres, 0 = missing.
+        ids: h×w uint8 instance ids, 0 = background.
+        classes: instance id → (subcategory index, kind index) in the model spec's lists.
+    """
+
+    rgb: npt.NDArray[np.uint8]
+    depth_mm: npt.NDArray[np.uint16]
+    ids: npt.NDArray[np.uint8]
+    classes: dict[int, tuple[int, int]]
+
+
+#: ``factory(seed, preset, spec)`` → a sample at the spec's input resolution.
+SceneFactory = Callable[[int, str, "ModelSpec"], TrainingSample]
+
+
+def train_scene_seed(seed: int, index: int) -> int:
+    """The synthetic scene seed of training scene ``index`` in a run seeded ``seed``."""
+    return seed * 1_000_000 + index
+
+
+def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
+    """Reduce a synthetic :class:`~grasplog.datasets.synthetic.Scene` to a training sample."""
+    from grasplog.pipeline.depthmap import depth_in_color_frame
+    from grasplog.pipeline.learned.inference import input_size
+
+    observation = scene.observation
+    rgb_full = observation.color.rgb()
+    height, width = rgb_full.shape[:2]
+    in_w, in_h = input_size(spec, width, height)
+    ids_full = np.zeros((height, width), np.uint8)
+    classes: dict[int, tuple[int, int]] = {}
+    for k, truth in enumerate(scene.truth, start=1):
+        if k > 255:
+            msg = f"a training scene holds more than 255 objects ({len(scene.truth)}); use a preset with fewer"
+            raise DatasetError(msg)
+        if truth.subcategory not in spec.subcategories or truth.kind not in spec.kinds:
+            msg = f"object kind {truth.kind!r} / subcategory {truth.subcategory!r} is not in the model's class lists; add it to ModelSpec.kinds"
+            raise DatasetError(msg)
+        ids_full[np.asarray(truth.mask, dtype=bool)] = k
+        classes[k] = (spec.subcategories.index(truth.subcategory), spec.kinds.index(truth.kind))
+    depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
+    rgb = cv2.resize(np.ascontiguousarray(rgb_full), (in_w, in_h), interpolation=cv2.INTER_AREA)
+    ids = cv2.resize(ids_full, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
+    if depth_m is None:
+        depth_mm = np.zeros((in_h, in_w), np.uint16)
+    else:
+        small = cv2.resize(depth_m, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
+        depth_mm = np.clip(np.rint(small * 1000.0), 0, 65535).astype(np.uint16)
+    return TrainingSample(rgb=rgb, depth_mm=depth_mm, ids=ids, classes=classes)
+
+
+def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
+    """The default factory: a 640×480 synthetic scene, reduced to the spec's input size."""
+    try:
+        from grasplog.datasets.synthetic import make_scene
+    except ImportError as err:
+        msg = f"the synthetic cell (grasplog.datasets.synthetic) is not available ({err}); give TrainOptions.scene_factory"
+        raise DatasetError(msg) from err
+    return sample_from_scene(make_scene(seed=seed, preset=preset, width=640, height=480), spec)
+
+
+@dataclass(frozen=True, slots=True)
+class TrainOptions:
+    """What ``grasplog train segmenter`` trains, and how.
+
+    Attributes:
+        output: Weights file to write (``.pt``); the metrics log goes beside it.
+        scenes: Distinct synthetic scenes (each augmented afresh every epoch).
+        epochs: Passes over the scenes.
+        seed: Run seed (scenes, augmentation, initialisation, order).
+        threads: Torch intra-op threads (results are bit-identical only at a fixed count).
+        augment: Geometric and photometric augmentation (the ablation switches it off).
+        replace_background: Composite objects onto new backgrounds (seed 000 eq. 1).
+        show_progress: Progress bar on stderr.
+        batch_size: Samples per optimiser step.
+        crop_px: (width, height) of the random training crop at input resolution.
+        learning_rate: Peak AdamW learning rate (cosine decay, linear warm-up).
+        presets: Synthetic presets cycled through by scene index.
+        spec: Network architecture and class lists (None = the default spec).
+        scene_factory: Where samples come from (None = the synthetic cell).
+        log_every: Steps between metrics-log lines.
+    """
+
+    output: Path
+    scenes: int = 2000
+    epochs: int = 8
+    seed: int = 0
+    threads: int = 2
+    augment: bool = True
+    replace_background: bool = True
+    show_progress: bool = False
+    batch_size: int = 8
+    crop_px: tuple[int, int] = (192, 160)
+    learning_rate: float = 3e-3
+    presets: tuple[str, ...] = TRAIN_PRESETS
+    spec: ModelSpec | None = None
+    scene_factory: SceneFactory | None = None
+    log_every: int = 10
+    extra_meta: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if self.scenes < 1 or self.epochs < 1 or self.batch_size < 1 or self.threads < 1:
+            msg = f"--scenes, --epochs, batch size and --threads must all be >= 1, got {self.scenes}, {self.epochs}, {self.batch_size}, {self.threads}"
+            raise InputError(msg)
+        if self.scenes >= 1_000_000:
+            msg = f"--scenes must be below 1000000 (scene seeds are seed*1e6 + index), got {self.scenes}"
+            raise InputError(msg)
+        if self.output.suffix not in (".pt", ".pth"):
+            msg = f"the weights file must end in .pt, got {self.output}; for example -o seg.pt"
+            raise InputError(msg)
+
+
+@dataclass(frozen=True, slots=True)
+class TrainReport:
+    """What a training run produced."""
+
+    output: Path
+    sha256: str
+    metrics_path: Path
+    steps: int
+    epochs: int
+    scenes: int
+    first_loss: float
+    final_loss: float
+    epoch_losses: tuple[float, ...]
+    elapsed_s: float
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        losses = ", ".join(f"{x:.3f}" for x in self.epoch_losses)
+        return (
+            f"trained {self.output} ({self.scenes} scenes x {self.epochs} epochs, {self.steps} steps, "
+            f"{self.elapsed_s:.0f} s)\n"
+            f"loss {self.first_loss:.3f} -> {self.final_loss:.3f}; per epoch: {losses}\n"
+            f"sha256 {self.sha256}\nmetrics {self.metrics_path}"
+        )
+
+
+# --------------------------------------------------------------------------- augmentation
+
+
+def _procedural_background(rng: np.random.Generator, h: int, w: int) -> npt.NDArray[np.uint8]:
+    """A random table texture: smooth noise, stripes or checks, in random colours."""
+    kind = int(rng.integers(0, 4))
+    base = rng.integers(0, 256, size=3).astype(np.float32)
+    other = rng.integers(0, 256, size=3).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    if kind == 0:  # smooth blotches
+        cells = rng.random((int(rng.integers(2, 9)), int(rng.integers(2, 9))), dtype=np.float32)
+        t = cv2.resize(cells, (w, h), interpolation=cv2.INTER_CUBIC)
+    elif kind == 1:  # stripes (wood grain, cloth)
+        angle = rng.uniform(0, math.pi)
+        period = rng.uniform(4, 40)
+        t = 0.5 + 0.5 * np.sin((xx * math.cos(angle) + yy * math.sin(angle)) * (2 * math.pi / period))
+    elif kind == 2:  # checks (tiles, a cutting mat)
+        size = rng.uniform(6, 40)
+        t = ((np.floor(xx / size) + np.floor(yy / size)) % 2).astype(np.float32)
+    else:  # flat
+        t = np.zeros((h, w), np.float32)
+    t = np.clip(t, 0.0, 1.0)[..., None]
+    img = base * (1 - t) + other * t
+    img += rng.normal(0, rng.uniform(0, 12), size=(h, w, 1)).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def augment_sample(
+    sample: TrainingSample,
+    rng: np.random.Generator,
+    *,
+    augment: bool,
+    replace_background: bool,
+    crop_px: tuple[int, int],
+) -> TrainingSample:
+    """One random augmentation + crop of a sample (labels transformed with the pixels)."""
+    rgb, depth, ids = sample.rgb, sample.depth_mm, sample.ids
+    h, w = ids.shape
+    if replace_background and rng.random() < 0.8:
+        alpha = (ids > 0).astype(np.float32)
+        alpha = cv2.GaussianBlur(alpha, (3, 3), 0.7)[..., None]
+        bg = _procedural_background(rng, h, w)
+        rgb = np.clip(alpha * rgb + (1 - alpha) * bg, 0, 255).astype(np.uint8)
+    if augment:
+        angle_deg = rng.uniform(-180, 180)
+        scale = rng.uniform(0.75, 1.3)
+        M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, scale)
+        if rng.random() < 0.5:  # horizontal flip folded into the affine
+            M = np.array([[-1.0, 0.0, w - 1.0], [0.0, 1.0, 0.0]]) @ np.vstack([M, [0, 0, 1]])
+        flags_n = cv2.INTER_NEAREST
+        rgb = cv2.warpAffine(rgb, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        depth = cv2.warpAffine(depth, M, (w, h), flags=flags_n, borderMode=cv2.BORDER_REFLECT)
+        ids = cv2.warpAffine(ids, M, (w, h), flags=flags_n, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        img = rgb.astype(np.float32)
+        img = img * rng.uniform(0.6, 1.4) + rng.uniform(-30, 30)  # brightness / contrast
+        img *= rng.uniform(0.85, 1.15, size=3).astype(np.float32)  # white balance
+        if rng.random() < 0.3:  # sharpen (unsharp mask)
+            blur = cv2.GaussianBlur(img, (0, 0), 1.0)
+            img = img + rng.uniform(0.3, 1.2) * (img - blur)
+        img += rng.normal(0, rng.uniform(0, 8), size=img.shape).astype(np.float32)
+        rgb = np.clip(img, 0, 255).astype(np.uint8)
+        if rng.random() < 0.3:  # more missing depth
+            holes = rng.random((h // 8 + 1, w // 8 + 1)) < rng.uniform(0.02, 0.2)
+            holes_full = cv2.resize(holes.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+            depth = np.where(holes_full, np.uint16(0), depth)
+    cw, ch = min(crop_px[0], w), min(crop_px[1], h)
+    x0 = int(rng.integers(0, w - cw + 1))
+    y0 = int(rng.integers(0, h - ch + 1))
+    sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+    return TrainingSample(
+        rgb=np.ascontiguousarray(rgb[sl]),
+        depth_mm=np.ascontiguousarray(depth[sl]),
+        ids=np.ascontiguousarray(ids[sl]),
+        classes=sample.classes,
+    )
+
+
+def _network_input(spec: ModelSpec, sample: TrainingSample) -> npt.NDArray[np.float32]:
+    """The 5-channel input of a sample already at input resolution."""
+    from grasplog.pipeline.learned.inference import prepare_input
+
+    depth_m = sample.depth_mm.astype(np.float32) * np.float32(0.001)
+    h, w = sample.ids.shape
+    # prepare_input resizes to spec.input_width; a crop is already at scale, so give a spec
+    # whose width is the crop's.
+    from dataclasses import replace
+
+    return prepare_input(replace(spec, input_width=w), sample.rgb, depth_m)
+
+
+# --------------------------------------------------------------------------- training
+
+
+def _batches(order: npt.NDArray[np.int64], batch_size: int) -> Iterator[npt.NDArray[np.int64]]:
+    for start in range(0, len(order), batch_size):
+        yield order[start : start + batch_size]
+
+
+def train_segmenter(options: TrainOptions) -> TrainReport:
+    """Train a segmenter and write its weights and metrics log; see the module doc."""
+    options.validate()
+    import torch
+
+    from grasplog.pipeline.learned.model import ModelSpec, build_model
+    from grasplog.pipeline.learned.targets import encode_targets, segmenter_loss, stack_targets
+    from grasplog.pipeline.learned.weights import save_checkpoint
+    from grasplog.progress import progress
+
+    spec = options.spec if options.spec is not None else ModelSpec()
+    factory = options.scene_factory if options.scene_factory is not None else synthetic_scene_factory
+    torch.set_num_threads(options.threads)
+    torch.use_deterministic_algorithms(True)
+    started = time.perf_counter()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(options.seed)
+        model = build_model(spec)
+    model = model.to(memory_format=torch.channels_last)
+    model.train()
+    steps_per_epoch = math.ceil(options.scenes / options.batch_size)
+    total_steps = steps_per_epoch * options.epochs
+    warmup = min(100, max(1, total_steps // 20))
+    optimizer = torch.optim.AdamW(model.parameters(), lr=options.learning_rate, weight_decay=1e-4)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return options.learning_rate * (step + 1) / warmup
+        t = (step - warmup) / max(1, total_steps - warmup)
+        return options.learning_rate * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+
+    metrics_path = options.output.with_suffix(".metrics.jsonl")
+    metrics_path.parent.mkdir(parents=True, exist_ok=True)
+    cache: list[TrainingSample | None] = [None] * options.scenes
+    epoch_losses: list[float] = []
+    first_loss = math.nan
+    step = 0
+    bar = progress(
+        range(total_steps), total=total_steps, desc="train segmenter", unit="step", enabled=options.show_progress
+    )
+    bar_iter = iter(bar)
+    with metrics_path.open("w", encoding="utf-8") as log:
+        log.write(json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)}) + "\n")
+        for epoch in range(options.epochs):
+            order = np.random.default_rng((options.seed, epoch, 1 << 20)).permutation(options.scenes)
+            running = 0.0
+            count = 0
+            for batch_idx in _batches(order, options.batch_size):
+                inputs = []
+                targets = []
+                for index in batch_idx.tolist():
+                    base = cache[index]
+                    if base is None:
+                        preset = options.presets[index % len(options.presets)]
+                        base = factory(train_scene_seed(options.seed, index), preset, spec)
+                        cache[index] = base
+                    rng = np.random.default_rng((options.seed, epoch, index))
+                    sample = augment_sample(
+                        base,
+                        rng,
+                        augment=options.augment,
+                        replace_background=options.replace_background,
+                        crop_px=options.crop_px,
+                    )
+                    inputs.append(_network_input(spec, sample))
+                    ids_out = cv2.resize(
+                        sample.ids,
+                        (_half(sample.ids.shape[1]), _half(sample.ids.shape[0])),
+                        interpolation=cv2.INTER_NEAREST,
+                    )
+                    targets.append(encode_targets(spec, ids_out, sample.classes))
+                x = torch.from_numpy(np.stack(inputs)).contiguous(memory_format=torch.channels_last)
+                batch = stack_targets(targets)
+                for group in optimizer.param_groups:
+                    group["lr"] = lr_at(step)
+                raw = model(x)
+                loss, parts = segmenter_loss(spec, raw, batch)
+                if not math.isfinite(parts.total):
+                    msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
+                    raise DatasetError(msg)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()  # type: ignore[no-untyped-call]
+                optimizer.step()
+                if step == 0:
+                    first_loss = parts.total
+                running += parts.total
+                count += 1
+                if step % options.log_every == 0 or step == total_steps - 1:
+                    line = {"event": "step", "epoch": epoch, "step": step, "lr": lr_at(step)}
+                    line.update({k: round(getattr(parts, k), 6) for k in parts.__slots__})
+                    line["elapsed_s"] = round(time.perf_counter() - started, 1)
+                    log.write(json.dumps(line) + "\n")
+                    log.flush()
+                step += 1
+                next(bar_iter, None)
+            epoch_losses.append(running / max(1, count))
+            log.write(json.dumps({"event": "epoch", "epoch": epoch, "mean_loss": round(epoch_losses[-1], 6)}) + "\n")
+            log.flush()
+        model.eval()
+        meta = {
+            "options": _options_dict(options),
+            "steps": step,
+            "epoch_losses": [round(x, 6) for x in epoch_losses],
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+        }
+        state = {k: v.contiguous() for k, v in model.state_dict().items()}
+        sha = save_checkpoint(options.output, spec=spec, state_dict=state, meta=meta)
+        elapsed = time.perf_counter() - started
+        log.write(json.dumps({"event": "done", "sha256": sha, "steps": step, "elapsed_s": round(elapsed, 1)}) + "\n")
+    for _ in bar_iter:
+        pass
+    return TrainReport(
+        output=options.output,
+        sha256=sha,
+        metrics_path=metrics_path,
+        steps=step,
+        epochs=options.epochs,
+        scenes=options.scenes,
+        first_loss=first_loss,
+        final_loss=epoch_losses[-1],
+        epoch_losses=tuple(epoch_losses),
+        elapsed_s=elapsed,
+    )
+
+
+def _half(n: int) -> int:
+    """Output size of the network along one axis of ``n`` input pixels (stride 2, padded)."""
+    return (n + 1) // 2
+
+
+def _options_dict(options: TrainOptions) -> dict[str, Any]:
+    return {
+        "scenes": options.scenes,
+        "epochs": options.epochs,
+        "seed": options.seed,
+        "threads": options.threads,
+        "augment": options.augment,
+        "replace_background": options.replace_background,
+        "batch_size": options.batch_size,
+        "crop_px": list(options.crop_px),
+        "learning_rate": options.learning_rate,
+        "presets": list(options.presets),
+        "scene_factory": "synthetic" if options.scene_factory is None else "custom",
+        **options.extra_meta,
+    }

@@ -1,0 +1,1 @@
+"""Weights shipped with grasplog (data only; see MODELS.md and models.json)."""

@@ -1,0 +1,272 @@
+"""Per-object depth from a depth map on the colour grid, by every imputation method.
+
+Seed 002 (eqs. 5-14) fills the missing (zero) depth pixels of an object's mask and then
+averages over the whole mask:
+
+- ``skip``: the zeros stay zeros and are averaged with the rest (eqs. 5, 11);
+- ``delete``: the zeros are dropped, the valid pixels averaged (eq. 12);
+- ``mean`` / ``median`` / ``mode``: each zero is replaced by that statistic of the valid
+  pixels, then every pixel is averaged (eqs. 6-8, 11). Filling with the mean leaves the
+  mean of the valid pixels, so ``mean`` equals ``delete`` (seed 002 Table 5).
+
+Beyond the seed, four estimators that never let a hole pull the value (DESIGN.md §8:
+a median including the holes gives 499 mm where the truth is 548 mm):
+
+- ``valid_median``: median of the valid pixels;
+- ``eroded_median``: median of the valid pixels of the mask eroded by ``erode_px``, so
+  that mixed pixels on the silhouette (background, occluders) do not count;
+- ``trimmed_mean``: mean of the valid pixels between the ``trim_fraction`` and
+  ``1 - trim_fraction`` quantiles;
+- ``plane_fit``: a robust plane ``z = a·u + b·v + c`` fitted to the eroded interior,
+  evaluated at the mask's centroid: the depth of the object's top surface at its centre.
+
+All depths are metres along the optical axis; pixels are colour-image pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Final, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.errors import ConfigError, PipelineError
+from grasplog.types import BoolMask, FloatArray, ObjectDepth
+
+__all__ = [
+    "EXTRA_METHODS",
+    "METHODS",
+    "SEED_METHODS",
+    "ImputationMethod",
+    "ImputationParams",
+    "mode_value",
+    "nearest_object",
+    "object_depth_estimates",
+    "seed_estimates",
+]
+
+ImputationMethod = Literal[
+    "skip",
+    "delete",
+    "mean",
+    "median",
+    "mode",
+    "valid_median",
+    "eroded_median",
+    "trimmed_mean",
+    "plane_fit",
+]
+#: The five methods of seed 002 Table 5, in its column order.
+SEED_METHODS: Final[tuple[ImputationMethod, ...]] = ("skip", "delete", "mean", "median", "mode")
+#: The methods of grasplog's own design, which ignore the holes.
+EXTRA_METHODS: Final[tuple[ImputationMethod, ...]] = (
+    "valid_median",
+    "eroded_median",
+    "trimmed_mean",
+    "plane_fit",
+)
+#: Every method, in the fixed order of ``ObjectDepth.methods``.
+METHODS: Final[tuple[ImputationMethod, ...]] = SEED_METHODS + EXTRA_METHODS
+
+
+@dataclass(frozen=True, slots=True)
+class ImputationParams:
+    """Parameters of the estimators (metres and pixels)."""
+
+    mode_bin_m: float = 0.001
+    """Bin width of the mode on float depths (m); bins are centred on its multiples."""
+    erode_px: int = 3
+    """Erosion radius of the mask interior used by eroded_median and plane_fit (px)."""
+    trim_fraction: float = 0.1
+    """Share of the valid values cut from each end by trimmed_mean (0 ≤ t < 0.5)."""
+    plane_inlier_m: float = 0.004
+    """Smallest residual band of the plane fit's inliers (m); widened to 3 × the MAD."""
+    plane_max_points: int = 4000
+    """Most interior pixels the plane fit uses (a regular stride subsample)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError when a parameter is outside its range."""
+        problems = []
+        if not self.mode_bin_m > 0:
+            problems.append(f"mode_bin_m must be > 0 m, got {self.mode_bin_m}")
+        if self.erode_px < 0:
+            problems.append(f"erode_px must be >= 0, got {self.erode_px}")
+        if not 0.0 <= self.trim_fraction < 0.5:
+            problems.append(f"trim_fraction must be in [0, 0.5), got {self.trim_fraction}")
+        if not self.plane_inlier_m > 0:
+            problems.append(f"plane_inlier_m must be > 0 m, got {self.plane_inlier_m}")
+        if self.plane_max_points < 3:
+            problems.append(f"plane_max_points must be >= 3, got {self.plane_max_points}")
+        if problems:
+            msg = "invalid depth imputation parameters: " + "; ".join(problems) + "; fix them in [depth]"
+            raise ConfigError(msg)
+
+
+def mode_value(valid_m: FloatArray, *, bin_m: float) -> float:
+    """The most frequent depth (m) of ``valid_m`` on bins of ``bin_m`` centred on its multiples.
+
+    Ties go to the nearest (smallest) depth, so the result is deterministic. NaN when
+    ``valid_m`` is empty.
+    """
+    if valid_m.size == 0:
+        return math.nan
+    bins = np.rint(valid_m / bin_m).astype(np.int64)
+    low = int(bins.min())
+    counts = np.bincount(bins - low)
+    return float((int(np.argmax(counts)) + low) * bin_m)
+
+
+def seed_estimates(values_m: FloatArray, *, mode_bin_m: float) -> dict[ImputationMethod, float]:
+    """The five methods of seed 002 on one object's mask values (m; 0 = missing).
+
+    ``values_m`` holds every pixel of the mask, holes included. Every method is NaN
+    when the mask has no valid pixel.
+    """
+    values = np.asarray(values_m, dtype=np.float64)
+    valid_mask = values > 0
+    valid = values[valid_mask]
+    if valid.size == 0:
+        return dict.fromkeys(SEED_METHODS, math.nan)
+    n_total = values.size  # eq. 11's denominator: n_i + z_i
+    fills = {
+        "mean": float(valid.mean()),
+        "median": float(np.median(valid)),
+        "mode": mode_value(valid, bin_m=mode_bin_m),
+    }
+    holes = n_total - valid.size
+    valid_sum = float(valid.sum())
+    out: dict[ImputationMethod, float] = {
+        "skip": valid_sum / n_total,  # eqs. 5, 11: zeros averaged in
+        "delete": valid_sum / valid.size,  # eq. 12
+    }
+    for name in ("mean", "median", "mode"):
+        # eqs. 6-8 then 11: every hole takes the fill value, then the whole mask is averaged.
+        out[name] = (valid_sum + holes * fills[name]) / n_total
+    return out
+
+
+def _erode(mask_u8: npt.NDArray[np.uint8], radius_px: int) -> npt.NDArray[np.uint8]:
+    if radius_px == 0:
+        return mask_u8
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    out = cv2.erode(mask_u8, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return np.asarray(out, dtype=np.uint8)
+
+
+def _plane_at(
+    u: FloatArray, v: FloatArray, z: FloatArray, *, at_uv: tuple[float, float], params: ImputationParams
+) -> float:
+    """Robust plane fit z = a·(u - u0) + b·(v - v0) + c; returns c (m)."""
+    if z.size > params.plane_max_points:
+        stride = -(-z.size // params.plane_max_points)
+        u, v, z = u[::stride], v[::stride], z[::stride]
+    if z.size < 3:
+        return float(np.median(z)) if z.size else math.nan
+    u0, v0 = at_uv
+    design = np.column_stack((u - u0, v - v0, np.ones_like(z)))
+    keep = np.ones(z.size, dtype=bool)
+    coeffs = np.array([0.0, 0.0, float(np.median(z))])
+    for _ in range(3):
+        if int(keep.sum()) < 3:
+            break
+        solution, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
+        coeffs = solution
+        residual = np.abs(design @ coeffs - z)
+        mad = float(np.median(residual[keep]))
+        band = max(params.plane_inlier_m, 3.0 * 1.4826 * mad)
+        new_keep = residual <= band
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    return float(coeffs[2])
+
+
+def object_depth_estimates(
+    *,
+    depth_m: npt.NDArray[np.float32],
+    mask: BoolMask,
+    bbox_px: tuple[int, int, int, int] | None = None,
+    params: ImputationParams = ImputationParams(),  # noqa: B008 - frozen, immutable
+) -> tuple[tuple[tuple[ImputationMethod, float], ...], float]:
+    """Every method's depth (m) of one object, in :data:`METHODS` order, and its valid share.
+
+    Args:
+        depth_m: Depth on the colour grid (m, H×W, 0 = missing), e.g. from
+            :func:`grasplog.pipeline.depthmap.depth_in_color_frame`.
+        mask: The object's H×W mask on the same grid.
+        bbox_px: ``(x0, y0, x1, y1)`` enclosing the mask (x1, y1 exclusive), to work on a
+            crop; the whole image when None.
+        params: Estimator parameters.
+
+    Returns:
+        ``((method, depth_m), ...)`` with NaN where a method has no valid pixel, and the
+        share of mask pixels holding a measured depth (0 for an empty mask).
+    """
+    if depth_m.shape != mask.shape:
+        msg = (
+            f"the depth map ({depth_m.shape}) and the mask ({mask.shape}) must share the colour grid; "
+            "map depth with depth_in_color_frame first"
+        )
+        raise PipelineError(msg)
+    height, width = mask.shape
+    x0, y0, x1, y1 = bbox_px if bbox_px is not None else (0, 0, width, height)
+    x0, y0 = max(0, int(x0)), max(0, int(y0))
+    x1, y1 = min(width, int(x1)), min(height, int(y1))
+    nan_result = tuple((name, math.nan) for name in METHODS)
+    if x1 <= x0 or y1 <= y0:
+        return nan_result, 0.0
+    mask_crop = mask[y0:y1, x0:x1]
+    depth_crop = depth_m[y0:y1, x0:x1]
+    values = depth_crop[mask_crop].astype(np.float64)
+    if values.size == 0:
+        return nan_result, 0.0
+    valid_mask = values > 0
+    valid_fraction = float(valid_mask.sum()) / values.size
+    if not valid_mask.any():
+        return nan_result, valid_fraction
+    estimates: dict[ImputationMethod, float] = seed_estimates(values, mode_bin_m=params.mode_bin_m)
+    valid = values[valid_mask]
+    estimates["valid_median"] = float(np.median(valid))
+    if params.trim_fraction > 0 and valid.size > 2:
+        low, high = np.quantile(valid, [params.trim_fraction, 1.0 - params.trim_fraction])
+        kept = valid[(valid >= low) & (valid <= high)]
+        estimates["trimmed_mean"] = float(kept.mean()) if kept.size else float(np.median(valid))
+    else:
+        estimates["trimmed_mean"] = float(valid.mean())
+
+    # The eroded interior; a mask thinner than the erosion falls back to the whole mask.
+    pad = params.erode_px
+    padded = np.pad(mask_crop, pad).astype(np.uint8)
+    interior = _erode(padded, params.erode_px)[pad : pad + mask_crop.shape[0], pad : pad + mask_crop.shape[1]]
+    interior_valid = (interior > 0) & (depth_crop > 0)
+    if not interior_valid.any():
+        interior_valid = mask_crop & (depth_crop > 0)
+    rows, cols = np.nonzero(interior_valid)
+    z = depth_crop[rows, cols].astype(np.float64)
+    estimates["eroded_median"] = float(np.median(z))
+    mask_rows, mask_cols = np.nonzero(mask_crop)
+    centroid = (float(mask_cols.mean()), float(mask_rows.mean()))
+    estimates["plane_fit"] = _plane_at(
+        cols.astype(np.float64), rows.astype(np.float64), z, at_uv=centroid, params=params
+    )
+    return tuple((name, estimates[name]) for name in METHODS), valid_fraction
+
+
+def nearest_object(objects: Sequence[ObjectDepth]) -> int:
+    """The target of seed 002 eqs. 4 and 13: the object of smallest chosen depth.
+
+    Objects whose depth is NaN or not positive are never the target; ties go to the
+    smaller instance id. Returns 0 when no object has a depth.
+    """
+    best_id, best_depth = 0, math.inf
+    for obj in objects:
+        depth = obj.depth_m
+        if not (math.isfinite(depth) and depth > 0):
+            continue
+        if depth < best_depth or (depth == best_depth and obj.instance_id < best_id):
+            best_id, best_depth = obj.instance_id, depth
+    return best_id

@@ -1,0 +1,202 @@
+"""Pre- and post-processing of the learned segmenter: frame → network input → instances.
+
+Pre-processing resizes the colour frame to the network's input width (area filter) and
+the depth on the colour grid with nearest neighbour (missing depth stays missing), and
+builds five channels: RGB in [-0.5, 0.5], height above the table
+``(table_depth_m - depth_m) / spec.depth_scale_m`` (the table depth is the median of the
+valid depth; clipped to [-1, 4]), and a depth-valid flag.
+
+Decoding (bottom-up, Panoptic-DeepLab style) works at the network's output resolution:
+centre peaks are local maxima of the centre heatmap above ``center_threshold``; every
+foreground pixel votes for a centre with its predicted offset and joins the nearest
+peak; the instance's classes are the mean softmax over its pixels; its score is
+peak height × class confidence. Instance labels are then upsampled to the frame
+(nearest) and cut by the bilinearly upsampled foreground probability.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+
+from grasplog.pipeline.learned.model import ModelSpec, split_outputs
+
+__all__ = [
+    "DecodeParams",
+    "RawInstance",
+    "decode_outputs",
+    "input_size",
+    "prepare_input",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class DecodeParams:
+    """Thresholds of instance decoding.
+
+    Attributes:
+        fg_threshold: Foreground probability above which a pixel belongs to an object.
+        center_threshold: Smallest centre-heatmap peak that starts an instance.
+        nms_kernel_px: Peak suppression window (output pixels).
+        max_instances: At most this many peaks, highest first.
+        min_area_px: Instances smaller than this (frame pixels) are dropped.
+    """
+
+    fg_threshold: float = 0.5
+    center_threshold: float = 0.3
+    nms_kernel_px: int = 5
+    max_instances: int = 48
+    min_area_px: int = 80
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RawInstance:
+    """One decoded instance at frame resolution (before it becomes a Detection)."""
+
+    mask: npt.NDArray[np.bool_]
+    bbox_px: tuple[int, int, int, int]
+    score: float
+    subcategory_index: int
+    subcategory_prob: float
+    kind_index: int
+    kind_prob: float
+
+
+def input_size(spec: ModelSpec, width: int, height: int) -> tuple[int, int]:
+    """Network input (width, height) for a frame: ``spec.input_width`` wide, aspect kept."""
+    in_w = spec.input_width
+    in_h = max(32, round(height * in_w / width))
+    return in_w, in_h
+
+
+def prepare_input(
+    spec: ModelSpec,
+    rgb: npt.NDArray[np.uint8],
+    depth_m: npt.NDArray[np.float32] | None,
+) -> npt.NDArray[np.float32]:
+    """The 5×h×w float32 network input of one frame (RGB H×W×3 uint8, depth H×W metres or None)."""
+    height, width = rgb.shape[:2]
+    in_w, in_h = input_size(spec, width, height)
+    small = cv2.resize(rgb, (in_w, in_h), interpolation=cv2.INTER_AREA)
+    out = np.empty((5, in_h, in_w), dtype=np.float32)
+    np.multiply(np.moveaxis(small, 2, 0), np.float32(1.0 / 255.0), out=out[:3], casting="unsafe")
+    out[:3] -= np.float32(0.5)
+    if depth_m is None:
+        out[3:] = 0.0
+        return out
+    d = cv2.resize(depth_m.astype(np.float32, copy=False), (in_w, in_h), interpolation=cv2.INTER_NEAREST)
+    valid = d > 0
+    if not valid.any():
+        out[3:] = 0.0
+        return out
+    table_m = np.float32(np.median(d[valid]))
+    height_rel = np.clip((table_m - d) / np.float32(spec.depth_scale_m), -1.0, 4.0)
+    out[3] = np.where(valid, height_rel, np.float32(0.0))
+    out[4] = valid
+    return out
+
+
+def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
+    """(K, 2) integer (y, x) of the centre peaks, highest first."""
+    k = params.nms_kernel_px
+    pooled = F.max_pool2d(heat[None, None], kernel_size=k, stride=1, padding=k // 2)[0, 0]
+    keep = (heat == pooled) & (heat > params.center_threshold)
+    ys, xs = torch.nonzero(keep, as_tuple=True)
+    if ys.numel() == 0:
+        return torch.zeros((0, 2), dtype=torch.long)
+    values = heat[ys, xs]
+    order = torch.argsort(values, descending=True, stable=True)[: params.max_instances]
+    return torch.stack([ys[order], xs[order]], dim=1)
+
+
+def decode_outputs(
+    spec: ModelSpec,
+    raw: torch.Tensor,
+    *,
+    frame_width: int,
+    frame_height: int,
+    params: DecodeParams,
+) -> list[RawInstance]:
+    """Instances of one frame from the network output ``raw`` (1×C×h×w), highest score first."""
+    out = split_outputs(spec, raw.float())
+    fg = torch.sigmoid(out["fg"][0, 0])
+    heat = torch.sigmoid(out["center"][0, 0])
+    h, w = fg.shape
+    peaks = _peaks(heat, params)
+    if peaks.shape[0] == 0:
+        return []
+    ys = torch.arange(h, dtype=torch.float32)[:, None].expand(h, w)
+    xs = torch.arange(w, dtype=torch.float32)[None, :].expand(h, w)
+    offset = out["offset"][0] * spec.offset_scale
+    vote_y = (ys + offset[1]).reshape(-1)
+    vote_x = (xs + offset[0]).reshape(-1)
+    cy = peaks[:, 0].float()
+    cx = peaks[:, 1].float()
+    dist = (vote_y[:, None] - cy[None, :]) ** 2 + (vote_x[:, None] - cx[None, :]) ** 2
+    nearest = torch.argmin(dist, dim=1).reshape(h, w)
+    fg_pixels = fg > params.fg_threshold
+    labels = torch.where(fg_pixels, nearest + 1, torch.zeros_like(nearest))
+    n = peaks.shape[0]
+    flat = labels.reshape(-1)
+    area = torch.bincount(flat, minlength=n + 1)[1:].float()
+    sub_prob = torch.softmax(out["subcategory"][0], dim=0).reshape(len(spec.subcategories), -1)
+    kind_prob = torch.softmax(out["kind"][0], dim=0).reshape(len(spec.kinds), -1)
+    onehot = torch.zeros((n + 1, h * w), dtype=torch.float32)
+    onehot[flat, torch.arange(h * w)] = 1.0
+    onehot = onehot[1:]
+    denom = area.clamp(min=1.0)[:, None]
+    sub_mean = onehot @ sub_prob.T / denom
+    kind_mean = onehot @ kind_prob.T / denom
+    peak_height = heat[peaks[:, 0], peaks[:, 1]]
+
+    label_np = labels.numpy().astype(np.uint16)
+    grown = cv2.dilate(label_np, np.ones((3, 3), np.uint8))
+    label_np = np.where(label_np > 0, label_np, grown)
+    label_full = cv2.resize(label_np, (frame_width, frame_height), interpolation=cv2.INTER_NEAREST)
+    fg_full = cv2.resize(fg.numpy(), (frame_width, frame_height), interpolation=cv2.INTER_LINEAR)
+    fg_full_mask = fg_full > params.fg_threshold
+    sy = frame_height / h
+    sx = frame_width / w
+    min_area_out = params.min_area_px / (sx * sy)
+    instances: list[RawInstance] = []
+    for k in range(n):
+        if float(area[k]) < min_area_out:
+            continue
+        rows, cols = np.nonzero(label_np == k + 1)
+        y0 = max(0, int(rows.min() * sy) - 2)
+        y1 = min(frame_height, int((rows.max() + 1) * sy) + 2)
+        x0 = max(0, int(cols.min() * sx) - 2)
+        x1 = min(frame_width, int((cols.max() + 1) * sx) + 2)
+        crop = (label_full[y0:y1, x0:x1] == k + 1) & fg_full_mask[y0:y1, x0:x1]
+        if int(crop.sum()) < params.min_area_px:
+            continue
+        crop_rows = np.nonzero(crop.any(axis=1))[0]
+        crop_cols = np.nonzero(crop.any(axis=0))[0]
+        mask = np.zeros((frame_height, frame_width), dtype=np.bool_)
+        mask[y0:y1, x0:x1] = crop
+        bbox = (
+            x0 + int(crop_cols[0]),
+            y0 + int(crop_rows[0]),
+            x0 + int(crop_cols[-1]) + 1,
+            y0 + int(crop_rows[-1]) + 1,
+        )
+        sub_p, sub_i = torch.max(sub_mean[k], dim=0)
+        kind_p, kind_i = torch.max(kind_mean[k], dim=0)
+        instances.append(
+            RawInstance(
+                mask=mask,
+                bbox_px=bbox,
+                score=float(peak_height[k]) * float(sub_p),
+                subcategory_index=int(sub_i),
+                subcategory_prob=float(sub_p),
+                kind_index=int(kind_i),
+                kind_prob=float(kind_p),
+            )
+        )
+    instances.sort(key=lambda inst: -inst.score)
+    return instances

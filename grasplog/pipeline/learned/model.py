@@ -1,0 +1,198 @@
+"""The learned segmenter's network: a small bottom-up instance segmenter in plain torch.
+
+Design (measured on this machine; see ``benchmarks/segmenter_speed.py``): the colour
+frame and its depth (mapped onto the colour grid) are resized to ``input_width`` pixels
+wide (320 for a 640×480 frame), five input channels (RGB, depth above the table, depth
+valid), a MobileNet-like encoder of depthwise-separable convolutions down to 1/32, an
+FPN-like decoder back to 1/2 of the input (1/4 of a 640×480 frame), and one 1×1 head
+that predicts, per output pixel (Panoptic-DeepLab style, decoded in
+:mod:`grasplog.pipeline.learned.inference`):
+
+- ``fg``: foreground logit (object vs table/background);
+- ``center``: object-centre heatmap logit;
+- ``offset``: 2 channels, (dx, dy) from the pixel to its object's centre, in output
+  pixels divided by ``offset_scale``;
+- ``subcategory``: logits over :data:`SUBCATEGORY_CLASSES` (seed 000's seven types);
+- ``kind``: logits over the object kinds of the synthetic cell (``spec.kinds``).
+
+This module imports torch at import time; only the learned stages import it, and only
+when they are built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Final
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from grasplog.errors import ModelError
+from grasplog.types import SUBCATEGORIES, Subcategory
+
+__all__ = [
+    "DEFAULT_KINDS",
+    "SUBCATEGORY_CLASSES",
+    "ModelSpec",
+    "SegmenterNet",
+    "build_model",
+    "split_outputs",
+]
+
+#: The seven subcategories of seed 000, in head order.
+SUBCATEGORY_CLASSES: Final[tuple[Subcategory, ...]] = SUBCATEGORIES
+
+#: Object kinds of the synthetic cell (DESIGN.md §4) predicted into ``Detection.class_name``.
+DEFAULT_KINDS: Final[tuple[str, ...]] = (
+    "pen",
+    "ruler",
+    "hex_key",
+    "tape_roll",
+    "puck",
+    "nut",
+    "washer",
+    "bottle",
+    "mug",
+    "knife",
+    "scissors",
+    "wrench",
+    "screwdriver",
+    "screw",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ModelSpec:
+    """Architecture and class lists of a segmenter network (stored in its weights file).
+
+    Attributes:
+        input_width: Width (px) the colour frame is resized to before the network.
+        widths: Channels of the stem and the four encoder stages (strides 2, 4, 8, 16, 32).
+        decoder_channels: Channels of the decoder at strides 4-16.
+        head_channels: Channels of the decoder at stride 2 (the output resolution).
+        subcategories: Subcategory class names, in head order.
+        kinds: Object-kind class names, in head order.
+        offset_scale: Offsets are predicted in output pixels divided by this.
+        depth_scale_m: The depth channel is (table depth - depth) / this (m).
+    """
+
+    input_width: int = 320
+    widths: tuple[int, int, int, int, int] = (16, 24, 48, 96, 128)
+    decoder_channels: int = 64
+    head_channels: int = 32
+    subcategories: tuple[str, ...] = SUBCATEGORY_CLASSES
+    kinds: tuple[str, ...] = DEFAULT_KINDS
+    offset_scale: float = 16.0
+    depth_scale_m: float = 0.1
+
+    @property
+    def in_channels(self) -> int:
+        return 5
+
+    @property
+    def out_channels(self) -> int:
+        return 4 + len(self.subcategories) + len(self.kinds)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists)."""
+        return {
+            f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
+            for f in dataclasses.fields(self)
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelSpec:
+        """The spec stored in a weights file; unknown keys are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            msg = f"the weights file's model spec has unknown key(s) {', '.join(unknown)}; it was written by a newer grasplog, upgrade it"
+            raise ModelError(msg)
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        try:
+            return cls(**values)
+        except TypeError as err:
+            msg = f"the weights file's model spec is invalid ({err}); retrain with `grasplog train segmenter`"
+            raise ModelError(msg) from err
+
+
+def _separable(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    """Depthwise 3×3 + pointwise 1×1, each with batch norm and ReLU."""
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_in, 3, stride, 1, groups=c_in, bias=False),
+        nn.BatchNorm2d(c_in),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(c_in, c_out, 1, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+def _up_add(x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+    return F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False) + skip
+
+
+class SegmenterNet(nn.Module):
+    """Encoder-decoder of :class:`ModelSpec`; ``forward`` maps N×5×H×W to N×C×H/2×W/2.
+
+    H and W must be multiples of 32.
+    """
+
+    def __init__(self, spec: ModelSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        w0, w1, w2, w3, w4 = spec.widths
+        d, h = spec.decoder_channels, spec.head_channels
+        self.stem = nn.Sequential(
+            nn.Conv2d(spec.in_channels, w0, 3, 2, 1, bias=False), nn.BatchNorm2d(w0), nn.ReLU(inplace=True)
+        )
+        self.enc1 = nn.Sequential(_separable(w0, w1, 2), _separable(w1, w1))
+        self.enc2 = nn.Sequential(_separable(w1, w2, 2), _separable(w2, w2))
+        self.enc3 = nn.Sequential(_separable(w2, w3, 2), _separable(w3, w3), _separable(w3, w3))
+        self.enc4 = nn.Sequential(_separable(w3, w4, 2), _separable(w4, w4))
+        self.lat4 = nn.Conv2d(w4, d, 1)
+        self.lat3 = nn.Conv2d(w3, d, 1)
+        self.lat2 = nn.Conv2d(w2, d, 1)
+        self.lat1 = nn.Conv2d(w1, d, 1)
+        self.dec3 = _separable(d, d)
+        self.dec2 = _separable(d, d)
+        self.dec1 = _separable(d, d)
+        self.reduce = nn.Conv2d(d, h, 1)
+        self.lat0 = nn.Conv2d(w0, h, 1)
+        self.dec0 = _separable(h, h)
+        self.head = nn.Conv2d(h, spec.out_channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x0 = self.stem(x)
+        x1 = self.enc1(x0)
+        x2 = self.enc2(x1)
+        x3 = self.enc3(x2)
+        x4 = self.enc4(x3)
+        p = self.lat4(x4)
+        p = self.dec3(_up_add(p, self.lat3(x3)))
+        p = self.dec2(_up_add(p, self.lat2(x2)))
+        p = self.dec1(_up_add(p, self.lat1(x1)))
+        p = self.dec0(_up_add(self.reduce(p), self.lat0(x0)))
+        out: torch.Tensor = self.head(p)
+        return out
+
+
+def build_model(spec: ModelSpec) -> SegmenterNet:
+    """A freshly initialised network (initialisation uses torch's global generator:
+    seed it with ``torch.manual_seed`` first when the result must be reproducible)."""
+    return SegmenterNet(spec)
+
+
+def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Name the head's channels: ``fg``, ``center`` (N×1×h×w), ``offset`` (N×2×h×w),
+    ``subcategory`` and ``kind`` (class logits)."""
+    n_sub = len(spec.subcategories)
+    return {
+        "fg": out[:, 0:1],
+        "center": out[:, 1:2],
+        "offset": out[:, 2:4],
+        "subcategory": out[:, 4 : 4 + n_sub],
+        "kind": out[:, 4 + n_sub :],
+    }

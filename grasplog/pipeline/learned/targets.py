@@ -1,0 +1,144 @@
+"""Training targets (the inverse of decoding) and the training loss.
+
+Targets live at the network's output resolution (half the input): foreground, a
+Gaussian centre heatmap (σ = ``sigma_px`` output pixels, exactly 1 at each instance's
+centroid pixel), the offset from each object pixel to its centroid (output pixels /
+``spec.offset_scale``), and per-pixel class indices (-100 = ignored background).
+
+The loss sums binary cross-entropy on foreground, CenterNet's penalty-reduced focal loss
+on the heatmap, L1 on the offsets of object pixels, and cross-entropy on both class heads
+over object pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+import torch.nn.functional as F
+
+from grasplog.pipeline.learned.model import ModelSpec, split_outputs
+
+__all__ = ["IGNORE_INDEX", "LossParts", "Targets", "encode_targets", "segmenter_loss", "stack_targets"]
+
+#: Class index of pixels the class heads are not trained on.
+IGNORE_INDEX = -100
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Targets:
+    """Numpy targets of one sample (h×w at output resolution)."""
+
+    fg: npt.NDArray[np.float32]
+    heat: npt.NDArray[np.float32]
+    offset: npt.NDArray[np.float32]
+    subcategory: npt.NDArray[np.int64]
+    kind: npt.NDArray[np.int64]
+
+
+def encode_targets(
+    spec: ModelSpec,
+    ids: npt.NDArray[np.integer],
+    classes: dict[int, tuple[int, int]],
+    *,
+    sigma_px: float = 2.0,
+) -> Targets:
+    """Targets from an instance-id image at output resolution.
+
+    Args:
+        spec: The network spec (offset scale).
+        ids: h×w instance ids, 0 = background.
+        classes: instance id → (subcategory index, kind index); ids missing here are
+            treated as background.
+        sigma_px: Heatmap Gaussian σ in output pixels.
+    """
+    h, w = ids.shape
+    fg = np.zeros((h, w), np.float32)
+    heat = np.zeros((h, w), np.float32)
+    offset = np.zeros((2, h, w), np.float32)
+    sub = np.full((h, w), IGNORE_INDEX, np.int64)
+    kind = np.full((h, w), IGNORE_INDEX, np.int64)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    for instance_id, (sub_i, kind_i) in sorted(classes.items()):
+        mask = ids == instance_id
+        if not mask.any():
+            continue
+        rows, cols = np.nonzero(mask)
+        cy = float(rows.mean())
+        cx = float(cols.mean())
+        fg[mask] = 1.0
+        sub[mask] = sub_i
+        kind[mask] = kind_i
+        offset[0][mask] = (cx - cols) / spec.offset_scale
+        offset[1][mask] = (cy - rows) / spec.offset_scale
+        r = int(np.ceil(3 * sigma_px))
+        iy, ix = round(cy), round(cx)
+        y0, y1 = max(0, iy - r), min(h, iy + r + 1)
+        x0, x1 = max(0, ix - r), min(w, ix + r + 1)
+        g = np.exp(
+            -((yy[y0:y1, x0:x1] - iy) ** 2 + (xx[y0:y1, x0:x1] - ix) ** 2) / np.float32(2 * sigma_px**2)
+        )
+        np.maximum(heat[y0:y1, x0:x1], g, out=heat[y0:y1, x0:x1])
+    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind)
+
+
+def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
+    """A batch of targets as tensors (N×1×h×w, N×2×h×w, N×h×w)."""
+    return {
+        "fg": torch.from_numpy(np.stack([t.fg for t in targets]))[:, None],
+        "heat": torch.from_numpy(np.stack([t.heat for t in targets]))[:, None],
+        "offset": torch.from_numpy(np.stack([t.offset for t in targets])),
+        "subcategory": torch.from_numpy(np.stack([t.subcategory for t in targets])),
+        "kind": torch.from_numpy(np.stack([t.kind for t in targets])),
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class LossParts:
+    """The loss terms of one batch (floats, for the metrics log)."""
+
+    total: float
+    fg: float
+    center: float
+    offset: float
+    subcategory: float
+    kind: float
+
+
+def _focal(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    pred = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
+    pos = target >= 0.999
+    pos_loss = -(torch.log(pred) * (1 - pred) ** 2)[pos].sum()
+    neg_loss = -(torch.log(1 - pred) * pred**2 * (1 - target) ** 4)[~pos].sum()
+    return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
+
+
+def segmenter_loss(
+    spec: ModelSpec, raw: torch.Tensor, batch: dict[str, torch.Tensor]
+) -> tuple[torch.Tensor, LossParts]:
+    """The training loss of network output ``raw`` against stacked targets."""
+    out = split_outputs(spec, raw)
+    fg_loss = F.binary_cross_entropy_with_logits(out["fg"], batch["fg"])
+    center_loss = _focal(out["center"], batch["heat"])
+    weight = batch["fg"]
+    offset_loss = (torch.abs(out["offset"] - batch["offset"]) * weight).sum() / weight.sum().clamp(min=1)
+    has_fg = bool((batch["subcategory"] != IGNORE_INDEX).any())
+    if has_fg:
+        sub_loss = F.cross_entropy(out["subcategory"], batch["subcategory"], ignore_index=IGNORE_INDEX)
+        kind_loss = F.cross_entropy(out["kind"], batch["kind"], ignore_index=IGNORE_INDEX)
+    else:
+        sub_loss = out["subcategory"].sum() * 0.0
+        kind_loss = out["kind"].sum() * 0.0
+    total = fg_loss + center_loss + 4.0 * offset_loss + 0.5 * (sub_loss + kind_loss)
+    parts = LossParts(
+        total=float(total.detach()),
+        fg=float(fg_loss.detach()),
+        center=float(center_loss.detach()),
+        offset=float(offset_loss.detach()),
+        subcategory=float(sub_loss.detach()),
+        kind=float(kind_loss.detach()),
+    )
+    return total, parts

@@ -1,0 +1,136 @@
+"""The table plane from depth: RANSAC with a local seeded generator, then least squares.
+
+Heights are signed distances to the plane in metres, positive on the camera's side, so
+that an object standing on the table has positive height wherever depth is measured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.types import CameraIntrinsics
+
+__all__ = ["TablePlane", "fit_table_plane", "pixel_rays", "plane_heights_m"]
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class TablePlane:
+    """The plane ``normal · p + offset_m = 0`` in the camera optical frame.
+
+    ``normal`` is a unit vector pointing to the camera's side (``offset_m`` > 0 is the
+    camera's distance to the plane); ``inlier_fraction`` is the share of the sampled
+    points within the inlier distance.
+    """
+
+    normal: tuple[float, float, float]
+    offset_m: float
+    inlier_fraction: float
+
+
+def pixel_rays(
+    intrinsics: CameraIntrinsics, *, height: int, width: int, step: int
+) -> tuple[F32, F32]:
+    """Normalised ray coordinates ``((u - cx) / fx, (v - cy) / fy)`` of a pixel grid.
+
+    The grid samples every ``step``-th pixel of the full ``width``×``height`` image
+    starting at (0, 0); both arrays are ``(ceil(height/step), ceil(width/step))``.
+    """
+    us = (np.arange(0, width, step, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
+    vs = (np.arange(0, height, step, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
+    ray_x = np.broadcast_to(us[None, :], (vs.size, us.size)).astype(np.float32)
+    ray_y = np.broadcast_to(vs[:, None], (vs.size, us.size)).astype(np.float32)
+    return ray_x, ray_y
+
+
+def _points(depth_m: F32, ray_x: F32, ray_y: F32, where: npt.NDArray[np.bool_]) -> F64:
+    z = depth_m[where].astype(np.float64)
+    return np.stack([ray_x[where] * z, ray_y[where] * z, z], axis=1)
+
+
+def _refine(points: F64, normal: F64, offset: float, inlier_m: float) -> tuple[F64, float]:
+    """Least-squares plane through the inliers of (normal, offset), twice."""
+    for _ in range(2):
+        inliers = points[np.abs(points @ normal + offset) <= inlier_m]
+        if inliers.shape[0] < 3:
+            break
+        centre = inliers.mean(axis=0)
+        centred = inliers - centre
+        cov = centred.T @ centred
+        _, vecs = np.linalg.eigh(cov)
+        new_normal = vecs[:, 0]
+        if new_normal @ normal < 0:
+            new_normal = -new_normal
+        normal = new_normal
+        offset = float(-normal @ centre)
+    return normal, offset
+
+
+def fit_table_plane(
+    depth_m: F32,
+    ray_x: F32,
+    ray_y: F32,
+    *,
+    rng: np.random.Generator,
+    iterations: int,
+    inlier_m: float,
+    max_samples: int,
+    behind_penalty: float = 2.0,
+) -> TablePlane | None:
+    """The supporting plane of a depth grid (0 = missing), or None with < 3 valid points.
+
+    RANSAC scores each candidate by its inliers minus ``behind_penalty`` times the points
+    lying more than three inlier distances behind it (farther from the camera): a table
+    has almost nothing behind it, while the top or the face of an object on it has the
+    table behind. The winner is refined by least squares on its inliers.
+    """
+    valid = depth_m > 0
+    n_valid = int(np.count_nonzero(valid))
+    if n_valid < 3:
+        return None
+    points_all = _points(depth_m, ray_x, ray_y, valid)
+    if n_valid > max_samples:
+        sample = points_all[np.sort(rng.choice(n_valid, size=max_samples, replace=False))]
+    else:
+        sample = points_all
+    triples = rng.integers(0, sample.shape[0], size=(iterations, 3))
+    a, b, c = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    good = norms > 1e-12
+    if not np.any(good):
+        return None
+    normals = normals[good] / norms[good, None]
+    a = a[good]
+    offsets = -np.einsum("ij,ij->i", normals, a)
+    # Orient every normal towards the camera (the origin): offset > 0.
+    flip = offsets < 0
+    normals[flip] *= -1.0
+    offsets[flip] *= -1.0
+    signed = sample @ normals.T + offsets[None, :]
+    inliers = np.count_nonzero(np.abs(signed) <= inlier_m, axis=0)
+    behind = np.count_nonzero(signed < -3.0 * inlier_m, axis=0)
+    score = inliers.astype(np.float64) - behind_penalty * behind
+    best = int(np.argmax(score))
+    normal, offset = _refine(points_all, normals[best], float(offsets[best]), inlier_m)
+    if offset < 0:
+        normal, offset = -normal, -offset
+    fraction = float(np.count_nonzero(np.abs(sample @ normal + offset) <= inlier_m)) / sample.shape[0]
+    return TablePlane(
+        normal=(float(normal[0]), float(normal[1]), float(normal[2])),
+        offset_m=float(offset),
+        inlier_fraction=fraction,
+    )
+
+
+def plane_heights_m(depth_m: F32, ray_x: F32, ray_y: F32, plane: TablePlane) -> F32:
+    """Signed height above ``plane`` (m) of every grid pixel; NaN where depth is missing."""
+    nx, ny, nz = (np.float32(v) for v in plane.normal)
+    along = ray_x * nx + ray_y * ny + nz
+    heights = depth_m * along + np.float32(plane.offset_m)
+    return np.where(depth_m > 0, heights, np.float32(np.nan)).astype(np.float32)
