@@ -10,6 +10,7 @@ reads them without grasplog.
 from __future__ import annotations
 
 import functools
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
@@ -233,7 +234,7 @@ def encode(topic: str, value: Any) -> memoryview:
         return typestore().serialize_cdr(msg, spec.msgtype)  # type: ignore[no-any-return]
     except TopicError:
         raise
-    except (AttributeError, TypeError, ValueError, OverflowError, KeyError) as err:
+    except (AttributeError, TypeError, ValueError, OverflowError, KeyError, struct.error) as err:
         text = f"cannot encode a {type(value).__name__} for {topic} ({spec.msgtype}): {err}"
         raise TopicError(text) from err
 

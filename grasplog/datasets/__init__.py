@@ -1,5 +1,31 @@
-"""grasplog.datasets."""
+"""grasplog.datasets: synthetic scenes with ground truth, augmentation, dataset export."""
 
 from __future__ import annotations
 
-__all__: list[str] = []
+from grasplog.datasets.camera import CAMERA_PRESETS, CameraPreset
+from grasplog.datasets.shapes import KIND_CLASSES
+from grasplog.datasets.spec import ObjectSpec, SceneSpec
+from grasplog.datasets.synthetic import (
+    SCENE_PRESETS,
+    GraspRect,
+    MarkerTruth,
+    ObjectTruth,
+    Scene,
+    make_scene,
+    render_scene,
+)
+
+__all__ = [
+    "CAMERA_PRESETS",
+    "KIND_CLASSES",
+    "SCENE_PRESETS",
+    "CameraPreset",
+    "GraspRect",
+    "MarkerTruth",
+    "ObjectSpec",
+    "ObjectTruth",
+    "Scene",
+    "SceneSpec",
+    "make_scene",
+    "render_scene",
+]

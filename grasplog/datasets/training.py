@@ -5,8 +5,9 @@ rendered at 640×480 and reduced to the network's input resolution once, in the 
 epoch, then kept in memory (about 0.5 MB a scene). Every epoch draws a fresh
 augmentation of every scene (seed 000 §II.A): rotation, scale, flip, brightness,
 sharpening, noise, and background replacement by compositing ``I = αF + (1 - α)B``
-(seed 000 eq. 1) over procedural backgrounds (:mod:`grasplog.datasets.backgrounds`-like
-textures drawn here from the sample's own generator), then a random crop.
+(seed 000 eq. 1) over procedural table textures drawn from the sample's own generator,
+then a random crop. :func:`toy_scene_factory` draws tiny flat scenes (bars, discs, rings)
+for smoke tests that must not depend on the synthetic cell.
 
 Determinism: scene ``i`` of a run has seed ``seed * 1_000_000 + i`` (training never uses
 seeds at or above :data:`EVAL_SEED_BASE`, which the benchmarks use); every random draw
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "EVAL_SEED_BASE",
+    "HELD_OUT_BACKGROUNDS",
+    "TRAIN_BACKGROUNDS",
     "TRAIN_PRESETS",
     "SceneFactory",
     "TrainOptions",
@@ -49,12 +52,19 @@ __all__ = [
     "augment_sample",
     "sample_from_scene",
     "synthetic_scene_factory",
+    "toy_scene_factory",
     "train_scene_seed",
     "train_segmenter",
 ]
 
 #: Scene seeds from here on are reserved for evaluation (never drawn in training).
 EVAL_SEED_BASE: Final = 1 << 40
+
+#: Table finishes of the synthetic cell used in training; ``cloth`` and ``clutter`` are
+#: held out, so that benchmarks can evaluate on backgrounds never seen in training.
+TRAIN_BACKGROUNDS: Final[tuple[str, ...]] = ("wood", "plain", "black", "mat")
+#: Table finishes never rendered in training.
+HELD_OUT_BACKGROUNDS: Final[tuple[str, ...]] = ("cloth", "clutter")
 
 #: Synthetic presets cycled through by training scene index.
 TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools", "stacked", "tools")
@@ -118,13 +128,71 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
 
 
 def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
-    """The default factory: a 640×480 synthetic scene, reduced to the spec's input size."""
+    """The default factory: a 640×480 synthetic scene, reduced to the spec's input size.
+
+    The table finish is one of :data:`TRAIN_BACKGROUNDS` (a preset's draw outside them is
+    replaced, deterministically from the seed): the others are kept unseen for the
+    benchmarks. Camera (D435 or L515) and mount (fixed, or on the arm for a quarter of
+    the scenes) vary with the seed.
+    """
+    import dataclasses
+
     try:
-        from grasplog.datasets.synthetic import make_scene
+        from grasplog.datasets.presets import scene_spec
+        from grasplog.datasets.synthetic import render_scene
     except ImportError as err:
         msg = f"the synthetic cell (grasplog.datasets.synthetic) is not available ({err}); give TrainOptions.scene_factory"
         raise DatasetError(msg) from err
-    return sample_from_scene(make_scene(seed=seed, preset=preset, width=640, height=480), spec)
+    rng = np.random.default_rng((seed, 11))
+    camera = ("d435", "l515")[int(rng.integers(2))]
+    mount = "hand" if rng.random() < 0.25 else "fixed"
+    scene_spec_ = scene_spec(preset, seed=seed, width=640, height=480, camera=camera, mount=mount)
+    if scene_spec_.background not in TRAIN_BACKGROUNDS:
+        background = TRAIN_BACKGROUNDS[int(rng.integers(len(TRAIN_BACKGROUNDS)))]
+        scene_spec_ = dataclasses.replace(scene_spec_, background=background)
+    return sample_from_scene(render_scene(scene_spec_), spec)
+
+
+def toy_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
+    """A tiny drawn scene at the spec's input resolution (4:3): 1-4 bars ("long"/"pen"),
+    discs ("solid"/"puck") and rings ("hollow"/"tape_roll") on a textured table, with
+    their heights in the depth image. ``preset`` ``isolated`` keeps objects apart."""
+    rng = np.random.default_rng((seed, 7))
+    w = spec.input_width
+    h = w * 3 // 4
+    rgb = _procedural_background(rng, h, w)
+    depth = np.full((h, w), 600, np.uint16)
+    ids = np.zeros((h, w), np.uint8)
+    classes: dict[int, tuple[int, int]] = {}
+    n = int(rng.integers(1, 5))
+    cells = rng.permutation(4)[:n] if preset == "isolated" else rng.integers(0, 4, size=n)
+    for k, cell in enumerate(cells.tolist(), start=1):
+        cx = (cell % 2 + 0.5) * w / 2 + rng.uniform(-0.1, 0.1) * w
+        cy = (cell // 2 + 0.5) * h / 2 + rng.uniform(-0.1, 0.1) * h
+        shape = int(rng.integers(0, 3))
+        layer = np.zeros((h, w), np.uint8)
+        r = rng.uniform(0.07, 0.12) * w
+        if shape == 0:
+            box = ((cx, cy), (2.2 * r, 0.5 * r), rng.uniform(0, 180))
+            cv2.fillPoly(layer, [np.intp(cv2.boxPoints(box))], 1)
+            sub, kind = "long", "pen"
+        elif shape == 1:
+            cv2.circle(layer, (int(cx), int(cy)), int(r * 0.8), 1, -1)
+            sub, kind = "solid", "puck"
+        else:
+            cv2.circle(layer, (int(cx), int(cy)), int(r), 1, -1)
+            cv2.circle(layer, (int(cx), int(cy)), int(r * 0.5), 0, -1)
+            sub, kind = "hollow", "tape_roll"
+        on = layer > 0
+        color = rng.integers(0, 256, size=3)
+        rgb[on] = np.clip(color + rng.normal(0, 6, size=(int(on.sum()), 3)), 0, 255).astype(np.uint8)
+        depth[on] = np.uint16(600 - 20 * k)
+        ids[on] = k
+        classes[k] = (spec.subcategories.index(sub), spec.kinds.index(kind))
+    present = {int(i) for i in np.unique(ids)} - {0}
+    return TrainingSample(
+        rgb=rgb, depth_mm=depth, ids=ids, classes={k: v for k, v in classes.items() if k in present}
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -209,7 +277,7 @@ class TrainReport:
 
 def _procedural_background(rng: np.random.Generator, h: int, w: int) -> npt.NDArray[np.uint8]:
     """A random table texture: smooth noise, stripes or checks, in random colours."""
-    kind = int(rng.integers(0, 4))
+    kind = int(rng.integers(0, 5))
     base = rng.integers(0, 256, size=3).astype(np.float32)
     other = rng.integers(0, 256, size=3).astype(np.float32)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -227,6 +295,17 @@ def _procedural_background(rng: np.random.Generator, h: int, w: int) -> npt.NDAr
         t = np.zeros((h, w), np.float32)
     t = np.clip(t, 0.0, 1.0)[..., None]
     img = base * (1 - t) + other * t
+    if kind == 4 or rng.random() < 0.3:  # flat distractors: papers, notes, stains
+        for _ in range(int(rng.integers(1, 8))):
+            color = tuple(float(c) for c in rng.integers(0, 256, size=3))
+            centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+            size = (float(rng.uniform(0.05, 0.4) * w), float(rng.uniform(0.05, 0.4) * h))
+            if rng.random() < 0.7:
+                box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180))))
+                cv2.fillPoly(img, [np.intp(box)], color)
+            else:
+                axes = (int(size[0] / 2), int(size[1] / 2))
+                cv2.ellipse(img, (int(centre[0]), int(centre[1])), axes, 0.0, 0.0, 360.0, color, -1)
     img += rng.normal(0, rng.uniform(0, 12), size=(h, w, 1)).astype(np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)
 
@@ -405,7 +484,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
             "options": _options_dict(options),
             "steps": step,
             "epoch_losses": [round(x, 6) for x in epoch_losses],
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
             "python": platform.python_version(),
         }
         state = {k: v.contiguous() for k, v in model.state_dict().items()}

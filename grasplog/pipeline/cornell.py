@@ -118,7 +118,9 @@ def _clip(subject: list[tuple[float, float]], clip: FloatArray) -> list[tuple[fl
         ax, ay = float(edges[i][0]), float(edges[i][1])
         bx, by = float(edges[(i + 1) % n][0]), float(edges[(i + 1) % n][1])
 
-        def side(p: tuple[float, float], ax: float = ax, ay: float = ay, bx: float = bx, by: float = by) -> float:
+        def side(
+            p: tuple[float, float], ax: float = ax, ay: float = ay, bx: float = bx, by: float = by
+        ) -> float:
             return (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax)
 
         points, output = output, []
@@ -129,13 +131,19 @@ def _clip(subject: list[tuple[float, float]], clip: FloatArray) -> list[tuple[fl
                 if s_prev < 0:
                     t = s_prev / (s_prev - s_cur)
                     output.append(
-                        (previous[0] + t * (current[0] - previous[0]), previous[1] + t * (current[1] - previous[1]))
+                        (
+                            previous[0] + t * (current[0] - previous[0]),
+                            previous[1] + t * (current[1] - previous[1]),
+                        )
                     )
                 output.append(current)
             elif s_prev >= 0:
                 t = s_prev / (s_prev - s_cur)
                 output.append(
-                    (previous[0] + t * (current[0] - previous[0]), previous[1] + t * (current[1] - previous[1]))
+                    (
+                        previous[0] + t * (current[0] - previous[0]),
+                        previous[1] + t * (current[1] - previous[1]),
+                    )
                 )
     return output
 

@@ -9,7 +9,7 @@ averages over the whole mask:
   pixels, then every pixel is averaged (eqs. 6-8, 11). Filling with the mean leaves the
   mean of the valid pixels, so ``mean`` equals ``delete`` (seed 002 Table 5).
 
-Beyond the seed, four estimators that never let a hole pull the value (DESIGN.md §8:
+Beyond the seed, six estimators that never let a hole pull the value (DESIGN.md §8:
 a median including the holes gives 499 mm where the truth is 548 mm):
 
 - ``valid_median``: median of the valid pixels;
@@ -18,7 +18,12 @@ a median including the holes gives 499 mm where the truth is 548 mm):
 - ``trimmed_mean``: mean of the valid pixels between the ``trim_fraction`` and
   ``1 - trim_fraction`` quantiles;
 - ``plane_fit``: a robust plane ``z = a·u + b·v + c`` fitted to the eroded interior,
-  evaluated at the mask's centroid: the depth of the object's top surface at its centre.
+  evaluated at the mask's centroid: the depth of the object's top surface at its centre;
+- ``nearest_fill``: every hole takes the depth of the nearest valid pixel of the mask
+  (an imputation that follows steps, rims and curved sides), then the mask is averaged;
+- ``surface_fill``: every hole takes the value of a robust quadratic surface
+  ``z(u, v)`` fitted to the valid pixels, then the mask is averaged: the mean distance
+  over the object's visible surface, with the holes filled by its local shape.
 
 All depths are metres along the optical axis; pixels are colour-image pixels.
 """
@@ -59,6 +64,8 @@ ImputationMethod = Literal[
     "eroded_median",
     "trimmed_mean",
     "plane_fit",
+    "nearest_fill",
+    "surface_fill",
 ]
 #: The five methods of seed 002 Table 5, in its column order.
 SEED_METHODS: Final[tuple[ImputationMethod, ...]] = ("skip", "delete", "mean", "median", "mode")
@@ -68,6 +75,8 @@ EXTRA_METHODS: Final[tuple[ImputationMethod, ...]] = (
     "eroded_median",
     "trimmed_mean",
     "plane_fit",
+    "nearest_fill",
+    "surface_fill",
 )
 #: Every method, in the fixed order of ``ObjectDepth.methods``.
 METHODS: Final[tuple[ImputationMethod, ...]] = SEED_METHODS + EXTRA_METHODS
@@ -185,12 +194,68 @@ def _plane_at(
     return float(coeffs[2])
 
 
+def _surface_fill(
+    u: FloatArray,
+    v: FloatArray,
+    z: FloatArray,
+    hole_u: FloatArray,
+    hole_v: FloatArray,
+    *,
+    params: ImputationParams,
+) -> float:
+    """Mean over the mask with holes filled by a robust quadratic fit to the valid pixels (m)."""
+    n_total = z.size + hole_u.size
+    if hole_u.size == 0:
+        return float(z.mean())
+    u0, v0 = float(u.mean()), float(v.mean())
+    scale = max(1.0, float(np.ptp(u)), float(np.ptp(v)))
+
+    def design(uu: FloatArray, vv: FloatArray) -> FloatArray:
+        du, dv = (uu - u0) / scale, (vv - v0) / scale
+        return np.column_stack((np.ones_like(du), du, dv, du * du, du * dv, dv * dv))
+
+    stride = max(1, -(-z.size // params.plane_max_points))
+    fu, fv, fz = u[::stride], v[::stride], z[::stride]
+    if fz.size < 12:
+        return (float(z.sum()) + float(np.median(z)) * hole_u.size) / n_total
+    a = design(fu, fv)
+    keep = np.ones(fz.size, dtype=bool)
+    coeffs: FloatArray = np.zeros(6)
+    for _ in range(3):
+        solution, *_ = np.linalg.lstsq(a[keep], fz[keep], rcond=None)
+        coeffs = np.asarray(solution, dtype=np.float64)
+        residual = np.abs(a @ coeffs - fz)
+        band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(np.median(residual[keep])))
+        new_keep = residual <= band
+        if int(new_keep.sum()) < 12 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    filled = design(hole_u, hole_v) @ coeffs
+    # A fit is only trusted inside the range it was fitted on.
+    low, high = float(fz[keep].min()), float(fz[keep].max())
+    return (float(z.sum()) + float(np.clip(filled, low, high).sum())) / n_total
+
+
+def _nearest_fill(mask_crop: BoolMask, depth_crop: npt.NDArray[np.float32]) -> float:
+    """Mean over the mask with every hole given the depth of its nearest valid mask pixel (m)."""
+    valid = mask_crop & (depth_crop > 0)
+    holes = mask_crop & ~valid
+    values = depth_crop[valid].astype(np.float64)
+    if not holes.any():
+        return float(values.mean())
+    source = np.where(valid, 0, 1).astype(np.uint8)
+    _, labels = cv2.distanceTransformWithLabels(source, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    # Labels number the zero (valid) pixels from 1 in row-major order, as np.nonzero does.
+    filled = values[np.asarray(labels)[holes] - 1]
+    return (float(values.sum()) + float(filled.sum())) / float(values.size + holes.sum())
+
+
 def object_depth_estimates(
     *,
     depth_m: npt.NDArray[np.float32],
     mask: BoolMask,
     bbox_px: tuple[int, int, int, int] | None = None,
-    params: ImputationParams = ImputationParams(),  # noqa: B008 - frozen, immutable
+    params: ImputationParams = ImputationParams(),
 ) -> tuple[tuple[tuple[ImputationMethod, float], ...], float]:
     """Every method's depth (m) of one object, in :data:`METHODS` order, and its valid share.
 
@@ -252,6 +317,18 @@ def object_depth_estimates(
     centroid = (float(mask_cols.mean()), float(mask_rows.mean()))
     estimates["plane_fit"] = _plane_at(
         cols.astype(np.float64), rows.astype(np.float64), z, at_uv=centroid, params=params
+    )
+    estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop)
+    valid_full = mask_crop & (depth_crop > 0)
+    vr, vc = np.nonzero(valid_full)
+    hr, hc = np.nonzero(mask_crop & ~valid_full)
+    estimates["surface_fill"] = _surface_fill(
+        vc.astype(np.float64),
+        vr.astype(np.float64),
+        depth_crop[vr, vc].astype(np.float64),
+        hc.astype(np.float64),
+        hr.astype(np.float64),
+        params=params,
     )
     return tuple((name, estimates[name]) for name in METHODS), valid_fraction
 

@@ -13,7 +13,7 @@ import numpy.typing as npt
 
 from grasplog.types import CameraIntrinsics
 
-__all__ = ["TablePlane", "fit_table_plane", "pixel_rays", "plane_heights_m"]
+__all__ = ["TablePlane", "fit_plane_lsq", "fit_table_plane", "pixel_rays", "plane_heights_m", "signed_distances_m"]
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -53,21 +53,42 @@ def _points(depth_m: F32, ray_x: F32, ray_y: F32, where: npt.NDArray[np.bool_]) 
     return np.stack([ray_x[where] * z, ray_y[where] * z, z], axis=1)
 
 
+def signed_distances_m(points: F64, normal: F64, offset: float) -> F64:
+    """``normal · p + offset`` for every row of an N×3 array.
+
+    Written out per coordinate: a matrix product would call BLAS, whose thread pool is
+    not pinned by the pipeline and costs more than it saves on a busy machine.
+    """
+    return points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + offset
+
+
+def fit_plane_lsq(points: F64) -> tuple[F64, float]:
+    """The least-squares plane (unit normal, offset) of N ≥ 3 points (no BLAS, see above)."""
+    centre = points.mean(axis=0)
+    c = points - centre
+    x, y, z = c[:, 0], c[:, 1], c[:, 2]
+    cov = np.array(
+        [
+            [float((x * x).sum()), float((x * y).sum()), float((x * z).sum())],
+            [float((x * y).sum()), float((y * y).sum()), float((y * z).sum())],
+            [float((x * z).sum()), float((y * z).sum()), float((z * z).sum())],
+        ]
+    )
+    _, vecs = np.linalg.eigh(cov)
+    normal = np.ascontiguousarray(vecs[:, 0])
+    return normal, float(-(normal[0] * centre[0] + normal[1] * centre[1] + normal[2] * centre[2]))
+
+
 def _refine(points: F64, normal: F64, offset: float, inlier_m: float) -> tuple[F64, float]:
     """Least-squares plane through the inliers of (normal, offset), twice."""
     for _ in range(2):
-        inliers = points[np.abs(points @ normal + offset) <= inlier_m]
+        inliers = points[np.abs(signed_distances_m(points, normal, offset)) <= inlier_m]
         if inliers.shape[0] < 3:
             break
-        centre = inliers.mean(axis=0)
-        centred = inliers - centre
-        cov = centred.T @ centred
-        _, vecs = np.linalg.eigh(cov)
-        new_normal = vecs[:, 0]
+        new_normal, new_offset = fit_plane_lsq(inliers)
         if new_normal @ normal < 0:
-            new_normal = -new_normal
-        normal = new_normal
-        offset = float(-normal @ centre)
+            new_normal, new_offset = -new_normal, -new_offset
+        normal, offset = new_normal, new_offset
     return normal, offset
 
 
@@ -81,8 +102,12 @@ def fit_table_plane(
     inlier_m: float,
     max_samples: int,
     behind_penalty: float = 2.0,
+    max_refine_points: int = 6000,
 ) -> TablePlane | None:
     """The supporting plane of a depth grid (0 = missing), or None with < 3 valid points.
+
+    RANSAC samples ``max_samples`` points of a regular subsample holding at most about
+    ``max_refine_points`` points, which the least-squares refinement uses.
 
     RANSAC scores each candidate by its inliers minus ``behind_penalty`` times the points
     lying more than three inlier distances behind it (farther from the camera): a table
@@ -93,9 +118,16 @@ def fit_table_plane(
     n_valid = int(np.count_nonzero(valid))
     if n_valid < 3:
         return None
-    points_all = _points(depth_m, ray_x, ray_y, valid)
-    if n_valid > max_samples:
-        sample = points_all[np.sort(rng.choice(n_valid, size=max_samples, replace=False))]
+    # A regular subsample for the least-squares refinement keeps its cost bounded.
+    stride = 1
+    while n_valid // (stride * stride) > max_refine_points and stride < 16:
+        stride += 1
+    sub_valid = valid[::stride, ::stride]
+    points_all = _points(depth_m[::stride, ::stride], ray_x[::stride, ::stride], ray_y[::stride, ::stride], sub_valid)
+    if points_all.shape[0] < 3:
+        return None
+    if points_all.shape[0] > max_samples:
+        sample = points_all[np.sort(rng.choice(points_all.shape[0], size=max_samples, replace=False))]
     else:
         sample = points_all
     triples = rng.integers(0, sample.shape[0], size=(iterations, 3))
@@ -112,7 +144,12 @@ def fit_table_plane(
     flip = offsets < 0
     normals[flip] *= -1.0
     offsets[flip] *= -1.0
-    signed = sample @ normals.T + offsets[None, :]
+    signed = (
+        sample[:, 0:1] * normals[None, :, 0]
+        + sample[:, 1:2] * normals[None, :, 1]
+        + sample[:, 2:3] * normals[None, :, 2]
+        + offsets[None, :]
+    )
     inliers = np.count_nonzero(np.abs(signed) <= inlier_m, axis=0)
     behind = np.count_nonzero(signed < -3.0 * inlier_m, axis=0)
     score = inliers.astype(np.float64) - behind_penalty * behind
@@ -120,7 +157,8 @@ def fit_table_plane(
     normal, offset = _refine(points_all, normals[best], float(offsets[best]), inlier_m)
     if offset < 0:
         normal, offset = -normal, -offset
-    fraction = float(np.count_nonzero(np.abs(sample @ normal + offset) <= inlier_m)) / sample.shape[0]
+    fraction = float(np.count_nonzero(np.abs(signed_distances_m(sample, normal, offset)) <= inlier_m))
+    fraction /= sample.shape[0]
     return TablePlane(
         normal=(float(normal[0]), float(normal[1]), float(normal[2])),
         offset_m=float(offset),

@@ -1,5 +1,18 @@
-"""grasplog.recorder."""
+"""grasplog.recorder: the session writer, its clocks and the session metadata."""
 
 from __future__ import annotations
 
-__all__: list[str] = []
+from grasplog.recorder.clock import Clock, MonotonicClock, VirtualClock
+from grasplog.recorder.metadata import SessionInfo
+from grasplog.recorder.writer import DEFAULT_TOPIC_COMPRESSION, Compression, SessionWriter, WriteSummary
+
+__all__ = [
+    "DEFAULT_TOPIC_COMPRESSION",
+    "Clock",
+    "Compression",
+    "MonotonicClock",
+    "SessionInfo",
+    "SessionWriter",
+    "VirtualClock",
+    "WriteSummary",
+]

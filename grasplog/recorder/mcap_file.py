@@ -52,6 +52,11 @@ _BUFFER_LIMIT: Final = 1024 * 1024
 _JOIN_LIMIT: Final = 1024 * 1024
 
 
+def _end(builder: RecordBuilder) -> bytes:
+    data: bytes = builder.end()  # type: ignore[no-untyped-call]
+    return data
+
+
 class _Sink:
     """An unbuffered file with a small write buffer, exact offsets and no hidden retries."""
 
@@ -156,7 +161,7 @@ class McapFile:
     def _write_record(self, record: Header | Schema | Channel | Metadata | Attachment | DataEnd) -> int:
         builder = RecordBuilder()
         record.write(builder)
-        data = builder.end()
+        data = _end(builder)
         offset = self._sink.offset
         self._sink.write(data)
         return offset
@@ -185,7 +190,7 @@ class McapFile:
         """Write a Metadata record now and flush it."""
         builder = RecordBuilder()
         Metadata(name=name, metadata=data).write(builder)
-        raw = builder.end()
+        raw = _end(builder)
         self._metadata_indexes.append(MetadataIndex(offset=self._sink.offset, length=len(raw), name=name))
         self._sink.write(raw)
         self._sink.flush()
@@ -193,10 +198,10 @@ class McapFile:
     def add_attachment(self, *, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
         """Write an Attachment record (with its CRC) now and flush it."""
         builder = RecordBuilder()
-        Attachment(create_time=log_time_ns, log_time=log_time_ns, name=name, media_type=media_type, data=data).write(
-            builder
-        )
-        raw = builder.end()
+        Attachment(
+            create_time=log_time_ns, log_time=log_time_ns, name=name, media_type=media_type, data=data
+        ).write(builder)
+        raw = _end(builder)
         self._attachment_indexes.append(
             AttachmentIndex(
                 offset=self._sink.offset,
@@ -235,7 +240,9 @@ class McapFile:
         n = len(data)
         chunk.index.setdefault(channel_id, []).append((log_time_ns, chunk.size))
         chunk.pieces.append(
-            _MSG_HEADER.pack(Opcode.MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF, log_time_ns, publish_time_ns)
+            _MSG_HEADER.pack(
+                Opcode.MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF, log_time_ns, publish_time_ns
+            )
         )
         chunk.pieces.append(data)
         chunk.size += 31 + n
@@ -287,7 +294,7 @@ class McapFile:
         for channel_id in sorted(chunk.index):
             offsets[channel_id] = index_start + builder.count
             MessageIndex(channel_id=channel_id, records=chunk.index[channel_id]).write(builder)
-        index_data = builder.end()
+        index_data = _end(builder)
         self._sink.write(index_data)
         self._sink.flush()
         self._chunk_indexes.append(
@@ -314,6 +321,20 @@ class McapFile:
     def chunk_count(self) -> int:
         return len(self._chunk_indexes)
 
+    @property
+    def start_ns(self) -> int:
+        """First log time (ns), 0 when no message was added."""
+        return self._start_ns
+
+    @property
+    def end_ns(self) -> int:
+        """Last log time (ns), 0 when no message was added."""
+        return self._end_ns
+
+    def messages_on(self, channel_id: int) -> int:
+        """Messages added on ``channel_id``."""
+        return self._channel_counts.get(channel_id, 0)
+
     # ------------------------------------------------------------------ end
 
     def finish(self) -> None:
@@ -324,14 +345,19 @@ class McapFile:
         builder = RecordBuilder()
         offsets: list[SummaryOffset] = []
 
-        def group(opcode: Opcode, records: Sequence[Schema | Channel | Statistics | ChunkIndex | AttachmentIndex | MetadataIndex]) -> None:
+        def group(
+            opcode: Opcode,
+            records: Sequence[Schema | Channel | Statistics | ChunkIndex | AttachmentIndex | MetadataIndex],
+        ) -> None:
             if not records:
                 return
             begin = builder.count
             for record in records:
                 record.write(builder)
             offsets.append(
-                SummaryOffset(group_opcode=opcode, group_start=summary_start + begin, group_length=builder.count - begin)
+                SummaryOffset(
+                    group_opcode=opcode, group_start=summary_start + begin, group_length=builder.count - begin
+                )
             )
 
         group(Opcode.SCHEMA, list(self._schemas.values()))
@@ -354,13 +380,15 @@ class McapFile:
         summary_offset_start = summary_start + builder.count
         for offset in offsets:
             offset.write(builder)
-        summary = builder.end()
+        summary = _end(builder)
         crc = zlib.crc32(summary)
         crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._sink.write(summary)
         footer = RecordBuilder()
-        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(footer)
-        self._sink.write(footer.end())
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(
+            footer
+        )
+        self._sink.write(_end(footer))
         self._sink.write(MAGIC)
         self._sink.flush()
         self.bytes_written = self._sink.offset

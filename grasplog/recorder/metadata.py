@@ -42,7 +42,16 @@ META_MODELS: Final = "grasplog.models"
 META_TIMING: Final = "grasplog.timing"
 META_HEALTH: Final = "grasplog.health"
 
-_TOOLS: Final = ("grasplog", "mcap", "rosbags", "numpy", "opencv-python-headless", "pin", "torch", "rerun-sdk")
+_TOOLS: Final = (
+    "grasplog",
+    "mcap",
+    "rosbags",
+    "numpy",
+    "opencv-python-headless",
+    "pin",
+    "torch",
+    "rerun-sdk",
+)
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,7 +15,7 @@ from typing import Final
 
 from grasplog.types import TopicHealth
 
-__all__ = ["FileHealth", "GAP_FACTOR"]
+__all__ = ["GAP_FACTOR", "FileHealth"]
 
 #: A gap is an interval between two messages of a topic longer than this many times
 #: the topic's running mean interval (after ``_WARMUP`` intervals).

@@ -70,8 +70,7 @@ def _short(value: Any) -> str:
         return f"{value:.6g}"
     if isinstance(value, (tuple, list)):
         items = [_short(v) for v in value]
-        text = "(" + ", ".join(items[:8]) + (", ..." if len(items) > 8 else "") + ")"
-        return text
+        return "(" + ", ".join(items[:8]) + (", ..." if len(items) > 8 else "") + ")"
     return str(value)
 
 
@@ -170,9 +169,7 @@ class _Collector:
             if rule.kind == "abs_deg"
             else angle
         )
-        self.add(
-            f"{path}{rotation_name}", rule, measure, expected.orientation_xyzw, actual.orientation_xyzw
-        )
+        self.add(f"{path}{rotation_name}", rule, measure, expected.orientation_xyzw, actual.orientation_xyzw)
 
 
 def _pose_text(pose: Pose | None) -> str:
@@ -267,14 +264,8 @@ def _grasp_fields(c: _Collector, p: str, ge: Grasp, ga: Grasp) -> None:
     c.pose("position_m", "rotation_rad", p, ge.pose_base, ga.pose_base)
     rule = c.rule("rectangle")
     if rule.kind == "cornell":
-        iou, angle_deg = cornell_criterion(_rectangle(ge), _rectangle(ga), angle_deg=rule.angle_deg)
+        iou, angle_deg = cornell_criterion(ge, ga, angle_deg=rule.angle_deg)
         c.add(p + "rectangle", rule, iou, "rectangle", f"iou {iou:.3f}, axis off by {angle_deg:.1f} deg")
-
-
-def _rectangle(g: Grasp) -> tuple[tuple[float, float], float, float, float]:
-    """(centre px, axis rad, length px, height px): length the opening, height the jaw."""
-    px_per_m = g.width_px / g.width_m if g.width_m > 0 and g.width_px > 0 else 0.0
-    return g.center_px, g.angle_rad, g.width_px, g.jaw_m * px_per_m
 
 
 def _grasps(c: _Collector, e: GraspArray, a: GraspArray) -> None:
@@ -331,9 +322,7 @@ def _depth_image(c: _Collector, e: DepthImage, a: DepthImage) -> None:
     rule = c.rule("valid")
     if rule.kind == "iou":
         ve, va = de > 0, da > 0
-        c.add(
-            "valid", rule, mask_iou(ve, va), f"{int(ve.sum())} valid px", f"{int(va.sum())} valid px"
-        )
+        c.add("valid", rule, mask_iou(ve, va), f"{int(ve.sum())} valid px", f"{int(va.sum())} valid px")
     elif rule.kind == "exact":
         c.add("valid", rule, 0.0 if mismatch == 0 else 1.0, "valid pixels", f"{mismatch} differ")
 

@@ -218,7 +218,9 @@ class Rule:
             return True
         if math.isnan(measure):
             return False
-        if self.kind in ("iou", "cornell"):
+        if self.kind == "cornell":  # Cornell: IoU strictly above the limit
+            return measure > self.limit
+        if self.kind == "iou":
             return measure >= self.limit
         if self.kind == "exact":
             return measure == 0.0
@@ -229,7 +231,7 @@ class Rule:
         if self.kind in ("exact", "ignore"):
             return self.kind
         if self.kind == "cornell":
-            return f"cornell (iou >= {self.limit:g}, angle <= {self.angle_deg:g} deg)"
+            return f"cornell (iou > {self.limit:g}, angle <= {self.angle_deg:g} deg)"
         op = ">=" if self.kind == "iou" else "<="
         return f"{self.kind} {op} {self.limit:g}"
 
@@ -307,7 +309,7 @@ def _parse_rule(raw: Any, *, where: str, kind_of_field: FieldKind) -> Rule:
                 raise InputError(msg)
             rule = Rule(kind)
         else:
-            rule = Rule(kind, limit=_number(value, where))  # type: ignore[arg-type]
+            rule = Rule(kind, limit=_number(value, where))
     if rule.kind not in _ALLOWED[kind_of_field]:
         allowed = ", ".join(sorted(_ALLOWED[kind_of_field]))
         msg = f"{where}: rule {rule.kind} does not apply to a {kind_of_field} field; use one of {allowed}"
@@ -328,7 +330,7 @@ def _number(value: Any, where: str) -> float:
 def _parse_policy(data: Mapping[str, Any], *, source: str) -> dict[str, TopicPolicy]:
     unknown = sorted(set(data) - {"topic"})
     if unknown:
-        msg = f"{source}: unknown table(s) {', '.join(unknown)}; a tolerance policy holds only [topic.\"/name\"] tables"
+        msg = f'{source}: unknown table(s) {", ".join(unknown)}; a tolerance policy holds only [topic."/name"] tables'
         raise InputError(msg)
     topics = data.get("topic", {})
     if not isinstance(topics, Mapping):
@@ -479,41 +481,20 @@ def quaternion_angle_rad(a_xyzw: tuple[float, ...], b_xyzw: tuple[float, ...]) -
     return 2.0 * math.acos(min(1.0, dot))
 
 
-def _rect_corners(center_px: tuple[float, float], angle_rad: float, length_px: float, height_px: float) -> Any:
-    u, v = center_px
-    cu, su = math.cos(angle_rad), math.sin(angle_rad)
-    hl, hh = length_px / 2.0, height_px / 2.0
-    axis = np.array([cu, su]) * hl
-    normal = np.array([-su, cu]) * hh
-    c = np.array([u, v])
-    return np.array([c - axis - normal, c + axis - normal, c + axis + normal, c - axis + normal])
+def cornell_criterion(expected: Any, actual: Any, *, angle_deg: float = 30.0) -> tuple[float, float]:
+    """The Cornell rectangle metric of two grasps (:func:`grasplog.pipeline.cornell.as_rectangle` inputs).
 
-
-def _polygon_iou(p: Any, q: Any) -> float:
-    import cv2
-
-    inter_area, _ = cv2.intersectConvexConvex(p.astype(np.float32), q.astype(np.float32))
-    area_p = float(cv2.contourArea(p.astype(np.float32)))
-    area_q = float(cv2.contourArea(q.astype(np.float32)))
-    union = area_p + area_q - float(inter_area)
-    return 0.0 if union <= 0 else float(inter_area) / union
-
-
-def cornell_criterion(
-    expected: tuple[tuple[float, float], float, float, float],
-    actual: tuple[tuple[float, float], float, float, float],
-    *,
-    angle_deg: float = 30.0,
-) -> tuple[float, float]:
-    """The Cornell rectangle metric of two grasps given as (centre px, axis rad, length px, height px).
-
-    Returns (rectangle IoU, closing-axis difference in degrees); the criterion holds when
-    the angle is within ``angle_deg`` and the IoU above the rule's limit (0.25 by custom).
-    An angle beyond ``angle_deg`` reports IoU 0.
+    Returns (rectangle IoU, closing-axis difference in degrees). An angle beyond
+    ``angle_deg`` reports IoU 0, so the criterion holds when the IoU exceeds the rule's
+    limit (Cornell's 0.25). A grasp that cannot be drawn (no width) has IoU 0.
     """
-    diff_deg = math.degrees(axis_difference_rad(expected[1], actual[1]))
-    if diff_deg > angle_deg:
+    from grasplog.pipeline.cornell import angle_difference_rad, as_rectangle, rect_iou
+
+    try:
+        a, b = as_rectangle(expected), as_rectangle(actual)
+    except InputError:
+        return 0.0, math.nan
+    diff_deg = math.degrees(angle_difference_rad(a.angle_rad, b.angle_rad))
+    if not diff_deg <= angle_deg:
         return 0.0, diff_deg
-    p = _rect_corners(expected[0], expected[1], expected[2], expected[3])
-    q = _rect_corners(actual[0], actual[1], actual[2], actual[3])
-    return _polygon_iou(p, q), diff_deg
+    return rect_iou(a, b), diff_deg

@@ -153,7 +153,7 @@ def test_pnp_recovers_a_known_pose(method: g.PnPMethod, seed: int) -> None:
 
 
 def test_pnp_refuses_too_few_or_invalid_points() -> None:
-    uv = g.project(SQUARE_6[:3] + [0, 0, 0.5], D435)
+    uv = g.project(SQUARE_6[:3] + np.array([0.0, 0.0, 0.5]), D435)
     with pytest.raises(CalibrationError, match="at least 4"):
         g.solve_pnp(SQUARE_6[:3], uv, D435)
     with pytest.raises(CalibrationError, match="one pixel per world point"):

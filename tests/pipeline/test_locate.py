@@ -156,3 +156,48 @@ def test_locate_skips_and_says_why_without_extrinsics(kw: dict[str, object], rea
     grasps = GraspArray(stamp_ns=5, grasps=(grasp_at_world(np.array([0.2, 0.1, 0.0]), 0.0),), target_id=1)
     with pytest.raises(StageSkipped, match=reason):
         locator()(observation(calibration(**kw)), grasps)
+
+
+@pytest.mark.parametrize("robot_name", ["open_manipulator_p", "tm5_900"])
+def test_eye_in_hand_chain_uses_forward_kinematics(robot_name: str) -> None:
+    from grasplog.pipeline.kinematics import load_robot
+    from grasplog.types import ArmState
+
+    robot = load_robot(robot_name)
+    q = np.asarray(robot.home_rad) + 0.05
+    T_tool0_from_camera = g.make_transform(g.rotation_about_axis([0, 0, 1], 0.3), [0.0, 0.06, 0.03])
+    state = ArmState(stamp_ns=5, joint_names=robot.joint_names, position_rad=tuple(float(v) for v in q))
+    calib = calibration(mount="hand", T_tool0_from_camera=T_tool0_from_camera)
+    obs = Observation(
+        color=ColorImage(stamp_ns=5, pixels=np.zeros((480, 640, 3), np.uint8)),
+        depth=None,
+        calibration=calib,
+        arm_state=state,
+    )
+    p_cam = np.array([0.03, -0.02, 0.4])
+    uv = g.project(p_cam[None], COLOR)[0]
+    grasp = Grasp(
+        instance_id=4,
+        center_px=(float(uv[0]), float(uv[1])),
+        angle_rad=0.2,
+        width_m=0.03,
+        depth_m=0.4,
+        category="columnar",
+        subcategory="plain",
+    )
+    located = PinholeLocator(PinholeLocateConfig(approach="optical_axis"), StageContext(robot=robot_name))
+    _, target = located(obs, GraspArray(stamp_ns=5, grasps=(grasp,), target_id=4))
+    assert target is not None
+    assert target.pose_base is not None
+    T_base_from_camera = robot.fk(q, frame="tool0") @ T_tool0_from_camera
+    expected = g.transform_points(T_base_from_camera, p_cam)[0]
+    np.testing.assert_allclose(target.pose_base.position_m, expected, atol=1e-9)
+    # A different joint state moves the located point: the chain really uses the arm.
+    moved = ArmState(stamp_ns=5, joint_names=robot.joint_names, position_rad=tuple(float(v) for v in q - 0.1))
+    _, other = located(
+        Observation(color=obs.color, depth=None, calibration=calib, arm_state=moved),
+        GraspArray(stamp_ns=5, grasps=(grasp,), target_id=4),
+    )
+    assert other is not None
+    assert other.pose_base is not None
+    assert float(np.linalg.norm(np.subtract(other.pose_base.position_m, expected))) > 0.01

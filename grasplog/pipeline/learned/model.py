@@ -2,9 +2,9 @@
 
 Design (measured on this machine; see ``benchmarks/segmenter_speed.py``): the colour
 frame and its depth (mapped onto the colour grid) are resized to ``input_width`` pixels
-wide (320 for a 640×480 frame), five input channels (RGB, depth above the table, depth
+wide (384, 0.6 of a 640×480 frame), five input channels (RGB, depth above the table, depth
 valid), a MobileNet-like encoder of depthwise-separable convolutions down to 1/32, an
-FPN-like decoder back to 1/2 of the input (1/4 of a 640×480 frame), and one 1×1 head
+FPN-like decoder back to 1/2 of the input (0.3 of a 640×480 frame), and one 1×1 head
 that predicts, per output pixel (Panoptic-DeepLab style, decoded in
 :mod:`grasplog.pipeline.learned.inference`):
 
@@ -78,7 +78,7 @@ class ModelSpec:
         depth_scale_m: The depth channel is (table depth - depth) / this (m).
     """
 
-    input_width: int = 320
+    input_width: int = 384
     widths: tuple[int, int, int, int, int] = (16, 24, 48, 96, 128)
     decoder_channels: int = 64
     head_channels: int = 32
@@ -163,6 +163,10 @@ class SegmenterNet(nn.Module):
         self.lat0 = nn.Conv2d(w0, h, 1)
         self.dec0 = _separable(h, h)
         self.head = nn.Conv2d(h, spec.out_channels, 1)
+        with torch.no_grad():  # priors: few pixels are objects, fewer are centres (CenterNet)
+            assert self.head.bias is not None
+            self.head.bias[0] = -2.5
+            self.head.bias[1] = -2.19
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x0 = self.stem(x)

@@ -1,1 +1,178 @@
-"""Placeholder until the stage lands."""
+"""classify.shape and classify.segmenter: seed 000's eight object types.
+
+``shape`` decides from the mask and the depth under it (see
+:mod:`grasplog.pipeline.shape_features`), in this order:
+
+1. a round outline with a centred hole is ``circle/hollow`` (washer, nut, tape roll);
+2. an object standing taller than ``columnar_min_height_mm`` is ``columnar``, with a handle
+   when its outline has an off-centre hole or a deep convexity defect (a mug);
+3. a flat round outline is ``circle/solid`` (a puck);
+4. a flat thin or elongated outline is ``blade`` when its width or its height changes
+   along its axis (a handle and a blade), ``round_grasp`` when it has holes (the rings of
+   scissors, a ring spanner), else ``blade_with_grasp``; a uniform one is ``long``;
+5. anything else is ``blade/blade_with_grasp``.
+
+``segmenter`` keeps the classes the segmenter gave (a learned segmenter knows them).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from grasplog.errors import ConfigError
+from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
+from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
+
+__all__ = ["ClassifyConfig", "SegmenterClassesConfig", "SegmenterClassifier", "ShapeClassifier", "classify_features"]
+
+
+@dataclass(frozen=True)
+class ClassifyConfig:
+    """Thresholds of the shape classifier (ratios are unitless)."""
+
+    columnar_min_height_mm: float = 40.0
+    """Objects standing at least this high above the table are columnar (mm)."""
+    hole_min_fraction: float = 0.03
+    """Holes covering at least this share of the outline count as a hole."""
+    hole_max_offset: float = 0.35
+    """A hole this close to the centre (over the equivalent radius) makes a ring."""
+    circle_max_elongation: float = 1.35
+    """Round outlines are at most this elongated."""
+    circle_min_circularity: float = 0.7
+    """Round outlines have at least this circularity (4π·area / perimeter²)."""
+    handle_min_defect: float = 0.25
+    """A convexity defect this deep (over the equivalent radius) is a handle's gap."""
+    long_min_elongation: float = 2.5
+    """Long and blade objects are at least this elongated ..."""
+    long_max_thinness: float = 0.3
+    """... or at most this thick over their length (an L-shaped hex key)."""
+    blade_min_width_ratio: float = 1.6
+    """A width ratio along the axis of at least this means a handle and a blade."""
+    blade_min_height_ratio: float = 2.0
+    """A height ratio along the axis of at least this means a handle and a blade."""
+    ring_px: int = 12
+    """Width of the ring around a mask where the local table is fitted (px)."""
+
+    def validate(self) -> None:
+        """Refuse thresholds that cannot be met."""
+        bad = [
+            name
+            for name, ok in (
+                ("columnar_min_height_mm", self.columnar_min_height_mm > 0),
+                ("hole_min_fraction", 0 < self.hole_min_fraction < 1),
+                ("hole_max_offset", self.hole_max_offset > 0),
+                ("circle_max_elongation", self.circle_max_elongation >= 1),
+                ("circle_min_circularity", 0 < self.circle_min_circularity <= 1),
+                ("handle_min_defect", self.handle_min_defect > 0),
+                ("long_min_elongation", self.long_min_elongation >= 1),
+                ("long_max_thinness", 0 < self.long_max_thinness <= 1),
+                ("blade_min_width_ratio", self.blade_min_width_ratio >= 1),
+                ("blade_min_height_ratio", self.blade_min_height_ratio >= 1),
+                ("ring_px", self.ring_px >= 2),
+            )
+            if not ok
+        ]
+        if bad:
+            msg = f"classify (shape) parameter(s) out of range: {', '.join(bad)}; see `grasplog config`"
+            raise ConfigError(msg)
+
+
+def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[Category, Subcategory]:
+    """The (category, subcategory) of one object's features."""
+    has_hole = features.hole_fraction >= config.hole_min_fraction
+    centred_hole = has_hole and features.hole_offset <= config.hole_max_offset
+    round_outline = (
+        features.elongation <= config.circle_max_elongation
+        and features.circularity >= config.circle_min_circularity
+    )
+    if centred_hole and round_outline:
+        return "circle", "hollow"
+    tall = not math.isnan(features.height_m) and features.height_m * 1000.0 >= config.columnar_min_height_mm
+    if tall:
+        handle = (has_hole and not centred_hole) or (
+            features.defect_depth >= config.handle_min_defect and features.elongation < config.long_min_elongation
+        )
+        return ("columnar", "with_handle") if handle else ("columnar", "plain")
+    if round_outline:
+        return "circle", "solid"
+    thin = features.elongation >= config.long_min_elongation or features.thinness <= config.long_max_thinness
+    if thin:
+        two_parts = (
+            features.width_ratio >= config.blade_min_width_ratio
+            or features.height_ratio >= config.blade_min_height_ratio
+        )
+        if has_hole:
+            return "blade", "round_grasp"
+        if two_parts:
+            return "blade", "blade_with_grasp"
+        return "long", "long"
+    if has_hole:
+        return "blade", "round_grasp"
+    return "blade", "blade_with_grasp"
+
+
+def _with_class(det: Detection, category: Category, subcategory: Subcategory) -> Detection:
+    return Detection(
+        instance_id=det.instance_id,
+        bbox_px=det.bbox_px,
+        category=category,
+        subcategory=subcategory,
+        score=det.score,
+        mask=det.mask,
+        class_name=det.class_name,
+    )
+
+
+@register("classify", "shape", ClassifyConfig)
+class ShapeClassifier:
+    """Seed 000's eight types from mask shape and depth (no model)."""
+
+    def __init__(self, config: ClassifyConfig, context: StageContext) -> None:
+        self.config = config
+        self.context = context
+
+    def features(self, observation: Observation, detections: DetectionArray) -> tuple[ShapeFeatures, ...]:
+        """The features of every detection, in order."""
+        from grasplog.pipeline.depthmap import depth_in_color_frame
+
+        depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
+        intr = observation.calibration.color
+        return tuple(
+            shape_features(det.mask, depth_m=depth_m, intrinsics=intr, ring_px=self.config.ring_px)
+            for det in detections.detections
+        )
+
+    def __call__(self, observation: Observation, detections: DetectionArray) -> DetectionArray:
+        """The detections with category and subcategory set from their shape."""
+        feats = self.features(observation, detections)
+        out = tuple(
+            _with_class(det, *classify_features(f, self.config))
+            for det, f in zip(detections.detections, feats, strict=True)
+        )
+        return DetectionArray(
+            stamp_ns=detections.stamp_ns,
+            width=detections.width,
+            height=detections.height,
+            detections=out,
+            frame_id=detections.frame_id,
+        )
+
+
+@dataclass(frozen=True)
+class SegmenterClassesConfig:
+    """No parameters: the segmenter's classes are kept as they are."""
+
+
+@register("classify", "segmenter", SegmenterClassesConfig)
+class SegmenterClassifier:
+    """Keeps the classes the segmenter gave (for a learned segmenter that knows them)."""
+
+    def __init__(self, config: SegmenterClassesConfig, context: StageContext) -> None:
+        self.config = config
+        self.context = context
+
+    def __call__(self, observation: Observation, detections: DetectionArray) -> DetectionArray:
+        """The detections unchanged."""
+        return detections

@@ -36,7 +36,7 @@ class ImputationDepthConfig:
     """Parameters of ``depth.imputation``."""
 
     method: ImputationMethod = "eroded_median"
-    """Method whose value is each object's depth_m: skip, delete, mean, median, mode (seed 002), valid_median, eroded_median, trimmed_mean, plane_fit."""
+    """Method whose value is each object's depth_m: skip, delete, mean, median, mode (seed 002), valid_median, eroded_median, trimmed_mean, plane_fit, nearest_fill, surface_fill."""
     mode_bin_m: float = 0.001
     """Bin width of the mode on float depths (m)."""
     erode_px: int = 3
@@ -44,9 +44,9 @@ class ImputationDepthConfig:
     trim_fraction: float = 0.1
     """Share of valid depths cut from each end by trimmed_mean."""
     plane_inlier_m: float = 0.004
-    """Smallest inlier band of plane_fit's robust fit (m)."""
+    """Smallest inlier band of the robust fits of plane_fit and surface_fill (m)."""
     plane_max_points: int = 4000
-    """Most interior pixels plane_fit uses."""
+    """Most pixels plane_fit and surface_fill fit to (a regular subsample)."""
 
     def params(self) -> ImputationParams:
         """The estimator parameters of this config."""

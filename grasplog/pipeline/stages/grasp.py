@@ -1,1 +1,206 @@
-"""Placeholder until the stage lands."""
+"""The grasp stage ``grasp.rules``: per-category grasp centre, closing axis and opening.
+
+Each object's category picks its seed 000 rule (:mod:`grasplog.pipeline.grasp_rules`);
+the angle comes from that rule or, configured per category or globally, from seed 002's
+rotation search. The opening in metres follows from the pinhole model at the object's
+depth; a grasp wider than the gripper's opening limit is kept with ``feasible=False``.
+The candidates' ``target_id`` is the depth stage's target.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+
+from grasplog.errors import ConfigError
+from grasplog.pipeline.grasp_rules import (
+    BladeGraspPart,
+    ObjectView,
+    RuleGrasp,
+    blade_quadrant,
+    circle_inner_contour,
+    long_lsd,
+    mug_handle,
+    object_view,
+    rotation_search_rule,
+)
+from grasplog.pipeline.registry import StageContext, register
+from grasplog.types import (
+    CameraIntrinsics,
+    Detection,
+    DetectionArray,
+    Grasp,
+    GraspArray,
+    ObjectDepthArray,
+    Observation,
+)
+
+__all__ = ["RulesGraspConfig", "RulesGraspStage", "metres_per_pixel"]
+
+AngleMethod = Literal["rules", "rotation_search"]
+CategoryAngle = Literal["global", "rules", "rotation_search"]
+
+
+@dataclass(frozen=True, slots=True)
+class RulesGraspConfig:
+    """Parameters of ``grasp.rules``."""
+
+    angle_method: AngleMethod = "rules"
+    """Where the closing axis comes from for every category: rules (seed 000) or rotation_search (seed 002)."""
+    long_angle: CategoryAngle = "global"
+    """Angle method for long objects (global = angle_method)."""
+    circle_angle: CategoryAngle = "global"
+    """Angle method for circle objects (global = angle_method)."""
+    columnar_angle: CategoryAngle = "global"
+    """Angle method for columnar objects (global = angle_method)."""
+    blade_angle: CategoryAngle = "global"
+    """Angle method for blade objects (global = angle_method)."""
+    jaw_m: float = 0.02
+    """Jaw width (m): the grasp rectangle's height."""
+    max_opening_m: float = 0.08
+    """Gripper opening limit (m); wider grasps are kept and marked infeasible (seed 000: 80 mm)."""
+    rotation_step_deg: float = 1.0
+    """Turn step of the rotation search (deg); seed 002 uses 1°."""
+    crop_margin_px: int = 4
+    """Margin around each object's box when cropping it for the rules (px)."""
+    lsd_min_length_ratio: float = 0.3
+    """LSD rules need a segment at least this share of the object's diagonal, else fall back."""
+    mug_body_kernel_ratio: float = 0.45
+    """Opening disc (share of the mug's equivalent diameter) that removes the handle."""
+    blade_grasp_part: BladeGraspPart = "wider"
+    """Which half of a blade object is its grasp part: wider or narrower."""
+    blade_part_width_ratio: float = 0.6
+    """The grasp part is the run of slices at least this share of its half's widest slice."""
+
+    def validate(self) -> None:
+        """Raise ConfigError when a parameter is out of range."""
+        problems = []
+        if not self.jaw_m > 0:
+            problems.append(f"jaw_m must be > 0 m, got {self.jaw_m}")
+        if not self.max_opening_m > 0:
+            problems.append(f"max_opening_m must be > 0 m, got {self.max_opening_m}")
+        if not 0 < self.rotation_step_deg <= 90:
+            problems.append(f"rotation_step_deg must be in (0, 90], got {self.rotation_step_deg}")
+        if self.crop_margin_px < 1:
+            problems.append(f"crop_margin_px must be >= 1, got {self.crop_margin_px}")
+        if not 0 <= self.lsd_min_length_ratio <= 1:
+            problems.append(f"lsd_min_length_ratio must be in [0, 1], got {self.lsd_min_length_ratio}")
+        if not 0 < self.mug_body_kernel_ratio < 1:
+            problems.append(f"mug_body_kernel_ratio must be in (0, 1), got {self.mug_body_kernel_ratio}")
+        if not 0 < self.blade_part_width_ratio <= 1:
+            problems.append(f"blade_part_width_ratio must be in (0, 1], got {self.blade_part_width_ratio}")
+        if problems:
+            msg = "invalid [grasp] parameters: " + "; ".join(problems)
+            raise ConfigError(msg)
+
+    def angle_for(self, category: str) -> AngleMethod:
+        """The angle method of one category."""
+        chosen: CategoryAngle = getattr(self, f"{category}_angle", "global")
+        return self.angle_method if chosen == "global" else chosen
+
+
+def metres_per_pixel(intrinsics: CameraIntrinsics, *, depth_m: float, angle_rad: float) -> float:
+    """Metres spanned by one pixel along ``angle_rad`` at ``depth_m`` (pinhole: z / f)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return depth_m * math.hypot(c / intrinsics.fx, s / intrinsics.fy)
+
+
+@register("grasp", "rules", RulesGraspConfig)
+class RulesGraspStage:
+    """Seed 000's per-category grasp rules with seed 002's rotation-search angle; infeasible grasps kept."""
+
+    def __init__(self, config: RulesGraspConfig, context: StageContext) -> None:
+        self.config = config
+        self.context = context
+        self._lsd: Any = cv2.createLineSegmentDetector()
+
+    def rule_grasp(self, view: ObjectView, det: Detection) -> RuleGrasp:
+        """The grasp of one object's view by its category's rule (image pixels)."""
+        cfg = self.config
+        found: RuleGrasp | None
+        category, sub = det.category, det.subcategory
+        if category == "long":
+            found = long_lsd(view, lsd=self._lsd, min_length_ratio=cfg.lsd_min_length_ratio)
+        elif category == "circle":
+            found = circle_inner_contour(view)
+        elif category == "columnar" and sub == "with_handle":
+            found = mug_handle(view, body_kernel_ratio=cfg.mug_body_kernel_ratio)
+            if found is None:
+                found = long_lsd(
+                    view, lsd=self._lsd, rule="columnar.lsd", min_length_ratio=cfg.lsd_min_length_ratio
+                )
+        elif category == "columnar":
+            found = long_lsd(
+                view, lsd=self._lsd, rule="columnar.lsd", min_length_ratio=cfg.lsd_min_length_ratio
+            )
+        else:
+            found = blade_quadrant(
+                view,
+                round_grasp=sub == "round_grasp",
+                grasp_part=cfg.blade_grasp_part,
+                part_width_ratio=cfg.blade_part_width_ratio,
+            )
+        if found is None:
+            return rotation_search_rule(
+                view, step_deg=cfg.rotation_step_deg, rule=f"{category}.rotation_search"
+            )
+        if cfg.angle_for(category) == "rotation_search":
+            center_crop = (found.center_px[0] - view.origin_px[0], found.center_px[1] - view.origin_px[1])
+            return rotation_search_rule(
+                view,
+                center_px=center_crop,
+                step_deg=cfg.rotation_step_deg,
+                rule=f"{found.rule}+rotation_search",
+            )
+        return found
+
+    def __call__(
+        self, observation: Observation, detections: DetectionArray, depths: ObjectDepthArray
+    ) -> GraspArray:
+        cfg = self.config
+        intrinsics = observation.calibration.color
+        depth_of = {obj.instance_id: obj.depth_m for obj in depths.objects}
+        grasps = []
+        for det in detections.detections:
+            depth_m = depth_of.get(det.instance_id, math.nan)
+            has_depth = math.isfinite(depth_m) and depth_m > 0
+            # Jaw width in pixels at the object's depth (mean focal length when unknown).
+            f_mean = (intrinsics.fx + intrinsics.fy) / 2.0
+            jaw_px = cfg.jaw_m * f_mean / depth_m if has_depth else 0.0
+            view = object_view(det.mask, bbox_px=det.bbox_px, jaw_px=jaw_px, margin_px=cfg.crop_margin_px)
+            if view is None:
+                continue
+            found = self.rule_grasp(view, det)
+            if has_depth:
+                width_m = found.width_px * metres_per_pixel(
+                    intrinsics, depth_m=depth_m, angle_rad=found.angle_rad
+                )
+                feasible = width_m <= cfg.max_opening_m
+            else:
+                width_m, feasible = math.nan, False
+            grasps.append(
+                Grasp(
+                    instance_id=det.instance_id,
+                    center_px=found.center_px,
+                    angle_rad=found.angle_rad,
+                    width_m=float(width_m),
+                    depth_m=float(depth_m),
+                    category=det.category,
+                    subcategory=det.subcategory,
+                    quality=found.quality if has_depth else 0.0,
+                    feasible=bool(feasible),
+                    jaw_m=cfg.jaw_m,
+                    width_px=float(found.width_px),
+                    rule=found.rule,
+                    stamp_ns=detections.stamp_ns,
+                )
+            )
+        return GraspArray(
+            stamp_ns=detections.stamp_ns,
+            grasps=tuple(grasps),
+            target_id=depths.target_id,
+            frame_id=detections.frame_id,
+        )

@@ -64,8 +64,16 @@ class ClassicalSegmentConfig:
     """A depth step larger than this between neighbouring work pixels separates objects (mm)."""
     depth_jump_rel: float = 0.02
     """... or larger than this fraction of the depth, whichever is larger."""
-    color_foreground: bool = True
-    """Also take pixels on the plane whose colour is rare on the table (thin objects)."""
+    use_background: bool = True
+    """With a background plate, pixels differing from it in colour are object pixels."""
+    plate_threshold: float = 30.0
+    """Colour distance to the plate (RGB levels, 3×3 mean) above which a pixel is an object's."""
+    flat_height_mm: float = 2.5
+    """Thin objects: the locally averaged height must exceed this (mm) ..."""
+    flat_min_contrast: float = 20.0
+    """... and a thin piece's mean colour must differ from its surroundings by this (CIELAB ΔE)."""
+    flat_smooth_px: int = 10
+    """Averaging window of the height for thin objects (full-res px)."""
     table_color_share: float = 0.0005
     """A colour bin holding less than this share of the table's pixels is 'not table'."""
     hole_fill_px: int = 24
@@ -76,8 +84,12 @@ class ClassicalSegmentConfig:
     """A distance-transform core is where the distance is at least this fraction of the peak."""
     min_core_px: float = 6.0
     """A core must be at least this far from the instance's edge to seed a split (full-res px)."""
+    split_min_part: float = 0.25
+    """A split part must hold at least this share of the piece it was cut from."""
     merge_enclosed_fraction: float = 0.7
-    """A piece whose rim is at least this share of one higher instance joins it."""
+    """A piece whose rim is at least this share of one other piece joins it."""
+    merge_gap_px: int = 6
+    """Pieces this close whose heights agree at the contact join (full-res px)."""
     max_instances: int = 64
     """At most this many instances (the largest are kept)."""
 
@@ -92,12 +104,18 @@ class ClassicalSegmentConfig:
             ("ransac_samples", self.ransac_samples >= 3),
             ("depth_jump_mm", self.depth_jump_mm > 0),
             ("depth_jump_rel", self.depth_jump_rel >= 0),
+            ("plate_threshold", self.plate_threshold > 0),
+            ("flat_height_mm", 0 < self.flat_height_mm <= self.height_threshold_mm),
+            ("flat_min_contrast", self.flat_min_contrast >= 0),
+            ("flat_smooth_px", self.flat_smooth_px >= 1),
             ("table_color_share", 0 <= self.table_color_share < 1),
             ("hole_fill_px", self.hole_fill_px >= 0),
             ("min_area_px", self.min_area_px >= 1),
             ("core_fraction", 0 < self.core_fraction < 1),
             ("min_core_px", self.min_core_px >= 0),
+            ("split_min_part", 0 < self.split_min_part < 0.5),
             ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
+            ("merge_gap_px", self.merge_gap_px >= 1),
             ("max_instances", self.max_instances >= 1),
         ]
         bad = [name for name, ok in checks if not ok]
@@ -137,16 +155,21 @@ def _table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> 
 
 
 def _depth_cuts(depth_m: F32, *, jump_m: float, jump_rel: float) -> Mask:
-    """The farther pixel of every neighbouring pair whose depths differ by a jump."""
+    """The farther pixel of every neighbouring pair whose depths differ by a jump (0 = missing)."""
     cuts = np.zeros(depth_m.shape, dtype=np.bool_)
+    limit = np.maximum(np.float32(jump_m), np.float32(jump_rel) * depth_m)
+    missing = depth_m <= 0
+    # Across a missing pixel there is no step to see.
     for axis in (0, 1):
-        a = depth_m[:-1, :] if axis == 0 else depth_m[:, :-1]
-        b = depth_m[1:, :] if axis == 0 else depth_m[:, 1:]
-        both = (a > 0) & (b > 0)
-        limit = np.maximum(np.float32(jump_m), np.float32(jump_rel) * np.minimum(a, b))
-        jump = both & (np.abs(a - b) > limit)
-        a_far = jump & (a > b)
-        b_far = jump & (b >= a)
+        if axis == 0:
+            a, b, lim = depth_m[:-1, :], depth_m[1:, :], limit[:-1, :]
+            gap = missing[:-1, :] | missing[1:, :]
+        else:
+            a, b, lim = depth_m[:, :-1], depth_m[:, 1:], limit[:, :-1]
+            gap = missing[:, :-1] | missing[:, 1:]
+        diff = a - b
+        a_far = (diff > lim) & ~gap
+        b_far = (diff < -lim) & ~gap
         if axis == 0:
             cuts[:-1, :] |= a_far
             cuts[1:, :] |= b_far
@@ -171,50 +194,85 @@ def _propagate(labels: I32, allowed: Mask, iterations: int) -> I32:
     return lab16.astype(np.int32)
 
 
-def _merge_enclosed(labels: I32, heights_m: F32, fraction: float) -> I32:
-    """Join every piece whose rim is mostly one other, higher piece into that piece."""
+def _find(parent: list[int], i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+def _merge_pieces(labels: I32, heights_m: F32, *, step_m: float, gap_px: int, enclosed_fraction: float) -> I32:
+    """Join pieces that are one object broken by missing depth or seen over its own rim.
+
+    Two pieces within ``gap_px`` of each other join when their heights near the contact
+    differ by at most ``step_m`` (one surface with a gap of missing depth: a knife's blade
+    and handle, a bottle's label and body); a piece whose rim is at least
+    ``enclosed_fraction`` one other piece joins it (the inside of a mug, a bottle's cap
+    ringed by its shoulder). A stacked object stands far above the one below it at
+    their contact, so the two stay apart.
+    """
     n = int(labels.max())
     if n < 2:
         return labels
-    kernel = np.ones((3, 3), dtype=np.uint8)
-    changed = True
-    while changed:
-        changed = False
-        for label in range(1, n + 1):
-            piece = labels == label
-            if not np.any(piece):
+    parent = list(range(n + 1))
+    k = 2 * gap_px + 1
+    kernel = np.ones((k, k), dtype=np.uint8)
+    ring_kernel = np.ones((3, 3), dtype=np.uint8)
+    height, width = labels.shape
+    h0 = np.nan_to_num(heights_m, nan=np.nan)
+    for label in range(1, n + 1):
+        piece = labels == label
+        if not np.any(piece):
+            continue
+        x0, y0, x1, y1 = bbox_of_mask(piece)
+        x0, y0 = max(0, x0 - gap_px - 2), max(0, y0 - gap_px - 2)
+        x1, y1 = min(width, x1 + gap_px + 2), min(height, y1 + gap_px + 2)
+        sub = piece[y0:y1, x0:x1]
+        sub_u8 = sub.astype(np.uint8)
+        lab_sub = labels[y0:y1, x0:x1]
+        h_sub = h0[y0:y1, x0:x1]
+        near = (cv2.dilate(sub_u8, kernel) > 0) & ~sub
+        neighbours = np.unique(lab_sub[near])
+        neighbours = neighbours[(neighbours > label)]
+        ring = (cv2.dilate(sub_u8, ring_kernel, iterations=2) > 0) & ~sub
+        ring_labels = lab_sub[ring]
+        for other in neighbours.tolist():
+            if _find(parent, other) == _find(parent, label):
                 continue
-            x0, y0, x1, y1 = bbox_of_mask(piece)
-            x0, y0 = max(0, x0 - 2), max(0, y0 - 2)
-            x1, y1 = min(labels.shape[1], x1 + 2), min(labels.shape[0], y1 + 2)
-            sub = piece[y0:y1, x0:x1].astype(np.uint8)
-            ring = cv2.dilate(sub, kernel, iterations=2).astype(np.bool_) & ~sub.astype(np.bool_)
-            ring_labels = labels[y0:y1, x0:x1][ring]
-            if ring_labels.size == 0:
-                continue
-            others = ring_labels[(ring_labels != label) & (ring_labels > 0)]
-            if others.size == 0:
-                continue
-            values, counts = np.unique(others, return_counts=True)
-            best = int(values[int(np.argmax(counts))])
-            if counts.max() < fraction * ring_labels.size:
-                continue
-            h_sub = heights_m[y0:y1, x0:x1]
-            h_ring = h_sub[ring & (labels[y0:y1, x0:x1] == best)]
-            inner = sub.astype(np.bool_) & ~cv2.erode(sub, kernel).astype(np.bool_)
-            h_inner = h_sub[inner]
-            h_ring = h_ring[np.isfinite(h_ring)]
-            h_inner = h_inner[np.isfinite(h_inner)]
-            if h_ring.size and h_inner.size and float(np.median(h_ring)) > float(np.median(h_inner)):
-                labels[labels == label] = best
-                changed = True
-    return labels
+            other_mask = lab_sub == other
+            other_near = (cv2.dilate(other_mask.astype(np.uint8), kernel) > 0) & sub
+            mine_near = near & other_mask
+            ha = h_sub[other_near]
+            hb = h_sub[mine_near]
+            ha, hb = ha[np.isfinite(ha)], hb[np.isfinite(hb)]
+            joined = False
+            if ha.size >= 2 and hb.size >= 2:
+                joined = abs(float(np.median(ha)) - float(np.median(hb))) <= step_m
+            if not joined and ring_labels.size:
+                share_mine = float(np.count_nonzero(ring_labels == other)) / ring_labels.size
+                joined = share_mine >= enclosed_fraction
+            if not joined:
+                other_ring = (cv2.dilate(other_mask.astype(np.uint8), ring_kernel, iterations=2) > 0) & ~other_mask
+                o_labels = lab_sub[other_ring]
+                # The other piece's ring may leave the crop: only judge it when it does not.
+                ox0, oy0, ox1, oy1 = bbox_of_mask(other_mask)
+                inside = ox0 > 0 and oy0 > 0 and ox1 < sub.shape[1] and oy1 < sub.shape[0]
+                if inside and o_labels.size:
+                    joined = float(np.count_nonzero(o_labels == label)) / o_labels.size >= enclosed_fraction
+            if joined:
+                parent[_find(parent, other)] = _find(parent, label)
+    remap = np.array([_find(parent, i) for i in range(n + 1)], dtype=np.int32)
+    return remap[labels]
 
 
 def _split_by_cores(
-    labels: I32, color: npt.NDArray[np.uint8], *, core_fraction: float, min_core_px: float
+    labels: I32, color: npt.NDArray[np.uint8], *, core_fraction: float, min_core_px: float, min_part: float
 ) -> I32:
-    """Split every piece with several distance-transform cores by a colour watershed."""
+    """Split every piece with several distance-transform cores by a colour watershed.
+
+    Only regions holding at least ``min_part`` of the piece become instances; smaller
+    ones (a spanner's head, a hex key's short arm) stay with the first large region.
+    """
     out = labels.copy()
     next_label = int(labels.max()) + 1
     for label in range(1, int(labels.max()) + 1):
@@ -241,7 +299,14 @@ def _split_by_cores(
         inside = sub.astype(np.bool_)
         # Watershed lines (-1) inside the piece go to the first core; they are 1 px wide.
         markers[(markers == -1) & inside] = 1
-        for k in range(2, n_cores):
+        areas = np.bincount(markers[inside].reshape(-1), minlength=n_cores + 1)
+        total = float(np.count_nonzero(inside))
+        big = [k for k in range(1, n_cores) if areas[k] >= min_part * total]
+        if len(big) < 2:
+            continue  # a knob or a head, not a second object
+        for k in range(1, n_cores):
+            if k == big[0] or k not in big:
+                continue
             region[inside & (markers == k)] = next_label
             next_label += 1
     return out
@@ -257,14 +322,21 @@ def segment_table_scene(
     cy: float,
     config: ClassicalSegmentConfig,
     seed: int,
+    background_rgb: npt.NDArray[np.uint8] | None = None,
 ) -> TableSegmentation:
-    """Labels on the work grid of a colour frame and its depth in colour pixels (m, 0 = missing)."""
+    """Labels on the work grid of a colour frame and its depth in colour pixels (m, 0 = missing).
+
+    ``background_rgb`` is the background plate (the empty table, same size), or None.
+    """
     from grasplog.types import CameraIntrinsics
 
     height, width = depth_m.shape
     step = max(1, round(width / config.work_width_px))
     z = np.ascontiguousarray(depth_m[::step, ::step])
     color = np.ascontiguousarray(color_rgb[::step, ::step])
+    plate = None
+    if background_rgb is not None and config.use_background and background_rgb.shape == color_rgb.shape:
+        plate = np.ascontiguousarray(background_rgb[::step, ::step])
     intr = CameraIntrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
     ray_x, ray_y = pixel_rays(intr, height=height, width=width, step=step)
     rng = np.random.default_rng((seed, _STAGE_INDEX))
@@ -283,33 +355,94 @@ def segment_table_scene(
     h = plane_heights_m(z, ray_x, ray_y, plane)
     valid = np.isfinite(h)
     h0 = np.where(valid, h, np.float32(0.0))
-    thr = config.height_threshold_mm / 1000.0
-    above = valid & (h0 > thr) & (h0 < config.max_height_mm / 1000.0)
-    table = valid & (np.abs(h0) <= config.plane_inlier_mm / 1000.0)
+    max_h = config.max_height_mm / 1000.0
+    high = valid & (h0 > config.height_threshold_mm / 1000.0) & (h0 < max_h)
+    # Thin objects: the height averaged over valid neighbours, so noise and quantisation cancel.
+    win = max(1, round(config.flat_smooth_px / step)) | 1
+    # Only pixels below the height threshold take part, so tall objects do not bleed.
+    flat = valid & ~high & (h0 < max_h)
+    flat_f = flat.astype(np.float32)
+    mean_h = cv2.blur(h0 * flat_f, (win, win)) / np.maximum(cv2.blur(flat_f, (win, win)), np.float32(1e-3))
+    low = flat & (mean_h > config.flat_height_mm / 1000.0)
+    table = valid & (np.abs(h0) <= config.plane_inlier_mm / 1000.0) & ~low
     lab = cv2.cvtColor(color, cv2.COLOR_RGB2LAB)
     rare = _table_color_rare(lab, table, config.table_color_share)
-    fg = above.copy()
-    if config.color_foreground:
-        flat_rare = valid & (h0 > -thr) & ~above & rare
-        flat_rare = cv2.morphologyEx(flat_rare.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
-        fg |= flat_rare
-    fg_u8 = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    fg = fg_u8 > 0
+    open2 = np.ones((2, 2), np.uint8)
+    high = cv2.morphologyEx(high.astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
+    # Thin candidates beside a tall object must also differ in colour from the table,
+    # so that a slightly raised rim of table next to a box does not join the box.
+    near_high = cv2.dilate(high.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    if plate is not None:
+        # A background plate shows every object, however thin, by its colour difference.
+        diff = cv2.absdiff(color, plate).astype(np.float32)
+        dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
+        thin = cv2.morphologyEx(
+            (dist > np.float32(config.plate_threshold)).astype(np.uint8), cv2.MORPH_OPEN, open2
+        ) > 0
+    else:
+        thin = cv2.morphologyEx((low & (rare | ~near_high)).astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
+    fg = high | thin
     cuts = _depth_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
-    core = fg & ~cuts
-    _, labels = cv2.connectedComponents(core.astype(np.uint8), connectivity=4)
+    _, labels = cv2.connectedComponents((fg & ~cuts).astype(np.uint8), connectivity=4)
     labels = labels.astype(np.int32)
     min_area_work = max(1, config.min_area_px // (step * step))
-    labels = _drop_small(labels, max(2, min_area_work // 4))
+    labels = _drop_small(labels, max(2, min_area_work // 8))
     labels = _propagate(labels, fg, 2)
-    labels = _merge_enclosed(labels, h, config.merge_enclosed_fraction)
-    labels = _split_by_cores(
-        labels, color, core_fraction=config.core_fraction, min_core_px=config.min_core_px / step
+    labels = _merge_pieces(
+        labels,
+        h,
+        step_m=config.depth_jump_mm / 1000.0,
+        gap_px=max(1, round(config.merge_gap_px / step)),
+        enclosed_fraction=config.merge_enclosed_fraction,
     )
+    labels = _split_by_cores(
+        labels,
+        color,
+        core_fraction=config.core_fraction,
+        min_core_px=config.min_core_px / step,
+        min_part=config.split_min_part,
+    )
+    if plate is None:
+        labels = _keep_objects(labels, high=high, lab=lab, min_contrast=config.flat_min_contrast)
     fill = ~valid & rare
     labels = _propagate(labels, fill | fg, max(0, round(config.hole_fill_px / step)))
     labels = _drop_small(labels, min_area_work)
     return TableSegmentation(labels=labels, heights_m=h, plane=plane, step=step)
+
+
+def _keep_objects(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min_contrast: float) -> I32:
+    """Drop thin pieces (mostly below the height threshold) whose colour matches their surroundings.
+
+    A thin piece is kept when its mean CIELAB colour differs from the ring around it by
+    ``min_contrast`` (ΔE, OpenCV's 8-bit Lab scaled back): a washer or a ruler, not a
+    warped table board or a sheet of paper's shadow.
+    """
+    n = int(labels.max())
+    if n == 0:
+        return labels
+    counts = np.bincount(labels.reshape(-1), minlength=n + 1)
+    high_counts = np.bincount(labels[high], minlength=n + 1)
+    out = labels.copy()
+    kernel = np.ones((3, 3), dtype=np.uint8)
+    lab_f = lab.astype(np.float32)
+    lab_f[:, :, 0] *= np.float32(100.0 / 255.0)
+    lab_f[:, :, 1:] -= np.float32(128.0)
+    for label in range(1, n + 1):
+        if counts[label] == 0 or high_counts[label] >= 0.3 * counts[label]:
+            continue
+        piece = labels == label
+        x0, y0, x1, y1 = bbox_of_mask(piece)
+        x0, y0 = max(0, x0 - 4), max(0, y0 - 4)
+        x1, y1 = min(labels.shape[1], x1 + 4), min(labels.shape[0], y1 + 4)
+        sub = piece[y0:y1, x0:x1]
+        ring = (cv2.dilate(sub.astype(np.uint8), kernel, iterations=3) > 0) & ~sub & (labels[y0:y1, x0:x1] == 0)
+        if not np.any(ring):
+            continue
+        region = lab_f[y0:y1, x0:x1]
+        delta = region[sub].mean(axis=0) - region[ring].mean(axis=0)
+        if float(np.sqrt((delta * delta).sum())) < min_contrast:
+            out[piece] = 0
+    return out
 
 
 def _drop_small(labels: I32, min_area: int) -> I32:
@@ -358,8 +491,15 @@ class ClassicalSegmenter:
             cy=intr.cy * height / intr.height,
             config=self.config,
             seed=self.context.seed,
+            background_rgb=None if observation.background is None else np.ascontiguousarray(observation.background.rgb()),
         )
-        detections = self._detections(result, width=width, height=height)
+        plate = observation.background
+        plate_rgb = None
+        if plate is not None and self.config.use_background and plate.pixels.shape == observation.color.pixels.shape:
+            plate_rgb = np.ascontiguousarray(plate.rgb())
+        detections = self._detections(
+            result, width=width, height=height, color_rgb=np.ascontiguousarray(observation.color.rgb()), plate_rgb=plate_rgb
+        )
         return DetectionArray(
             stamp_ns=observation.stamp_ns,
             width=width,
@@ -368,7 +508,34 @@ class ClassicalSegmenter:
             frame_id=observation.color.frame_id,
         )
 
-    def _detections(self, result: TableSegmentation, *, width: int, height: int) -> tuple[Detection, ...]:
+    def _plate_refine(
+        self, mask: Mask, *, color_rgb: npt.NDArray[np.uint8], plate_rgb: npt.NDArray[np.uint8], step: int
+    ) -> Mask:
+        """The mask's edge and holes at full resolution from the plate difference."""
+        height, width = mask.shape
+        x0, y0, x1, y1 = bbox_of_mask(mask)
+        g = step + 2
+        x0, y0, x1, y1 = max(0, x0 - g), max(0, y0 - g), min(width, x1 + g), min(height, y1 + g)
+        diff = cv2.absdiff(color_rgb[y0:y1, x0:x1], plate_rgb[y0:y1, x0:x1]).astype(np.float32)
+        dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
+        sub = mask[y0:y1, x0:x1].astype(np.uint8)
+        grown = cv2.dilate(sub, np.ones((2 * step + 1, 2 * step + 1), np.uint8)) > 0
+        new = grown & (dist > np.float32(self.config.plate_threshold))
+        if np.count_nonzero(new) < 0.6 * np.count_nonzero(sub):
+            return mask
+        out = np.zeros_like(mask)
+        out[y0:y1, x0:x1] = new
+        return out
+
+    def _detections(
+        self,
+        result: TableSegmentation,
+        *,
+        width: int,
+        height: int,
+        color_rgb: npt.NDArray[np.uint8],
+        plate_rgb: npt.NDArray[np.uint8] | None,
+    ) -> tuple[Detection, ...]:
         labels, step = result.labels, result.step
         n = int(labels.max())
         if n == 0:
@@ -383,6 +550,8 @@ class ClassicalSegmenter:
                 continue
             support = float(np.count_nonzero(piece & (h0 > thr))) / float(np.count_nonzero(piece))
             mask = upsample_label_crop(labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height)
+            if plate_rgb is not None:
+                mask = self._plate_refine(mask, color_rgb=color_rgb, plate_rgb=plate_rgb, step=step)
             area = int(np.count_nonzero(mask))
             if area < self.config.min_area_px:
                 continue

@@ -1,0 +1,409 @@
+"""Per-category grasp rules of seed 000 (§II.C) and the rotation-search rule of seed 002.
+
+Every rule looks at one object's mask crop and returns a :class:`RuleGrasp`: the grasp
+centre (colour pixels), the closing axis (DESIGN.md §3: from +u towards +v, in
+[-π/2, π/2); a rule that finds the object's long edge adds π/2) and the opening the
+jaws need along that axis (pixels).
+
+- ``long.lsd``: LSD line segments on the object's outline (cropped to the object), the
+  two longest; the grasp centre is their intersection, or the middle of their midpoints
+  when they are (nearly) parallel as a pen's two sides are; the closing axis is their
+  mean direction + π/2.
+- ``circle.inner_contour``: the inner contour of a hollow circle (the boundary of the
+  mask's hole, which is where Canny's inner edge lies on a binary mask) or the outer
+  contour of a solid one; its circumscribed rectangle's centre is the grasp centre; the
+  closing axis is a straight line fitted to the object's contour + π/2.
+- ``columnar.lsd``: as ``long.lsd`` on a bottle's sides.
+- ``columnar.handle``: the handle is what an opening removes from the mug's body; the
+  grasp centre is the handle's centre and the closing axis crosses the handle, at
+  π/2 from the body → handle direction.
+- ``blade.quadrant``: the object's principal axis splits it into a grasp part and a
+  blade (the grasp part lies in the wider half unless configured otherwise); the grasp
+  centre is the grasp part's centre and the angle is that of the blade-centre →
+  grasp-centre line resolved by quadrant (``atan2``) + π/2. ``blade.middle``: a
+  round-grasp object (wrench, screw) is held at the middle of its length.
+- ``rotation_search``: seed 002 eqs. 15-22 on the hull, about the mask's centroid.
+
+A rule that cannot work on its input (LSD finding no segment, a mug with no handle
+visible) returns None and the caller falls back to ``rotation_search``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+
+from grasplog.pipeline.rotation_search import rotation_search
+from grasplog.types import BoolMask, FloatArray, normalize_angle_rad
+
+__all__ = [
+    "BladeGraspPart",
+    "ObjectView",
+    "RuleGrasp",
+    "blade_quadrant",
+    "circle_inner_contour",
+    "line_segments",
+    "long_lsd",
+    "mug_handle",
+    "object_view",
+    "opening_along",
+    "rotation_search_rule",
+]
+
+BladeGraspPart = Literal["wider", "narrower"]
+
+
+@dataclass(frozen=True, slots=True)
+class RuleGrasp:
+    """What a rule found: centre (px), closing axis (rad), opening along it (px), rule name."""
+
+    center_px: tuple[float, float]
+    angle_rad: float
+    width_px: float
+    rule: str
+    quality: float = 1.0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ObjectView:
+    """One object's mask, cropped with a margin, and where the crop sits in the image.
+
+    Attributes:
+        mask_u8: The crop, 255 inside the object and 0 outside (uint8, contiguous).
+        origin_px: Image pixel (u, v) of the crop's top-left pixel.
+        points_px: (N, 2) crop coordinates (u, v) of the object's pixels, float64.
+        centroid_px: The object's pixel centroid in crop coordinates (seed 002 eqs. 15-16).
+        jaw_px: Jaw width in pixels at the object's depth (the grasp rectangle's height).
+    """
+
+    mask_u8: Any
+    origin_px: tuple[int, int]
+    points_px: FloatArray
+    centroid_px: tuple[float, float]
+    jaw_px: float
+
+    def to_image(self, uv: tuple[float, float]) -> tuple[float, float]:
+        """Crop coordinates → image pixel coordinates."""
+        return (float(uv[0] + self.origin_px[0]), float(uv[1] + self.origin_px[1]))
+
+
+def object_view(
+    mask: BoolMask, *, bbox_px: tuple[int, int, int, int], jaw_px: float, margin_px: int = 4
+) -> ObjectView | None:
+    """The crop of ``mask`` around ``bbox_px`` (x0, y0 inclusive, x1, y1 exclusive); None when empty."""
+    height, width = mask.shape
+    x0, y0 = max(0, int(bbox_px[0]) - margin_px), max(0, int(bbox_px[1]) - margin_px)
+    x1, y1 = min(width, int(bbox_px[2]) + margin_px), min(height, int(bbox_px[3]) + margin_px)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    crop = mask[y0:y1, x0:x1]
+    rows, cols = np.nonzero(crop)
+    if rows.size == 0:
+        return None
+    mask_u8 = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+    mask_u8[rows, cols] = 255
+    points = np.column_stack((cols, rows)).astype(np.float64)
+    return ObjectView(
+        mask_u8=mask_u8,
+        origin_px=(x0, y0),
+        points_px=points,
+        centroid_px=(float(cols.mean()), float(rows.mean())),
+        jaw_px=max(1.0, float(jaw_px)),
+    )
+
+
+def opening_along(
+    points_px: FloatArray, *, center_px: tuple[float, float], angle_rad: float, jaw_px: float
+) -> tuple[tuple[float, float], float]:
+    """The opening (px) the jaws need along ``angle_rad`` through ``center_px``, and the centred point.
+
+    Only the object's pixels within the jaws' band (``|offset across the axis| ≤
+    jaw_px / 2``) count; the centre is moved along the closing axis to the middle of
+    their extent so that both jaws reach the object together. Every pixel is a unit
+    square (extent = max - min + 1).
+    """
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    rel_u = points_px[:, 0] - center_px[0]
+    rel_v = points_px[:, 1] - center_px[1]
+    along = rel_u * c + rel_v * s
+    across = -rel_u * s + rel_v * c
+    band = np.abs(across) <= max(0.5, jaw_px / 2.0)
+    if not band.any():
+        band = np.abs(across) <= float(np.min(np.abs(across))) + 0.5
+    low, high = float(along[band].min()), float(along[band].max())
+    mid = (low + high) / 2.0
+    centred = (center_px[0] + mid * c, center_px[1] + mid * s)
+    return centred, high - low + 1.0
+
+
+def _finish(view: ObjectView, center: tuple[float, float], angle_rad: float, rule: str) -> RuleGrasp:
+    angle = normalize_angle_rad(angle_rad)
+    centred, width = opening_along(view.points_px, center_px=center, angle_rad=angle, jaw_px=view.jaw_px)
+    return RuleGrasp(center_px=view.to_image(centred), angle_rad=angle, width_px=width, rule=rule)
+
+
+def _merge_collinear(segs: FloatArray, *, angle_tol_rad: float, offset_px: float) -> FloatArray:
+    """Join segments on one line (a slanted edge's pixel staircase splits it) into one each."""
+    merged: list[FloatArray] = []
+    for seg in segs:
+        p, q = seg[:2], seg[2:]
+        direction = math.atan2(q[1] - p[1], q[0] - p[0])
+        for i, group in enumerate(merged):
+            a, b = group[:2], group[2:]
+            g_dir = math.atan2(b[1] - a[1], b[0] - a[0])
+            if abs(normalize_angle_rad(direction - g_dir)) > angle_tol_rad:
+                continue
+            unit = (b - a) / max(1e-9, float(np.hypot(*(b - a))))
+            normal = np.array([-unit[1], unit[0]])
+            if max(abs(float((p - a) @ normal)), abs(float((q - a) @ normal))) > offset_px:
+                continue
+            along = [0.0, float((b - a) @ unit), float((p - a) @ unit), float((q - a) @ unit)]
+            merged[i] = np.concatenate([a + min(along) * unit, a + max(along) * unit])
+            break
+        else:
+            merged.append(np.asarray(seg, dtype=np.float64))
+    return np.array(merged, dtype=np.float64).reshape(-1, 4)
+
+
+def line_segments(mask_u8: Any, lsd: Any, *, merge: bool = True) -> FloatArray:
+    """LSD segments (x0, y0, x1, y1) of a mask crop, longest first, shape (N, 4).
+
+    With ``merge``, segments on one line (within 3° and 1.5 px) are joined first: LSD
+    cuts a slightly slanted edge into pieces at the steps of its pixel staircase.
+    """
+    lines = lsd.detect(mask_u8)[0]
+    if lines is None:
+        return np.zeros((0, 4), dtype=np.float64)
+    segs = _longest_first(np.asarray(lines, dtype=np.float64).reshape(-1, 4))
+    if merge:
+        segs = _longest_first(_merge_collinear(segs, angle_tol_rad=math.radians(3.0), offset_px=1.5))
+    return segs
+
+
+def _longest_first(segs: FloatArray) -> FloatArray:
+    lengths = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    # Longest first; ties broken by coordinates so the order never depends on LSD's.
+    order = np.lexsort((segs[:, 3], segs[:, 2], segs[:, 1], segs[:, 0], -lengths))
+    return np.asarray(segs[order], dtype=np.float64)
+
+
+def _axis_mean(a_rad: float, b_rad: float) -> float:
+    """Mean of two undirected axes (mod π)."""
+    return 0.5 * math.atan2(
+        math.sin(2 * a_rad) + math.sin(2 * b_rad), math.cos(2 * a_rad) + math.cos(2 * b_rad)
+    )
+
+
+def _intersection(seg_a: FloatArray, seg_b: FloatArray) -> tuple[float, float] | None:
+    p, r = seg_a[:2], seg_a[2:] - seg_a[:2]
+    q, s = seg_b[:2], seg_b[2:] - seg_b[:2]
+    denom = float(r[0] * s[1] - r[1] * s[0])
+    if abs(denom) < 1e-9:
+        return None
+    t = float((q - p)[0] * s[1] - (q - p)[1] * s[0]) / denom
+    point = p + t * r
+    return (float(point[0]), float(point[1]))
+
+
+def long_lsd(
+    view: ObjectView,
+    *,
+    lsd: Any,
+    rule: str = "long.lsd",
+    min_length_ratio: float = 0.3,
+    parallel_deg: float = 15.0,
+) -> RuleGrasp | None:
+    """Seed 000's long-object rule: the two longest LSD segments of the outline.
+
+    None when fewer than two segments are found or the longest is shorter than
+    ``min_length_ratio`` of the object's longest extent (no straight long edge: a
+    standing bottle seen from above).
+    """
+    segs = line_segments(view.mask_u8, lsd)
+    if segs.shape[0] < 2:
+        return None
+    lengths = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    extent = float(np.ptp(view.points_px[:, 0]) + 1.0), float(np.ptp(view.points_px[:, 1]) + 1.0)
+    if lengths[0] < min_length_ratio * math.hypot(*extent):
+        return None
+    first, second = segs[0], segs[1]
+    a = math.atan2(first[3] - first[1], first[2] - first[0])
+    b = math.atan2(second[3] - second[1], second[2] - second[0])
+    edge_axis = _axis_mean(a, b)
+    difference = abs(normalize_angle_rad(a - b))
+    center: tuple[float, float] | None = None
+    if difference > math.radians(parallel_deg):
+        center = _intersection(first, second)
+        height, width = view.mask_u8.shape
+        if center is not None and not (0 <= center[0] < width and 0 <= center[1] < height):
+            center = None
+    if center is None:
+        mids = (first[:2] + first[2:] + second[:2] + second[2:]) / 4.0
+        center = (float(mids[0]), float(mids[1]))
+    return _finish(view, center, edge_axis + math.pi / 2, rule)
+
+
+def circle_inner_contour(view: ObjectView, *, rule: str = "circle.inner_contour") -> RuleGrasp:
+    """Seed 000's circle rule: centre of the inner contour's circumscribed rectangle.
+
+    The inner contour is the largest hole of the mask (hollow circles: tape, washer,
+    nut); a solid circle uses its outer contour. The closing axis is a line fitted to
+    the outer contour (``cv2.fitLine``, L2) + π/2.
+    """
+    contours, hierarchy = cv2.findContours(view.mask_u8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    outer = [c for c, h in zip(contours, hierarchy[0], strict=True) if h[3] < 0]
+    holes = [c for c, h in zip(contours, hierarchy[0], strict=True) if h[3] >= 0]
+    outer_main = max(outer, key=lambda c: (cv2.contourArea(c), len(c)))
+    chosen = outer_main
+    name = rule
+    if holes:
+        hole = max(holes, key=lambda c: (cv2.contourArea(c), len(c)))
+        if cv2.contourArea(hole) >= 4.0:
+            chosen = hole
+        else:
+            name = rule + ".solid"
+    else:
+        name = rule + ".solid"
+    x, y, w, h = cv2.boundingRect(chosen)
+    center = (x + (w - 1) / 2.0, y + (h - 1) / 2.0)
+    vx, vy, _, _ = cv2.fitLine(
+        outer_main.reshape(-1, 1, 2).astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01
+    ).ravel()
+    edge_axis = math.atan2(float(vy), float(vx))
+    return _finish(view, center, edge_axis + math.pi / 2, name)
+
+
+def mug_handle(
+    view: ObjectView, *, body_kernel_ratio: float = 0.45, rule: str = "columnar.handle"
+) -> RuleGrasp | None:
+    """Seed 000's mug rule: grasp the handle across, at π/2 from the body → handle line.
+
+    The body is the mask opened with a disc of ``body_kernel_ratio`` × the body's
+    equivalent diameter; the handle is the largest piece the opening removed. None when
+    no piece of at least 2 % of the mask is left (the handle is hidden).
+    """
+    mask = view.mask_u8
+    area = float(view.points_px.shape[0])
+    diameter = 2.0 * math.sqrt(area / math.pi)
+    k = max(3, round(body_kernel_ratio * diameter) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    body = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    if not body.any():
+        return None
+    grown = cv2.dilate(body, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    rest = cv2.bitwise_and(mask, cv2.bitwise_not(grown))
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(rest, connectivity=8)
+    if count <= 1:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[best, cv2.CC_STAT_AREA] < 0.02 * area:
+        return None
+    body_rows, body_cols = np.nonzero(body)
+    body_center = (float(body_cols.mean()), float(body_rows.mean()))
+    handle_center = (float(centroids[best][0]), float(centroids[best][1]))
+    radial = math.atan2(handle_center[1] - body_center[1], handle_center[0] - body_center[0])
+    rows, cols = np.nonzero(labels == best)
+    handle_points = np.column_stack((cols, rows)).astype(np.float64)
+    angle = normalize_angle_rad(radial + math.pi / 2)
+    centred, width = opening_along(
+        handle_points, center_px=handle_center, angle_rad=angle, jaw_px=view.jaw_px
+    )
+    return RuleGrasp(center_px=view.to_image(centred), angle_rad=angle, width_px=width, rule=rule)
+
+
+def _principal_axis(points: FloatArray, center: tuple[float, float]) -> float:
+    rel = points - np.array(center)
+    cov = rel.T @ rel / max(1, points.shape[0])
+    return 0.5 * math.atan2(2.0 * float(cov[0, 1]), float(cov[0, 0] - cov[1, 1]))
+
+
+def _slice_widths(along: FloatArray, across: FloatArray) -> tuple[int, FloatArray]:
+    """Width across the axis of every 1-px slice along it: (first slice index, widths; 0 = empty)."""
+    slices = np.floor(along).astype(np.int64)
+    low = int(slices.min())
+    ids = slices - low
+    mins = np.full(int(ids.max()) + 1, np.inf)
+    maxs = np.full(int(ids.max()) + 1, -np.inf)
+    np.minimum.at(mins, ids, across)
+    np.maximum.at(maxs, ids, across)
+    widths = np.where(np.isfinite(mins), maxs - mins + 1.0, 0.0)
+    return low, widths
+
+
+def blade_quadrant(
+    view: ObjectView,
+    *,
+    round_grasp: bool = False,
+    grasp_part: BladeGraspPart = "wider",
+    part_width_ratio: float = 0.6,
+    rule: str = "blade.quadrant",
+) -> RuleGrasp:
+    """Seed 000's blade rule: grasp-part centre, angle of the blade → grasp line by quadrant.
+
+    The principal axis splits the object at the middle of its length into two halves;
+    the grasp part is in the wider half (or, configured, the narrower) by mean width
+    across the axis: the run of slices from that end at least ``part_width_ratio`` of
+    that half's widest slice (a screwdriver's handle, a pair of scissors' finger loops).
+    Its middle is the grasp centre. A ``round_grasp`` object (wrench, screw) is held at
+    the middle of its length. The closing axis is ``atan2`` of the blade-centre →
+    grasp-centre vector (the quadrant gives the direction) + π/2: the jaws close across
+    the part.
+    """
+    center = view.centroid_px
+    axis = _principal_axis(view.points_px, center)
+    c, s = math.cos(axis), math.sin(axis)
+    rel = view.points_px - np.array(center)
+    along = rel[:, 0] * c + rel[:, 1] * s
+    across = -rel[:, 0] * s + rel[:, 1] * c
+    low, widths = _slice_widths(along, across)
+    n = widths.size
+    middle = low + n / 2.0
+
+    def at(position: float) -> tuple[float, float]:
+        return (center[0] + position * c, center[1] + position * s)
+
+    if round_grasp or n < 4:
+        name = "blade.middle" if round_grasp else rule
+        return _finish(view, at(middle), axis + math.pi / 2, name)
+    half = n // 2
+    first, second = widths[:half], widths[half:]
+    mean_first = float(first[first > 0].mean()) if (first > 0).any() else 0.0
+    mean_second = float(second[second > 0].mean()) if (second > 0).any() else 0.0
+    first_is_grasp = (mean_first >= mean_second) == (grasp_part == "wider")
+    part = first if first_is_grasp else second[::-1]  # ordered from the object's end inwards
+    threshold = part_width_ratio * float(part.max())
+    # The run starts at the first slice wide enough (a tilted end's corner is narrow).
+    start = int(np.flatnonzero(part >= threshold)[0])
+    stop = start + 1
+    while stop < part.size and part[stop] >= threshold:
+        stop += 1
+    part_mid = (start + stop) / 2.0
+    if first_is_grasp:
+        grasp_mid, blade_mid = low + part_mid, low + (half + n) / 2.0
+    else:
+        grasp_mid, blade_mid = low + n - part_mid, low + half / 2.0
+    grasp_center, blade_center = at(grasp_mid), at(blade_mid)
+    direction = math.atan2(grasp_center[1] - blade_center[1], grasp_center[0] - blade_center[0])
+    return _finish(view, grasp_center, direction + math.pi / 2, rule)
+
+
+def rotation_search_rule(
+    view: ObjectView,
+    *,
+    center_px: tuple[float, float] | None = None,
+    step_deg: float = 1.0,
+    rule: str = "rotation_search",
+) -> RuleGrasp:
+    """Seed 002 eqs. 15-22: closing axis of the narrowest turned box, on the hull points.
+
+    The object turns about its pixel centroid; the grasp centre is ``center_px`` (crop
+    coordinates) when a rule gave one, else the centroid.
+    """
+    hull = cv2.convexHull(view.points_px.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    found = rotation_search(hull, center_px=view.centroid_px, step_deg=step_deg)
+    center = view.centroid_px if center_px is None else center_px
+    return _finish(view, center, found.angle_rad, rule)

@@ -1,0 +1,621 @@
+"""The deterministic replay engine: the recorded inputs through the same stages, lockstep.
+
+DESIGN.md §6, as implemented here:
+
+- **Total order, open loop.** Messages are pulled in ``(log_time, channel, sequence)``
+  order. Inputs are never re-timed and nothing the pipeline outputs feeds back.
+- **Which frames.** The pipeline runs on each colour frame whose stamp has recorded
+  pipeline outputs (or on every colour frame with ``all_frames``).
+- **Pairing of inputs.** A frame is paired with the depth frame of the nearest stamp
+  (ties go to the earlier one; the engine holds a frame until the first depth stamp at
+  or after it has been read), the latest ``/joint_states`` and background plate with a
+  log time not after the frame's, and the session's calibration.
+- **No clock.** Outputs carry the colour frame's stamp (the stages stamp them so) and
+  are written at the **log time of their colour frame**: a replay needs no clock, and
+  its outputs sort right after the frame they were computed from. Latency is measured
+  (monotonic counter) and goes to ``grasplog.timing`` only, outside identity.
+- **Config.** The session's stored config, overridden with the precedence of DESIGN.md §5
+  (``--set`` over ``--config`` over the stored config over the defaults). Every key that
+  differs from the stored config is reported, the thread count included: outputs are
+  bit-identical only at one thread count, so a change there is a config difference, not
+  silent drift.
+- **Output.** A replay session with the same topics: every input copied byte for byte
+  (so a replay is itself replayable and diffable; ``/diagnostics`` is the replay writer's
+  own), the regenerated pipeline topics, the resolved config in ``grasplog.pipeline``,
+  the models in ``grasplog.models``, per-stage latency in ``grasplog.timing`` and a
+  ``grasplog.replay`` record (source, input hash, source config hash).
+
+Replaying one session twice with one config gives byte-identical messages.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from grasplog import topics
+from grasplog.errors import GrasplogError, PipelineError, ReplayError
+from grasplog.pipeline.config import PipelineConfig, apply_overrides
+from grasplog.pipeline.core import Pipeline
+from grasplog.recorder.clock import VirtualClock
+from grasplog.recorder.metadata import SessionInfo
+from grasplog.recorder.writer import SessionWriter
+from grasplog.replay.diff import ConfigDifference, DiffReport, config_differences, diff_sessions
+from grasplog.replay.identity import InputHasher, is_copied_input, is_pipeline_output
+from grasplog.replay.pairing import header_stamp_ns
+from grasplog.types import (
+    ArmState,
+    CameraCalibration,
+    CameraInfo,
+    ColorImage,
+    DepthImage,
+    Observation,
+    PipelineOutput,
+)
+
+__all__ = [
+    "META_REPLAY",
+    "ReplayEngine",
+    "ReplayOptions",
+    "ReplayReport",
+    "ReplayResult",
+    "ReplayedMessage",
+    "StageTiming",
+    "output_messages",
+    "replay_session",
+]
+
+#: Metadata record a replay adds: what it replayed, with which input and config.
+META_REPLAY: Final = "grasplog.replay"
+_COLOR_TOPICS: Final = (topics.COLOR_IMAGE, topics.COLOR_COMPRESSED)
+# Records a replay writes itself instead of copying.
+_OWN_METADATA: Final = frozenset(
+    {
+        "grasplog.session",
+        "grasplog.pipeline",
+        "grasplog.models",
+        "grasplog.timing",
+        "grasplog.health",
+        META_REPLAY,
+    }
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayOptions:
+    """What ``grasplog replay`` asks for.
+
+    Attributes:
+        session: The session to replay.
+        output: Where to write the replay; None writes ``<session>.replay.mcap`` next to
+            the session, or a temporary file when ``check`` is set.
+        config_file: A partial TOML config laid over the stored one.
+        assignments: ``stage.param=value`` overrides (TOML-typed), highest precedence.
+        segmenter: ``classical``, ``learned`` or ``torchscript:PATH``.
+        all_frames: Run on every colour frame, not only those with recorded outputs.
+        check: Diff the replay against the session's own recorded outputs.
+        tolerances: Tolerance policy (TOML) for ``check``.
+        show_progress: Show a progress bar (on a terminal).
+    """
+
+    session: Path
+    output: Path | None = None
+    config_file: str | None = None
+    assignments: tuple[str, ...] = ()
+    segmenter: str | None = None
+    all_frames: bool = False
+    check: bool = False
+    tolerances: str | None = None
+    show_progress: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayedMessage:
+    """One message of a replay, in the replay's total order (bytes as written)."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+    value: Any = None
+
+
+@dataclass(frozen=True, slots=True)
+class StageTiming:
+    """Latency of one stage over a replay (ns)."""
+
+    stage: str
+    count: int
+    total_ns: int
+    max_ns: int
+
+    @property
+    def mean_ns(self) -> float:
+        return self.total_ns / self.count if self.count else 0.0
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """What :meth:`ReplayEngine.run` did. ``messages`` is filled with ``keep_messages``."""
+
+    source: str
+    output: str
+    frames_run: int
+    color_frames: int
+    input_sha256: str
+    config: PipelineConfig
+    source_config_sha256: str
+    config_differences: tuple[ConfigDifference, ...]
+    timing: tuple[StageTiming, ...]
+    pipeline_ns: int
+    messages: tuple[ReplayedMessage, ...] = ()
+    outputs: tuple[PipelineOutput, ...] = ()
+
+
+@dataclass(frozen=True)
+class ReplayReport:
+    """What ``grasplog replay`` prints: the replay, its config differences and the check."""
+
+    result: ReplayResult
+    diff: DiffReport | None = None
+    kept_output: bool = True
+
+    @property
+    def ok(self) -> bool:
+        """True unless a check ran and found the replay out of tolerance."""
+        return self.diff is None or self.diff.ok
+
+    def summary(self) -> str:
+        r = self.result
+        where = r.output if self.kept_output else "(temporary file, removed)"
+        lines = [
+            f"replayed {r.frames_run} of {r.color_frames} colour frames of {r.source} -> {where}",
+            f"config {r.config.sha256()[:12]} (session {r.source_config_sha256[:12] or 'none stored'}), "
+            f"input {r.input_sha256[:12]}",
+        ]
+        if r.frames_run == 0 and r.color_frames:
+            lines.append("no frame has recorded pipeline outputs: pass --all to run on every colour frame")
+        if r.config_differences:
+            lines.append("config differs from the session's:")
+            lines.extend(f"  {d.describe()}" for d in r.config_differences)
+        if r.timing:
+            stage_text = ", ".join(f"{t.stage} {t.mean_ns / 1e6:.1f}" for t in r.timing)
+            lines.append(f"mean latency (ms): {stage_text}")
+        if self.diff is not None:
+            lines.append("")
+            lines.append(self.diff.table())
+        return "\n".join(lines)
+
+
+def output_messages(output: PipelineOutput) -> list[tuple[str, Any]]:
+    """The (topic, value) pairs a pipeline output is written as, in stage order."""
+    pairs: list[tuple[str, Any]] = [
+        (topics.INSTANCES, output.instances),
+        (topics.DETECTIONS, output.detections),
+        (topics.REFINED, output.refined),
+        (topics.OBJECT_DEPTHS, output.object_depths),
+        (topics.GRASP_CANDIDATES, output.candidates),
+        (topics.GRASP_TARGET, output.target),
+        (topics.ARM_TRAJECTORY, output.trajectory),
+    ]
+    pairs.extend((topics.ARM_COMMAND, c) for c in output.commands)
+    return [(t, v) for t, v in pairs if v is not None]
+
+
+# --------------------------------------------------------------------------- frames
+
+
+@dataclass(slots=True)
+class _Frame:
+    color: ColorImage
+    message: Any
+    arm_state: ArmState | None
+    background: ColorImage | None
+    depth: DepthImage | None = None
+    resolved: bool = False
+
+
+@dataclass(slots=True)
+class _Copy:
+    message: Any
+
+
+class _DepthTracker:
+    """Nearest-stamp depth for each frame (ties go to the earlier depth frame).
+
+    Depth stamps increase in log order, so once a depth stamp at or after a frame's has
+    been read, no later depth frame can be nearer: the frame is resolved then.
+    """
+
+    __slots__ = ("recent",)
+
+    def __init__(self) -> None:
+        self.recent: deque[DepthImage] = deque(maxlen=4)
+
+    def nearest(self, stamp_ns: int, *extra: DepthImage) -> DepthImage | None:
+        return min(
+            (*self.recent, *extra), key=lambda d: (abs(d.stamp_ns - stamp_ns), d.stamp_ns), default=None
+        )
+
+    def offer(self, frame: _Frame) -> None:
+        """Resolve a new frame at once when a depth at or after its stamp was already read."""
+        if any(d.stamp_ns >= frame.color.stamp_ns for d in self.recent):
+            frame.depth, frame.resolved = self.nearest(frame.color.stamp_ns), True
+
+    def add(self, depth: DepthImage, pending: deque[_Frame | _Copy]) -> None:
+        """A depth frame was read: resolve the waiting frames it closes."""
+        for item in pending:
+            if isinstance(item, _Frame) and not item.resolved and depth.stamp_ns >= item.color.stamp_ns:
+                item.depth, item.resolved = self.nearest(item.color.stamp_ns, depth), True
+        self.recent.append(depth)
+
+
+def _stored_config(reader: Any) -> dict[str, Any] | None:
+    stored = reader.pipeline_config()
+    return dict(stored) if stored else None
+
+
+def _calibration(reader: Any) -> CameraCalibration | None:
+    calib: CameraCalibration | None = reader.calibration()
+    return calib
+
+
+def _calibration_from_infos(color: CameraInfo | None, depth: CameraInfo | None) -> CameraCalibration | None:
+    if color is None:
+        return None
+    return CameraCalibration(color=color.intrinsics, depth=(depth or color).intrinsics)
+
+
+class ReplayEngine:
+    """Replay one session: build the pipeline from the resolved config, run it lockstep.
+
+    Args:
+        session: The session file.
+        config: A resolved config to use as is (overrides are then not applied).
+        config_file, assignments, segmenter: Overrides (DESIGN.md §5) of the stored config.
+        all_frames: Run on every colour frame.
+        show_progress: Progress bar on a terminal.
+        timer: The latency counter (ns); only ``grasplog.timing`` sees it.
+    """
+
+    def __init__(
+        self,
+        session: str | Path,
+        *,
+        config: PipelineConfig | None = None,
+        config_file: str | Path | None = None,
+        assignments: Sequence[str] = (),
+        segmenter: str | None = None,
+        all_frames: bool = False,
+        show_progress: bool = False,
+        timer: Callable[[], int] = time.perf_counter_ns,
+    ) -> None:
+        from grasplog.replay.reader import SessionReader
+
+        self.session = Path(session)
+        if not self.session.is_file():
+            msg = f"session {self.session} does not exist; pass the .mcap file written by `grasplog record`"
+            raise ReplayError(msg)
+        self._reader = SessionReader(self.session)
+        self._stored = _stored_config(self._reader)
+        self.config = (
+            config
+            if config is not None
+            else apply_overrides(
+                self._stored, config_file=config_file, assignments=assignments, segmenter=segmenter
+            )
+        )
+        resolved = json.loads(self.config.canonical_json())
+        self.config_differences = config_differences(self._stored, resolved) if self._stored else ()
+        self.all_frames = all_frames
+        self.show_progress = show_progress
+        self._timer = timer
+
+    def close(self) -> None:
+        """Release the session file."""
+        self._reader.close()
+
+    def __enter__(self) -> ReplayEngine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ setup
+
+    def _source_config_sha256(self) -> str:
+        if self._stored is None:
+            return ""
+        sha = self._reader.config_sha256()
+        return str(sha) if sha else ""
+
+    def _frames_with_outputs(self) -> set[int]:
+        present = set(self._reader.topics())
+        wanted = [t for t in topics.PIPELINE_TOPICS if t in present]
+        stamps: set[int] = set()
+        if wanted:
+            for m in self._reader.messages(topics=wanted, decode=False):
+                stamp = header_stamp_ns(m.msgtype, m.data)
+                if stamp is not None:
+                    stamps.add(stamp)
+        return stamps
+
+    def _metadata(self) -> dict[str, dict[str, str]]:
+        raw = self._reader.metadata()
+        return {str(k): dict(v) for k, v in raw.items()} if raw else {}
+
+    # ------------------------------------------------------------------ run
+
+    def run(self, output: str | Path | None = None, *, keep_messages: bool = False) -> ReplayResult:
+        """Replay into ``output`` (a temporary file when None) and return what was done.
+
+        With ``keep_messages`` the result holds every written message (bytes and, for
+        pipeline outputs, values) and every pipeline output, for use from code and tests.
+        """
+        if output is None:
+            with tempfile.TemporaryDirectory(prefix="grasplog-replay-") as tmp:
+                return self._run(Path(tmp) / "replay.mcap", keep_messages=keep_messages)
+        return self._run(Path(output), keep_messages=keep_messages)
+
+    def _run(self, output: Path, *, keep_messages: bool) -> ReplayResult:
+        if output.resolve() == self.session.resolve():
+            msg = f"the replay output {output} is the session itself; pass another path with -o"
+            raise ReplayError(msg)
+        meta = self._metadata()
+        try:
+            info = (
+                SessionInfo.from_metadata(meta["grasplog.session"])
+                if "grasplog.session" in meta
+                else SessionInfo()
+            )
+        except GrasplogError:
+            info = SessionInfo()
+        pipeline = Pipeline(self.config)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        writer = _ReplayWriter(output, clock=VirtualClock(), session_info=info, diagnostics_interval_ns=0)
+        state = _RunState(keep_messages=keep_messages)
+        try:
+            for name, record in meta.items():
+                if name not in _OWN_METADATA:
+                    writer.add_metadata(name, record)
+            for attachment in self._reader.attachments():
+                writer.add_attachment(attachment.name, attachment.data, attachment.media_type)
+            writer.set_pipeline(self.config.canonical_json(), self.config.sha256(), pipeline.model_info())
+            self._stream(pipeline, writer, state)
+            writer.add_metadata(
+                META_REPLAY,
+                {
+                    "source": self.session.name,
+                    "input_sha256": state.hasher.hexdigest(),
+                    "source_config_sha256": self._source_config_sha256(),
+                    "all_frames": json.dumps(self.all_frames),
+                    "frames_run": str(state.frames_run),
+                },
+            )
+            writer.set_timing(_timing_record(state))
+        finally:
+            summary = writer.close()
+        if summary.total_dropped:
+            msg = f"the replay writer dropped {summary.total_dropped} messages writing {output}; this is a bug, please report it"
+            raise ReplayError(msg)
+        return ReplayResult(
+            source=str(self.session),
+            output=str(output),
+            frames_run=state.frames_run,
+            color_frames=state.color_frames,
+            input_sha256=state.hasher.hexdigest(),
+            config=self.config,
+            source_config_sha256=self._source_config_sha256(),
+            config_differences=self.config_differences,
+            timing=_timings(state),
+            pipeline_ns=state.pipeline_ns,
+            messages=tuple(state.kept),
+            outputs=tuple(state.outputs),
+        )
+
+    def _stream(self, pipeline: Pipeline, writer: _ReplayWriter, state: _RunState) -> None:
+        from grasplog.progress import progress
+
+        present = set(self._reader.topics())
+        color_topic = next((t for t in _COLOR_TOPICS if t in present), None)
+        has_depth = topics.DEPTH_IMAGE in present
+        run_stamps = None if self.all_frames else self._frames_with_outputs()
+        calib = _calibration(self._reader)
+        color_info: CameraInfo | None = None
+        depth_info: CameraInfo | None = None
+        arm: ArmState | None = None
+        background: ColorImage | None = None
+        tracker = _DepthTracker()
+        pending: deque[_Frame | _Copy] = deque()
+
+        def flush(*, final: bool) -> None:
+            while pending:
+                head = pending[0]
+                if isinstance(head, _Frame) and not head.resolved:
+                    if not final:
+                        return
+                    head.depth, head.resolved = tracker.nearest(head.color.stamp_ns), True
+                pending.popleft()
+                if isinstance(head, _Copy):
+                    writer.copy(head.message, state)
+                    continue
+                writer.copy(head.message, state)
+                frame_calib = calib or _calibration_from_infos(color_info, depth_info)
+                if frame_calib is None:
+                    msg = f"{self.session} has no grasplog.calibration metadata and no camera_info before the frame stamped {head.color.stamp_ns} ns; a replay needs the intrinsics"
+                    raise ReplayError(msg)
+                self._run_frame(pipeline, writer, state, head, frame_calib)
+
+        messages: Iterator[Any] = self._reader.messages(decode=False)
+        for m in progress(messages, desc="replay", unit="msg", enabled=None if self.show_progress else False):
+            topic = m.topic
+            if is_pipeline_output(topic) or not is_copied_input(topic):
+                continue
+            if topic == color_topic:
+                state.color_frames += 1
+                stamp = header_stamp_ns(m.msgtype, m.data)
+                if run_stamps is None or stamp in run_stamps:
+                    color = _decode(topic, m)
+                    frame = _Frame(color=color, message=m, arm_state=arm, background=background)
+                    frame.resolved = not has_depth
+                    tracker.offer(frame)
+                    pending.append(frame)
+                    flush(final=False)
+                    continue
+            elif topic == topics.DEPTH_IMAGE:
+                tracker.add(_decode(topic, m), pending)
+            elif topic == topics.JOINT_STATES:
+                arm = _decode(topic, m)
+                for item in pending:  # equal log times count as "not after the frame's"
+                    if isinstance(item, _Frame) and item.message.log_time_ns == m.log_time_ns:
+                        item.arm_state = arm
+            elif topic == topics.BACKGROUND:
+                background = _decode(topic, m)
+            elif topic == topics.COLOR_INFO:
+                color_info = _decode(topic, m)
+            elif topic == topics.DEPTH_INFO:
+                depth_info = _decode(topic, m)
+            pending.append(_Copy(m))
+            flush(final=False)
+        flush(final=True)
+
+    def _run_frame(
+        self,
+        pipeline: Pipeline,
+        writer: _ReplayWriter,
+        state: _RunState,
+        frame: _Frame,
+        calib: CameraCalibration,
+    ) -> None:
+        observation = Observation(
+            color=frame.color,
+            depth=frame.depth,
+            calibration=calib,
+            arm_state=frame.arm_state,
+            background=frame.background,
+        )
+        start = self._timer()
+        try:
+            out = pipeline.run(observation, timer=self._timer)
+        except PipelineError as err:
+            msg = f"replay of {self.session} failed on the frame stamped {frame.color.stamp_ns} ns: {err}"
+            raise ReplayError(msg) from err
+        state.pipeline_ns += self._timer() - start
+        state.frames_run += 1
+        for stage, ns in out.latency_ns:
+            total, count, worst = state.latency.get(stage, (0, 0, 0))
+            state.latency[stage] = (total + ns, count + 1, max(worst, ns))
+        log_ns = frame.message.log_time_ns
+        for topic, value in output_messages(out):
+            data = topics.encode(topic, value)
+            writer.write_encoded(topic, data, log_time_ns=log_ns, publish_time_ns=frame.color.stamp_ns)
+            if state.keep_messages:
+                state.kept.append(
+                    ReplayedMessage(topic, topics.spec_for(topic).msgtype, log_ns, bytes(data), value)
+                )
+        if state.keep_messages:
+            state.outputs.append(out)
+
+
+def _decode(topic: str, message: Any) -> Any:
+    try:
+        return topics.decode(topic, message.data, msgtype=message.msgtype)
+    except GrasplogError as err:
+        msg = f"cannot replay: the {topic} message logged at {message.log_time_ns} ns does not decode ({err})"
+        raise ReplayError(msg) from err
+
+
+@dataclass(slots=True)
+class _RunState:
+    keep_messages: bool
+    hasher: InputHasher = field(default_factory=InputHasher)
+    frames_run: int = 0
+    color_frames: int = 0
+    pipeline_ns: int = 0
+    latency: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+    kept: list[ReplayedMessage] = field(default_factory=list)
+    outputs: list[PipelineOutput] = field(default_factory=list)
+
+
+def _timings(state: _RunState) -> tuple[StageTiming, ...]:
+    from grasplog.pipeline.registry import SLOTS
+
+    return tuple(
+        StageTiming(
+            stage=s, count=state.latency[s][1], total_ns=state.latency[s][0], max_ns=state.latency[s][2]
+        )
+        for s in SLOTS
+        if s in state.latency
+    )
+
+
+def _timing_record(state: _RunState) -> dict[str, str]:
+    record = {
+        t.stage: json.dumps(
+            {"count": t.count, "mean_ns": round(t.mean_ns), "max_ns": t.max_ns, "total_ns": t.total_ns},
+            sort_keys=True,
+        )
+        for t in _timings(state)
+    }
+    record["source"] = "replay"
+    record["frames"] = str(state.frames_run)
+    record["pipeline_total_ns"] = str(state.pipeline_ns)
+    return record
+
+
+class _ReplayWriter(SessionWriter):
+    """The session writer with two replay needs: inputs copied byte for byte, nothing dropped."""
+
+    def copy(self, message: Any, state: _RunState) -> None:
+        """Copy a recorded message unchanged (its bytes, log and publish times)."""
+        state.hasher.update(message.topic, message.log_time_ns, message.data)
+        self.write_encoded(
+            message.topic,
+            message.data,
+            log_time_ns=message.log_time_ns,
+            publish_time_ns=message.publish_time_ns,
+        )
+        if state.keep_messages:
+            state.kept.append(
+                ReplayedMessage(message.topic, message.msgtype, message.log_time_ns, bytes(message.data))
+            )
+
+    def write_encoded(
+        self, topic: str, data: bytes | memoryview, *, log_time_ns: int, publish_time_ns: int
+    ) -> None:
+        """Queue CDR bytes on ``topic``; a replay never drops (the queue waits for nobody)."""
+        self._put_message(topic, data, log_time_ns, publish_time_ns, droppable=False)
+
+
+# --------------------------------------------------------------------------- the CLI's entry
+
+
+def _default_output(session: Path) -> Path:
+    return session.with_name(f"{session.stem}.replay.mcap")
+
+
+def replay_session(options: ReplayOptions) -> ReplayReport:
+    """``grasplog replay``: replay a session, optionally check it against its own outputs."""
+    with ReplayEngine(
+        options.session,
+        config_file=options.config_file,
+        assignments=options.assignments,
+        segmenter=options.segmenter,
+        all_frames=options.all_frames,
+        show_progress=options.show_progress,
+    ) as engine:
+        if options.output is None and options.check:
+            with tempfile.TemporaryDirectory(prefix="grasplog-check-") as tmp:
+                result = engine.run(Path(tmp) / "replay.mcap")
+                checked = diff_sessions(options.session, result.output, tolerances=options.tolerances)
+            return ReplayReport(result=result, diff=checked, kept_output=False)
+        output = options.output if options.output is not None else _default_output(options.session)
+        result = engine.run(output)
+    diff = diff_sessions(options.session, output, tolerances=options.tolerances) if options.check else None
+    return ReplayReport(result=result, diff=diff)

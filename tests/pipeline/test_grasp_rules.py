@@ -1,0 +1,203 @@
+"""Seed 000's per-category rules on drawn masks: centre, closing axis, opening."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from grasplog.pipeline.grasp_rules import (
+    ObjectView,
+    blade_quadrant,
+    circle_inner_contour,
+    line_segments,
+    long_lsd,
+    mug_handle,
+    object_view,
+    opening_along,
+    rotation_search_rule,
+)
+from grasplog.types import normalize_angle_rad
+
+SHAPE = (360, 480)
+LSD = cv2.createLineSegmentDetector()
+
+
+def _axis_error_deg(a_rad: float, b_rad: float) -> float:
+    return abs(math.degrees(normalize_angle_rad(a_rad - b_rad)))
+
+
+def _box(img: np.ndarray, center: tuple[float, float], size: tuple[float, float], angle_deg: float) -> None:
+    pts = cv2.boxPoints((center, size, angle_deg))
+    cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], 1, shift=4)
+
+
+def _view(img: np.ndarray, jaw_px: float = 12.0) -> ObjectView:
+    mask = img > 0
+    rows, cols = np.nonzero(mask)
+    view = object_view(
+        mask,
+        bbox_px=(int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1),
+        jaw_px=jaw_px,
+    )
+    assert view is not None
+    return view
+
+
+@given(
+    long_axis_deg=st.floats(-180, 180),
+    long_px=st.floats(100, 260),
+    short_px=st.floats(8, 40),
+    cu=st.floats(200, 280),
+    cv=st.floats(150, 210),
+)
+@settings(max_examples=60, deadline=None)
+def test_long_rule_closes_across_the_long_edge(
+    long_axis_deg: float, long_px: float, short_px: float, cu: float, cv: float
+) -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    _box(img, (cu, cv), (long_px, short_px), long_axis_deg)
+    found = long_lsd(_view(img), lsd=LSD)
+    assert found is not None
+    expected = math.radians(long_axis_deg) + math.pi / 2
+    assert -math.pi / 2 <= found.angle_rad < math.pi / 2
+    assert _axis_error_deg(found.angle_rad, expected) <= 2.0
+    assert math.dist(found.center_px, (cu, cv)) <= 3.0
+    assert found.width_px == pytest.approx(short_px, abs=3.0)
+    assert found.rule == "long.lsd"
+
+
+@pytest.mark.parametrize("long_axis_deg", [0.0, 30.0, 60.0, 90.0, 120.0, 150.0])
+def test_rules_agree_with_rotation_search_on_rectangles(long_axis_deg: float) -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    _box(img, (240.0, 180.0), (200.0, 50.0), long_axis_deg)
+    view = _view(img)
+    by_lsd = long_lsd(view, lsd=LSD, rule="columnar.lsd")
+    by_search = rotation_search_rule(view)
+    assert by_lsd is not None
+    assert by_lsd.rule == "columnar.lsd"
+    assert _axis_error_deg(by_lsd.angle_rad, by_search.angle_rad) <= 2.0
+    assert _axis_error_deg(by_search.angle_rad, math.radians(long_axis_deg + 90.0)) <= 1.0
+    assert math.dist(by_search.center_px, (240.0, 180.0)) <= 1.5
+
+
+def test_lsd_needs_a_long_edge() -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.circle(img, (240, 180), 60, 1, -1)  # a standing bottle from above
+    assert long_lsd(_view(img), lsd=LSD) is None
+    assert line_segments(np.zeros((20, 20), np.uint8), LSD).shape == (0, 4)
+
+
+def test_crossing_edges_meet_at_their_intersection() -> None:
+    # An L of two bars: the two longest edges cross near the corner.
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.rectangle(img, (100, 200), (300, 215), 1, -1)
+    cv2.rectangle(img, (100, 10), (115, 215), 1, -1)
+    found = long_lsd(_view(img), lsd=LSD)  # the outer edges, 206 and 201 px, meet at (100, 215)
+    assert found is not None
+    assert found.center_px[0] < 160
+    assert found.center_px[1] > 150
+
+
+@pytest.mark.parametrize("hollow", [True, False])
+def test_circle_rule_centres_on_the_inner_contour(hollow: bool) -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.circle(img, (200, 150), 60, 1, -1)
+    if hollow:
+        cv2.circle(img, (200, 150), 30, 0, -1)
+    found = circle_inner_contour(_view(img))
+    assert found.rule == ("circle.inner_contour" if hollow else "circle.inner_contour.solid")
+    assert math.dist(found.center_px, (200.0, 150.0)) <= 1.0
+    assert found.width_px == pytest.approx(121.0, abs=2.0)  # the outer diameter, across both walls
+
+
+def test_circle_closing_axis_crosses_an_elongated_outline() -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.ellipse(img, (240, 180), (90, 40), 25.0, 0, 360, 1, -1)
+    found = circle_inner_contour(_view(img))
+    assert _axis_error_deg(found.angle_rad, math.radians(25.0 + 90.0)) <= 2.0
+
+
+@pytest.mark.parametrize("radial_deg", [-150.0, -60.0, 0.0, 35.0, 100.0])
+def test_mug_rule_grasps_the_handle_across(radial_deg: float) -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    body = (240.0, 180.0)
+    cv2.circle(img, (240, 180), 50, 1, -1)
+    r = math.radians(radial_deg)
+    handle_center = (body[0] + 62 * math.cos(r), body[1] + 62 * math.sin(r))
+    _box(img, handle_center, (36.0, 10.0), radial_deg)  # a bar sticking out radially
+    found = mug_handle(_view(img))
+    assert found is not None
+    assert found.rule == "columnar.handle"
+    assert _axis_error_deg(found.angle_rad, r + math.pi / 2) <= 4.0
+    expected_center = (body[0] + 65 * math.cos(r), body[1] + 65 * math.sin(r))  # the part outside the body
+    assert math.dist(found.center_px, expected_center) <= 4.0
+    assert found.width_px == pytest.approx(10.0, abs=3.0)
+
+
+def test_mug_without_a_visible_handle_falls_back() -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.circle(img, (240, 180), 50, 1, -1)
+    assert mug_handle(_view(img)) is None
+
+
+def _screwdriver(axis_deg: float) -> tuple[np.ndarray, tuple[float, float]]:
+    """A wide handle (110 × 28 px) and a thin shaft (95 × 6 px) along ``axis_deg``."""
+    img = np.zeros(SHAPE, np.uint8)
+    a = math.radians(axis_deg)
+    c, s = math.cos(a), math.sin(a)
+    handle = (240.0 - 55 * c, 180.0 - 55 * s)
+    shaft = (240.0 + 47.5 * c, 180.0 + 47.5 * s)
+    _box(img, handle, (110.0, 28.0), axis_deg)
+    _box(img, shaft, (95.0, 6.0), axis_deg)
+    return img, handle
+
+
+@pytest.mark.parametrize("axis_deg", [-170.0, -100.0, -20.0, 0.0, 45.0, 95.0, 160.0])
+def test_blade_rule_holds_the_grasp_part(axis_deg: float) -> None:
+    img, handle = _screwdriver(axis_deg)
+    found = blade_quadrant(_view(img))
+    assert found.rule == "blade.quadrant"
+    assert _axis_error_deg(found.angle_rad, math.radians(axis_deg) + math.pi / 2) <= 2.0
+    assert math.dist(found.center_px, handle) <= 8.0
+    assert found.width_px == pytest.approx(28.0, abs=3.0)
+    narrower = blade_quadrant(_view(img), grasp_part="narrower")
+    assert math.dist(narrower.center_px, handle) > 40.0
+
+
+def test_round_grasp_is_held_in_the_middle() -> None:
+    # A wrench: two round heads on a thin shaft; the grasp is the shaft's middle.
+    img = np.zeros(SHAPE, np.uint8)
+    _box(img, (240.0, 180.0), (170.0, 14.0), 30.0)
+    for sign in (-1, 1):
+        cv2.circle(
+            img, (round(240 + sign * 90 * math.cos(math.radians(30))), round(180 + sign * 45)), 18, 1, -1
+        )
+    found = blade_quadrant(_view(img), round_grasp=True)
+    assert found.rule == "blade.middle"
+    assert math.dist(found.center_px, (240.0, 180.0)) <= 3.0
+    assert _axis_error_deg(found.angle_rad, math.radians(120.0)) <= 3.0
+    assert found.width_px == pytest.approx(14.0, abs=3.0)
+
+
+def test_opening_is_centred_between_the_jaws() -> None:
+    points = np.array([[x, y] for x in range(10, 31) for y in range(5)], dtype=np.float64)
+    centred, width = opening_along(points, center_px=(12.0, 2.0), angle_rad=0.0, jaw_px=4.0)
+    assert width == pytest.approx(21.0)
+    assert centred == pytest.approx((20.0, 2.0))
+
+
+def test_object_view_crops_with_a_margin() -> None:
+    mask = np.zeros(SHAPE, bool)
+    mask[100:110, 200:230] = True
+    view = object_view(mask, bbox_px=(200, 100, 230, 110), jaw_px=0.2, margin_px=4)
+    assert view is not None
+    assert view.origin_px == (196, 96)
+    assert view.mask_u8.shape == (18, 38)
+    assert view.to_image(view.centroid_px) == pytest.approx((214.5, 104.5))
+    assert view.jaw_px == 1.0
+    assert object_view(np.zeros(SHAPE, bool), bbox_px=(0, 0, 10, 10), jaw_px=5.0) is None

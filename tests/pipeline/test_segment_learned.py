@@ -1,0 +1,194 @@
+"""The learned segmenter: decoding, weights files, the stage, the shipped weights, lazy torch."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from grasplog.errors import ConfigError, ModelError
+from grasplog.pipeline.config import apply_overrides
+from grasplog.pipeline.learned.inference import DecodeParams, decode_outputs, prepare_input
+from grasplog.pipeline.learned.model import ModelSpec, build_model
+from grasplog.pipeline.learned.targets import encode_targets
+from grasplog.pipeline.learned.weights import (
+    SHIPPED_WEIGHTS,
+    load_checkpoint,
+    save_checkpoint,
+    sha256_file,
+    shipped_path,
+)
+from grasplog.pipeline.registry import StageContext
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
+
+SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8)
+
+
+def _logits_from_targets(spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]]) -> torch.Tensor:
+    """A perfect network output for an instance image (what training aims at)."""
+    t = encode_targets(spec, ids, classes)
+    h, w = ids.shape
+    out = torch.zeros((1, spec.out_channels, h, w))
+    out[0, 0] = torch.from_numpy(np.where(t.fg > 0, 8.0, -8.0))
+    heat = np.clip(t.heat, 1e-4, 1 - 1e-4)
+    out[0, 1] = torch.from_numpy(np.log(heat / (1 - heat)))
+    out[0, 2:4] = torch.from_numpy(t.offset)
+    n_sub = len(spec.subcategories)
+    for k, (sub, kind) in classes.items():
+        m = torch.from_numpy(ids == k)
+        out[0, 4 + sub][m] = 6.0
+        out[0, 4 + n_sub + kind][m] = 6.0
+    return out
+
+
+def test_decoding_inverts_the_targets_of_touching_objects() -> None:
+    ids = np.zeros((30, 40), np.uint8)
+    ids[5:15, 4:20] = 1  # a bar
+    ids[5:25, 20:30] = 2  # touching it on the right
+    ids[20:28, 2:10] = 3
+    classes = {1: (0, 0), 2: (3, 7), 3: (2, 4)}
+    raw = _logits_from_targets(SMALL, ids, classes)
+    found = decode_outputs(SMALL, raw, frame_width=80, frame_height=60, params=DecodeParams(min_area_px=10))
+    assert len(found) == 3
+    full = np.kron(ids, np.ones((2, 2), np.uint8))
+    by_sub = {inst.subcategory_index: inst for inst in found}
+    assert set(by_sub) == {0, 3, 2}
+    for k, (sub, kind) in classes.items():
+        inst = by_sub[sub]
+        truth = full == k
+        iou = (inst.mask & truth).sum() / (inst.mask | truth).sum()
+        assert iou > 0.9
+        assert inst.kind_index == kind
+        assert inst.score > 0.9
+    assert by_sub[0].bbox_px == (8, 10, 40, 30)
+
+
+def test_decoding_an_empty_frame_gives_nothing() -> None:
+    raw = _logits_from_targets(SMALL, np.zeros((30, 40), np.uint8), {})
+    assert decode_outputs(SMALL, raw, frame_width=80, frame_height=60, params=DecodeParams()) == []
+
+
+def test_prepare_input_channels() -> None:
+    rgb = np.full((48, 64, 3), 255, np.uint8)
+    depth = np.full((48, 64), 0.6, np.float32)
+    depth[10:20, 10:20] = 0.5
+    depth[0, :] = 0.0
+    x = prepare_input(SMALL, rgb, depth)
+    assert x.shape == (5, 48, 64)
+    assert np.allclose(x[:3], 0.5)
+    assert x[3, 15, 15] == pytest.approx(1.0)  # 10 cm above the table
+    assert x[3, 30, 30] == 0.0
+    assert x[4, 0].sum() == 0 and x[4, 30, 30] == 1.0
+    assert np.all(prepare_input(SMALL, rgb, None)[3:] == 0)
+
+
+def _small_weights(tmp_path: Path) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path / "small.pt"
+    save_checkpoint(path, spec=SMALL, state_dict=build_model(SMALL).state_dict(), meta={"note": "test"})
+    return path
+
+
+def _observation(width: int = 128, height: int = 96) -> Observation:
+    rng = np.random.default_rng(3)
+    intr = CameraIntrinsics(width=width, height=height, fx=100.0, fy=100.0, cx=63.5, cy=47.5)
+    return Observation(
+        color=ColorImage(stamp_ns=11, pixels=rng.integers(0, 256, (height, width, 3), dtype=np.uint8)),
+        depth=DepthImage(stamp_ns=11, raw=rng.integers(500, 700, (height, width)).astype(np.uint16)),
+        calibration=CameraCalibration(color=intr, depth=intr),
+    )
+
+
+def test_weights_round_trip_and_hash_check(tmp_path: Path) -> None:
+    path = _small_weights(tmp_path)
+    ck = load_checkpoint(path, expected_sha256=sha256_file(path))
+    assert ck.spec == SMALL
+    assert ck.meta == {"note": "test"}
+    with pytest.raises(ModelError, match="sha256"):
+        load_checkpoint(path, expected_sha256="0" * 64)
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(ModelError, match="not a readable"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"something": 1}, tmp_path / "other.pt")
+    with pytest.raises(ModelError, match="format tag"):
+        load_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(ModelError, match="do not exist"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_stage_runs_deterministically_and_reports_its_model(tmp_path: Path) -> None:
+    path = _small_weights(tmp_path)
+    config = LearnedSegmentConfig(weights=str(path), score_threshold=0.0, center_threshold=0.0, min_area_px=1)
+    seg = LearnedSegmenter(config, StageContext(threads=1))
+    obs = _observation()
+    a = seg.segment(obs)
+    b = seg.segment(obs)
+    assert (a.width, a.height, a.stamp_ns) == (128, 96, 11)
+    assert len(a) == len(b)
+    for da, db in zip(a, b, strict=True):
+        assert np.array_equal(da.mask, db.mask)
+        assert da.score == db.score
+        assert da.mask.shape == (96, 128)
+    assert [d.instance_id for d in a] == list(range(1, len(a) + 1))
+    assert seg.model_info() == (("segment.learned/small", sha256_file(path)),)
+    assert torch.get_num_threads() == 1
+    assert torch.are_deterministic_algorithms_enabled()
+
+
+def test_config_errors(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="score_threshold"):
+        apply_overrides(segmenter="learned", assignments=["segment.score_threshold=1.5"])
+    with pytest.raises(ModelError, match="neither shipped"):
+        LearnedSegmenter(LearnedSegmentConfig(weights="no-such-model"), StageContext())
+    other = replace(SMALL, widths=(4, 8, 8, 8, 16))
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "bad.pt", spec=SMALL, state_dict=build_model(other).state_dict(), meta={})
+    with pytest.raises(ModelError, match="do not fit"):
+        LearnedSegmenter(LearnedSegmentConfig(weights=str(tmp_path / "bad.pt")), StageContext())
+
+
+def test_shipped_weights_match_their_recorded_hash() -> None:
+    assert SHIPPED_WEIGHTS, "grasplog/models/models.json lists no shipped weights"
+    registry = json.loads((Path(__file__).parents[2] / "grasplog/models/models.json").read_text())
+    assert [m["name"] for m in registry["models"]] == [w.name for w in SHIPPED_WEIGHTS]
+    for entry in SHIPPED_WEIGHTS:
+        path = shipped_path(entry.name)
+        assert sha256_file(path) == entry.sha256
+        assert path.stat().st_size < 8 * 1024 * 1024
+        assert entry.command.startswith("grasplog train segmenter")
+
+
+def _run_python(code: str) -> str:
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+def test_torch_is_not_imported_until_a_learned_stage_is_built() -> None:
+    out = _run_python(
+        "import sys, grasplog\n"
+        "from grasplog.pipeline.config import apply_overrides, default_config\n"
+        "from grasplog.pipeline.registry import implementations\n"
+        "implementations('segment'); default_config()\n"
+        "c = apply_overrides(segmenter='learned'); c.to_toml()\n"
+        "apply_overrides(segmenter='torchscript:/tmp/x.pt')\n"
+        "print('torch' in sys.modules, c.stage('segment').impl)\n"
+    )
+    assert out == "False learned"
+
+
+def test_building_the_default_pipeline_does_not_import_torch() -> None:
+    out = _run_python(
+        "import sys\n"
+        "from grasplog.pipeline import Pipeline, default_config\n"
+        "Pipeline(default_config())\n"
+        "print('torch' in sys.modules)\n"
+    )
+    assert out == "False"

@@ -1,0 +1,84 @@
+"""The CLI's info, recover and --version: output, one-line errors, exit codes (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from grasplog import __version__, topics
+from grasplog.cli import main
+
+
+def test_version_through_python_m() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "grasplog", "--version"], capture_output=True, text=True, check=False, timeout=60
+    )
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f"grasplog {__version__}"
+
+
+def test_info_table_and_json(tiny_session: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["info", str(tiny_session)]) == 0
+    out = capsys.readouterr().out
+    assert topics.COLOR_IMAGE in out and "sensor_msgs/msg/Image" in out
+    assert "dropped:    0" in out
+    assert "grasplog.calibration" in out and "robot.urdf" in out
+    assert main(["info", "--json", str(tiny_session)]) == 0
+    facts = json.loads(capsys.readouterr().out)
+    by_topic = {t["topic"]: t for t in facts["topics"]}
+    assert by_topic[topics.DEPTH_IMAGE]["count"] == 5
+    assert facts["format_version"] == topics.FORMAT_VERSION
+    assert facts["metadata"]["grasplog.models"] == {"m": "ab"}
+
+
+def test_info_on_a_truncated_file_says_so(tiny_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "cut.mcap"
+    data = tiny_session.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["info", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "damaged:" in out and "grasplog recover" in out
+
+
+def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["recover", str(tiny_session), "-o", str(tmp_path / "a.mcap")]) == 0
+    assert "recovered all" in capsys.readouterr().out
+    cut = tmp_path / "cut.mcap"
+    data = tiny_session.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    assert main(["recover", str(cut), "-o", str(tmp_path / "b.mcap")]) == 3
+    assert "lost" in capsys.readouterr().out
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert main(["recover", str(junk), "-o", str(tmp_path / "c.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("grasplog: error:") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["info", "/no/such/file.mcap"], ["recover", "/no/such/file.mcap", "-o", "/tmp/x.mcap"], ["info"]],
+)
+def test_errors_are_one_line_with_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse's usage errors exit through its own path
+        code = int(exit_.code or 0)
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("grasplog: error:")
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_newer_session_is_refused_by_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from grasplog.recorder import SessionInfo, SessionWriter, VirtualClock
+
+    path = tmp_path / "future.mcap"
+    with SessionWriter(path, clock=VirtualClock(), session_info=SessionInfo(format_version="3.1")):
+        pass
+    assert main(["info", str(path)]) == 2
+    assert "upgrade grasplog" in capsys.readouterr().err
