@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from grasplog.datasets.synthetic import ObjectTruth, Scene, make_scene
 from grasplog.pipeline.config import resolve_config
 from grasplog.pipeline.core import Pipeline
-from grasplog.pipeline.cornell import GraspRectangle, cornell_match
+from grasplog.pipeline.cornell import GraspRectangle, as_rectangle, cornell_match
 from grasplog.pipeline.imputation import METHODS, SEED_METHODS
 from grasplog.pipeline.registry import StageContext, get_stage
 from grasplog.types import DetectionArray, Grasp, PipelineOutput, normalize_angle_rad
@@ -81,6 +81,16 @@ def truth_rectangles(truth: ObjectTruth, pred: Grasp) -> list[GraspRectangle]:
             angle = g.angle_rad + k * step
         rects.append(GraspRectangle(g.center_px, angle, g.width_px, g.jaw_px))
     return rects
+
+
+def grasp_visible(truth: ObjectTruth) -> bool:
+    """True when a truth grasp's centre lies on the object's visible mask (within 1 px)."""
+    h, w = truth.mask.shape
+    for g in truth.grasps:
+        u, v = round(g.center_px[0]), round(g.center_px[1])
+        if truth.mask[max(0, v - 1) : min(h, v + 2), max(0, u - 1) : min(w, u + 2)].any():
+            return True
+    return False
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -139,7 +149,9 @@ class Tally:
     visible: int = 0
     matched: int = 0
     mask_ious: list[float] = field(default_factory=list)
-    cornell: dict[str, dict[str, list[bool]]] = field(
+    # (variant, subset) → scenario → successes; subsets: all, visible (the truth grasp's
+    # centre is on the object's visible mask), target (the scene's nearest object).
+    cornell: dict[tuple[str, str], dict[str, list[bool]]] = field(
         default_factory=lambda: defaultdict(lambda: defaultdict(list))
     )
     cornell_raw: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
@@ -191,8 +203,8 @@ def evaluate(args: argparse.Namespace) -> Tally:
         truth_by_id = {t.instance_id: t for t in visible}
         # Nearest-object target per method, over the matched objects only.
         matched_truths = [truth_by_id[tid] for tid in matches]
+        true_target = min(matched_truths, key=lambda t: t.true_depth_m).instance_id if matched_truths else 0
         if len(matched_truths) >= 2:
-            true_target = min(matched_truths, key=lambda t: t.true_depth_m).instance_id
             for method in METHODS:
                 best = None
                 for tid, (did, _) in matches.items():
@@ -212,8 +224,12 @@ def evaluate(args: argparse.Namespace) -> Tally:
                 if pred is None or not truth.grasps:
                     ok = False
                 else:
-                    pred_rect = GraspRectangle(
-                        pred.center_px, pred.angle_rad, pred.width_px, truth.grasps[0].jaw_px
+                    pred_rect = (
+                        as_rectangle(pred)
+                        if math.isfinite(pred.width_m) and pred.width_m > 0
+                        else GraspRectangle(
+                            pred.center_px, pred.angle_rad, pred.width_px, truth.grasps[0].jaw_px
+                        )
                     )
                     ok = any(cornell_match(pred_rect, r) for r in truth_rectangles(truth, pred))
                     if name == "rules":
@@ -227,7 +243,11 @@ def evaluate(args: argparse.Namespace) -> Tally:
                         )
                         center_px = min(math.dist(pred.center_px, g.center_px) for g in truth.grasps)
                         tally.center_mm.append(center_px * z / fx * 1000.0)
-                tally.cornell[name][scenario].append(ok)
+                tally.cornell[name, "all"][scenario].append(ok)
+                if grasp_visible(truth):
+                    tally.cornell[name, "visible"][scenario].append(ok)
+                if tid == true_target:
+                    tally.cornell[name, "target"][scenario].append(ok)
                 if name == "rules":
                     tally.by_kind_cornell[truth.kind].append(ok)
         if args.verbose and (i + 1) % 20 == 0:
@@ -252,19 +272,20 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
         f"detection recall (mask IoU >= 0.5): {_pct(recall)} %  ({tally.matched}/{tally.visible}); mean mask IoU {miou:.3f}"
     )
     print()
-    print("Cornell success (%), by scenario      " + "".join(f"{s:>10}" for s in SCENARIOS) + "       all")
-    for name in ("rules", "rotation_search"):
-        per = tally.cornell[name]
-        cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
-        everything = [v for s in SCENARIOS for v in per[s]]
-        label = f"{name}{' (baseline: seed 002)' if name == 'rotation_search' else ''}"
-        print(f"  {label:<36}{cells}{_pct(_rate(everything)):>10}")
-    raw = "".join(f"{_pct(_rate(tally.cornell_raw[s])):>10}" for s in SCENARIOS)
-    print(f"  {'rules, symmetric truth not turned':<36}{raw}")
     print(
-        "  objects per scenario                "
-        + "".join(f"{len(tally.cornell['rules'][s]):>10}" for s in SCENARIOS)
+        "Cornell success (%), by scenario          " + "".join(f"{s:>10}" for s in SCENARIOS) + "       all"
     )
+    for subset in ("all", "visible", "target"):
+        for name in ("rules", "rotation_search"):
+            per = tally.cornell[name, subset]
+            cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
+            everything = [v for s in SCENARIOS for v in per[s]]
+            label = f"{subset}: {name}{' (baseline)' if name == 'rotation_search' else ''}"
+            print(f"  {label:<40}{cells}{_pct(_rate(everything)):>10}")
+        counts = "".join(f"{len(tally.cornell['rules', subset][s]):>10}" for s in SCENARIOS)
+        print(f"  {subset + ': objects':<40}{counts}")
+    raw = "".join(f"{_pct(_rate(tally.cornell_raw[s])):>10}" for s in SCENARIOS)
+    print(f"  {'all: rules, symmetric truth not turned':<40}{raw}")
     print()
     print("Cornell success (%) of the rules by kind:")
     for kind in sorted(tally.by_kind_cornell):
@@ -307,18 +328,22 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
     print(
         f"best method: {best} ({avg[best]:.3f} %); best seed method: {best_seed} ({avg[best_seed]:.3f} %); skip: {avg['skip']:.3f} %"
     )
-    iso = _rate(tally.cornell["rules"]["isolated"])
-    stacked = _rate(tally.cornell["rules"]["stacked"])
+    iso = _rate(tally.cornell["rules", "all"]["isolated"])
+    iso_base = _rate(tally.cornell["rotation_search", "all"]["isolated"])
     return {
         "benchmark": "pipeline_accuracy" + ("_oracle" if args.oracle_masks else ""),
         "value": round(iso, 4),
         "unit": "cornell_success_isolated",
-        "baseline": round(_rate(tally.cornell["rotation_search"]["isolated"]), 4),
-        "ratio": round(iso / _rate(tally.cornell["rotation_search"]["isolated"]), 3),
+        "baseline": round(iso_base, 4),
+        "ratio": round(iso / iso_base, 3) if iso_base else None,
         "target": 0.95,
-        "cornell_stacked": round(stacked, 4),
-        "cornell_stacked_baseline": round(_rate(tally.cornell["rotation_search"]["stacked"]), 4),
-        "cornell_stacked_target": 0.85,
+        "cornell_stacked_all": round(_rate(tally.cornell["rules", "all"]["stacked"]), 4),
+        "cornell_stacked_visible": round(_rate(tally.cornell["rules", "visible"]["stacked"]), 4),
+        "cornell_stacked_target": round(_rate(tally.cornell["rules", "target"]["stacked"]), 4),
+        "cornell_stacked_visible_baseline": round(
+            _rate(tally.cornell["rotation_search", "visible"]["stacked"]), 4
+        ),
+        "cornell_stacked_goal": 0.85,
         "detection_recall": round(recall, 4),
         "mask_iou": round(miou, 4),
         "grasp_center_error_mm_median": round(statistics.median(centre), 2) if centre else None,

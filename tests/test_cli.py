@@ -15,7 +15,11 @@ from grasplog.cli import main
 
 def test_version_through_python_m() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "grasplog", "--version"], capture_output=True, text=True, check=False, timeout=60
+        [sys.executable, "-m", "grasplog", "--version"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
     )
     assert proc.returncode == 0
     assert proc.stdout.strip() == f"grasplog {__version__}"
@@ -24,9 +28,11 @@ def test_version_through_python_m() -> None:
 def test_info_table_and_json(tiny_session: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["info", str(tiny_session)]) == 0
     out = capsys.readouterr().out
-    assert topics.COLOR_IMAGE in out and "sensor_msgs/msg/Image" in out
+    assert topics.COLOR_IMAGE in out
+    assert "sensor_msgs/msg/Image" in out
     assert "dropped:    0" in out
-    assert "grasplog.calibration" in out and "robot.urdf" in out
+    assert "grasplog.calibration" in out
+    assert "robot.urdf" in out
     assert main(["info", "--json", str(tiny_session)]) == 0
     facts = json.loads(capsys.readouterr().out)
     by_topic = {t["topic"]: t for t in facts["topics"]}
@@ -35,13 +41,16 @@ def test_info_table_and_json(tiny_session: Path, capsys: pytest.CaptureFixture[s
     assert facts["metadata"]["grasplog.models"] == {"m": "ab"}
 
 
-def test_info_on_a_truncated_file_says_so(tiny_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_on_a_truncated_file_says_so(
+    tiny_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     cut = tmp_path / "cut.mcap"
     data = tiny_session.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     assert main(["info", str(cut)]) == 0
     out = capsys.readouterr().out
-    assert "damaged:" in out and "grasplog recover" in out
+    assert "damaged:" in out
+    assert "grasplog recover" in out
 
 
 def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -56,7 +65,8 @@ def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.C
     junk.write_bytes(b"not an mcap file at all")
     assert main(["recover", str(junk), "-o", str(tmp_path / "c.mcap")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("grasplog: error:") and err.count("\n") == 1
+    assert err.startswith("grasplog: error:")
+    assert err.count("\n") == 1
 
 
 @pytest.mark.parametrize(
@@ -71,7 +81,8 @@ def test_errors_are_one_line_with_exit_2(argv: list[str], capsys: pytest.Capture
     assert code == 2
     err = capsys.readouterr().err
     assert err.startswith("grasplog: error:")
-    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.count("\n") == 1
+    assert "Traceback" not in err
 
 
 def test_newer_session_is_refused_by_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -22,7 +22,9 @@ ENV = {**os.environ, "RERUN_ANALYTICS": "0"}
 
 
 def _rerun(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([str(RERUN), *args], capture_output=True, text=True, env=ENV, timeout=120, check=False)
+    return subprocess.run(
+        [str(RERUN), *args], capture_output=True, text=True, env=ENV, timeout=120, check=False
+    )
 
 
 def test_rerun_mcap_check_passes(tiny_session: Path) -> None:

@@ -53,7 +53,9 @@ finite = st.floats(-1e6, 1e6)
 f32 = st.floats(width=32, allow_nan=False)
 text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
 frames = st.sampled_from(["camera_color_optical_frame", "base_link", "x/y"])
-joint_names = st.lists(text.filter(lambda s: s != topics.GRIPPER_JOINT), min_size=0, max_size=4, unique=True).map(tuple)
+joint_names = st.lists(
+    text.filter(lambda s: s != topics.GRIPPER_JOINT), min_size=0, max_size=4, unique=True
+).map(tuple)
 subcats = st.sampled_from(sorted(SUBCATEGORY_TO_CATEGORY))
 sizes = st.tuples(st.integers(1, 12), st.integers(1, 12))
 
@@ -65,17 +67,20 @@ def same(a: Any, b: Any, *, tol: float = 0.0) -> None:
         for f in dataclasses.fields(a):
             same(getattr(a, f.name), getattr(b, f.name), tol=tol)
     elif isinstance(a, np.ndarray):
-        assert isinstance(b, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype
+        assert isinstance(b, np.ndarray)
+        assert a.shape == b.shape
+        assert a.dtype == b.dtype
         if tol:
             np.testing.assert_allclose(a, b, atol=tol)
         else:
             np.testing.assert_array_equal(a, b)
     elif isinstance(a, (tuple, list)):
-        assert isinstance(b, (tuple, list)) and len(a) == len(b), (a, b)
+        assert isinstance(b, (tuple, list)), (a, b)
+        assert len(a) == len(b), (a, b)
         for x, y in zip(a, b, strict=True):
             same(x, y, tol=tol)
     elif isinstance(a, float):
-        assert (math.isnan(b) if math.isnan(a) else a == b or abs(a - b) <= tol), (a, b)
+        assert math.isnan(b) if math.isnan(a) else a == b or abs(a - b) <= tol, (a, b)
     else:
         assert a == b, (a, b)
 
@@ -87,7 +92,9 @@ def round_trip(topic: str, value: Any) -> Any:
 
 @SETTINGS
 @given(stamp=stamps, size=sizes, encoding=st.sampled_from(["rgb8", "bgr8"]), data=st.data(), frame=frames)
-def test_color_image(stamp: int, size: tuple[int, int], encoding: str, data: st.DataObject, frame: str) -> None:
+def test_color_image(
+    stamp: int, size: tuple[int, int], encoding: str, data: st.DataObject, frame: str
+) -> None:
     pixels = data.draw(hnp.arrays(np.uint8, (*size, 3)))
     img = ColorImage(stamp, pixels, encoding, frame)  # type: ignore[arg-type]
     same(round_trip(topics.COLOR_IMAGE, img), img)
@@ -104,7 +111,8 @@ def test_compressed_color_matches_opencv(stamp: int, size: tuple[int, int], data
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(pixels[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 90])
     assert ok
     np.testing.assert_array_equal(got.pixels, cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
-    assert got.stamp_ns == stamp and got.encoding == "rgb8"
+    assert got.stamp_ns == stamp
+    assert got.encoding == "rgb8"
 
 
 @SETTINGS
@@ -136,7 +144,9 @@ def test_instance_images(stamp: int, size: tuple[int, int], data: st.DataObject)
     dist=st.lists(finite, max_size=8).map(tuple),
     frame=frames,
 )
-def test_camera_info(stamp: int, w: int, h: int, k: tuple[float, ...], dist: tuple[float, ...], frame: str) -> None:
+def test_camera_info(  # noqa: PLR0917 - hypothesis passes the strategies by keyword
+    stamp: int, w: int, h: int, k: tuple[float, ...], dist: tuple[float, ...], frame: str
+) -> None:
     info = CameraInfo(stamp, CameraIntrinsics(w, h, *k, distortion=dist, frame_id=frame))
     same(round_trip(topics.COLOR_INFO, info), info)
     same(round_trip(topics.DEPTH_INFO, info), info)
@@ -357,7 +367,15 @@ counters = st.integers(0, 2**62)
 @given(
     stamp=stamps,
     healths=st.lists(
-        st.builds(TopicHealth, st.sampled_from(sorted(topics.CATALOGUE)), counters, counters, counters, counters, counters),
+        st.builds(
+            TopicHealth,
+            st.sampled_from(sorted(topics.CATALOGUE)),
+            counters,
+            counters,
+            counters,
+            counters,
+            counters,
+        ),
         max_size=4,
     ),
     level=st.sampled_from(["ok", "warn", "error"]),

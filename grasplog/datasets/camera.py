@@ -155,8 +155,12 @@ def _fx_for_hfov(width: int, hfov_deg: float) -> float:
 CAMERA_PRESETS: dict[str, CameraPreset] = {
     "l515": CameraPreset(
         name="l515",
-        color=StreamModel(1280, 720, _fx_for_hfov(1280, 70.8), _fx_for_hfov(1280, 70.8), 639.5 + 2.0, 359.5 - 1.5),
-        depth=StreamModel(640, 480, _fx_for_hfov(640, 69.4), _fx_for_hfov(640, 69.4), 319.5 + 3.0, 239.5 - 2.0),
+        color=StreamModel(
+            1280, 720, _fx_for_hfov(1280, 70.8), _fx_for_hfov(1280, 70.8), 639.5 + 2.0, 359.5 - 1.5
+        ),
+        depth=StreamModel(
+            640, 480, _fx_for_hfov(640, 69.4), _fx_for_hfov(640, 69.4), 319.5 + 3.0, 239.5 - 2.0
+        ),
         depth_roll_rad=math.radians(0.25),
         invalid_band_px=(4, 3, 6, 3),
         native_depth_unit_m=0.00025,

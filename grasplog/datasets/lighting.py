@@ -41,7 +41,11 @@ def random_light(rng: np.random.Generator, *, intensity: float) -> Light:
     elevation = math.radians(float(rng.uniform(45.0, 80.0)))
     azimuth = float(rng.uniform(0.0, 2 * math.pi))
     direction = np.array(
-        [math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)]
+        [
+            math.cos(elevation) * math.cos(azimuth),
+            math.cos(elevation) * math.sin(azimuth),
+            math.sin(elevation),
+        ]
     )
     return Light(
         direction=direction,
@@ -75,7 +79,7 @@ def face_colors(
     half /= np.linalg.norm(half, axis=1, keepdims=True)
     spec = shiny[parts] * np.clip(np.sum(normals * half, axis=1), 0.0, 1.0) ** 40 * 0.9
     color = albedo[parts] * shade[:, None] + spec[:, None]
-    return color.astype(np.float32)
+    return np.asarray(color, dtype=np.float32)
 
 
 def shadow_mask(
@@ -102,7 +106,7 @@ def shadow_mask(
         hull = cv2.convexHull(np.round(uv * 16).astype(np.int32))
         cv2.fillConvexPoly(mask, hull, 1.0, lineType=cv2.LINE_8, shift=4)
     if light.shadow_blur_px > 0:
-        mask = cv2.GaussianBlur(mask, (0, 0), light.shadow_blur_px)
+        mask = np.asarray(cv2.GaussianBlur(mask, (0, 0), light.shadow_blur_px), dtype=np.float32)
     return mask
 
 

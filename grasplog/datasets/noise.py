@@ -23,10 +23,13 @@ def approx_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> F32Image:
     raw = random_bytes(rng, 3 * n).reshape(3, n)
     total = raw[0].astype(np.int16) + raw[1] + raw[2]
     # Each byte has mean 127.5 and variance (256² - 1) / 12, so the sum has σ ≈ 127.99.
-    return ((total.astype(np.float32) - np.float32(382.5)) * np.float32(1.0 / 127.99)).reshape(shape)
+    out = (total.astype(np.float32) - np.float32(382.5)) * np.float32(1.0 / 127.99)
+    return np.asarray(out.reshape(shape), dtype=np.float32)
 
 
-def smooth_noise(rng: np.random.Generator, h: int, w: int, cell_px: float, *, normalize: bool = True) -> F32Image:
+def smooth_noise(
+    rng: np.random.Generator, h: int, w: int, cell_px: float, *, normalize: bool = True
+) -> F32Image:
     """Smooth zero-mean noise with features about ``cell_px`` wide (unit σ when ``normalize``)."""
     gh, gw = max(2, int(h / cell_px) + 2), max(2, int(w / cell_px) + 2)
     grid = rng.standard_normal((gh, gw)).astype(np.float32)

@@ -12,9 +12,10 @@
 seed, a scenario is drawn — isolated 30 %, touching 25 %, stacked 25 %, tools 20 % —
 with that scenario's objects; the table finish is uniform over all six; lighting
 uniform in [0.7, 1.3]; noise uniform in [0.6, 1.4]; ``hole_rate`` uniform in
-[0.02, 0.2] for 70 % of the seeds and in [0.3, 0.6] for the other 30 % (the worst
-frames, missing ≥ 30 % of the depth inside objects like the real captures in the
-shared data, which miss 35-40 %).
+[0.02, 0.12] for 75 % of the seeds and in [0.25, 0.45] for the other 25 %. Over seeds
+0-23 the share of object pixels without depth (edges, occlusion shadows, holes, the
+band) has median ≈ 0.25, minimum ≈ 0.08 and maximum ≈ 0.6: the worst frames miss
+≥ 30 % like the real RealSense-class captures (35-40 % missing) do.
 """
 
 from __future__ import annotations
@@ -130,11 +131,16 @@ def _isolated(rng: np.random.Generator, n: int | None) -> list[ObjectSpec]:
     return placed
 
 
-def _touch(spec: ObjectSpec, anchor_xy: tuple[float, float], direction: float, hulls: list[Hull]) -> ObjectSpec | None:
+def _touch(
+    spec: ObjectSpec, anchor_xy: tuple[float, float], direction: float, hulls: list[Hull]
+) -> ObjectSpec | None:
     """Slide ``spec`` from ``anchor_xy`` along ``direction`` until it just clears ``hulls``."""
     lo, hi = 0.0, 0.35
     dx, dy = math.cos(direction), math.sin(direction)
-    at = lambda d: _with_xy(spec, anchor_xy[0] + d * dx, anchor_xy[1] + d * dy)  # noqa: E731
+
+    def at(d: float) -> ObjectSpec:
+        return _with_xy(spec, anchor_xy[0] + d * dx, anchor_xy[1] + d * dy)
+
     if _overlaps(_hull(at(hi)), hulls):
         return None
     for _ in range(16):
@@ -156,7 +162,11 @@ def _touching(rng: np.random.Generator, n: int | None) -> list[ObjectSpec]:
     count = int(n if n is not None else rng.integers(3, 7))
     cx, cy = WORKSPACE_CENTER_M
     first_kind = _GRASPABLE[int(rng.integers(len(_GRASPABLE)))]
-    placed = [_random_object(rng, first_kind, cx + float(rng.uniform(-0.04, 0.04)), cy + float(rng.uniform(-0.03, 0.03)))]
+    placed = [
+        _random_object(
+            rng, first_kind, cx + float(rng.uniform(-0.04, 0.04)), cy + float(rng.uniform(-0.03, 0.03))
+        )
+    ]
     hulls = [_hull(placed[0])]
     for _ in range(count - 1):
         kind = _GRASPABLE[int(rng.integers(len(_GRASPABLE)))]
@@ -212,7 +222,9 @@ def _tools(rng: np.random.Generator, n: int | None) -> list[ObjectSpec]:
     cx += float(rng.uniform(-0.04, 0.04))
     cy += float(rng.uniform(-0.03, 0.03))
     placed = []
-    kinds = sorted((_TOOL_KINDS[int(rng.integers(len(_TOOL_KINDS)))] for _ in range(count)), key=lambda k: k != "wrench")
+    kinds = sorted(
+        (_TOOL_KINDS[int(rng.integers(len(_TOOL_KINDS)))] for _ in range(count)), key=lambda k: k != "wrench"
+    )
     for kind in kinds:
         r = float(rng.uniform(0.0, 0.065))
         a = float(rng.uniform(0, 2 * math.pi))
@@ -267,7 +279,7 @@ def scene_spec(
         background: Background = BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
         lighting = float(rng.uniform(0.7, 1.3))
         noise = float(rng.uniform(0.6, 1.4))
-        hole_rate = float(rng.uniform(0.02, 0.2)) if rng.random() < 0.7 else float(rng.uniform(0.3, 0.6))
+        hole_rate = float(rng.uniform(0.02, 0.12)) if rng.random() < 0.75 else float(rng.uniform(0.25, 0.45))
     else:
         builder, backgrounds, hole_rate = _SCENARIOS[preset]
         background = backgrounds[int(rng.integers(len(backgrounds)))]

@@ -117,7 +117,9 @@ def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
             q_labels.append(np.full(int(ok.sum()), label))
             q_parts.append(np.full(int(ok.sum()), part))
         for z, sign, order in ((prism.z1, 1.0, slice(None)), (prism.z0, -1.0, slice(None, None, -1))):
-            pts = np.concatenate([prism.outline[order], np.full((len(prism.outline), 1), z)], axis=1) @ R.T + t
+            pts = (
+                np.concatenate([prism.outline[order], np.full((len(prism.outline), 1), z)], axis=1) @ R.T + t
+            )
             caps.append(pts)
             if prism.hole is None:
                 holes.append(None)
@@ -130,8 +132,16 @@ def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
     quad_arr = np.concatenate(quads) if quads else np.zeros((0, 4, 3))
     normals = np.concatenate([*q_normals, np.array(c_normals).reshape(-1, 3)]) if quads else np.zeros((0, 3))
     centers = np.concatenate([quad_arr.mean(axis=1), np.array([c.mean(axis=0) for c in caps]).reshape(-1, 3)])
-    labels = np.concatenate([*q_labels, np.array(c_labels, dtype=np.int64)]).astype(np.int64) if quads else np.zeros(0, np.int64)
-    parts = np.concatenate([*q_parts, np.array(c_parts, dtype=np.int64)]).astype(np.int64) if quads else np.zeros(0, np.int64)
+    labels = (
+        np.concatenate([*q_labels, np.array(c_labels, dtype=np.int64)]).astype(np.int64)
+        if quads
+        else np.zeros(0, np.int64)
+    )
+    parts = (
+        np.concatenate([*q_parts, np.array(c_parts, dtype=np.int64)]).astype(np.int64)
+        if quads
+        else np.zeros(0, np.int64)
+    )
     return FaceSet(quad_arr, tuple(caps), tuple(holes), normals, centers, labels, parts)
 
 
@@ -147,7 +157,7 @@ def table_depth(
     """Depth (m, float32) of the table plane z = 0 at every pixel (+inf above the horizon)."""
     n_cam = T_camera_from_world[:3, 2]  # world +z in the camera frame
     d = float(n_cam @ T_camera_from_world[:3, 3])  # n·p for the world origin
-    z = _plane_depth(_plane_coefficients(n_cam, K), d, 0, 0, width, height)
+    z = _plane_depth(_plane_coefficients(n_cam, K), d, u0=0, v0=0, w=width, h=height)
     z[~(z > 0)] = np.inf
     return z
 
@@ -158,17 +168,22 @@ def _plane_coefficients(n_cam: FloatArray, K: FloatArray) -> tuple[float, float,
     return float(a), float(b), float(n_cam[2] - a * cx - b * cy)
 
 
-def _plane_depth(abc: tuple[float, float, float], d: float, u0: int, v0: int, w: int, h: int) -> npt.NDArray[np.float32]:
+def _plane_depth(
+    abc: tuple[float, float, float], d: float, *, u0: int, v0: int, w: int, h: int
+) -> npt.NDArray[np.float32]:
     a, b, c = abc
     u = np.arange(u0, u0 + w, dtype=np.float32) * np.float32(a)
     v = np.arange(v0, v0 + h, dtype=np.float32) * np.float32(b) + np.float32(c)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.float32(d) / (v[:, None] + u[None, :])
+        return np.asarray(np.float32(d) / (v[:, None] + u[None, :]), dtype=np.float32)
 
 
-def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int) -> Raster:
+def rasterize(
+    faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int
+) -> Raster:
     """Z-buffer the faces over the table on a ``width``×``height`` canvas with matrix ``K``."""
-    depth = table_depth(K=K, T_camera_from_world=T_camera_from_world, width=width, height=height)
+    table = table_depth(K=K, T_camera_from_world=T_camera_from_world, width=width, height=height)
+    depth = table.copy()
     labels = np.zeros((height, width), dtype=np.uint16)
     face_idx = np.full((height, width), -1, dtype=np.int32)
     amodal: dict[int, npt.NDArray[np.bool_]] = {}
@@ -187,8 +202,7 @@ def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, wi
         q_cam = faces.quads @ R.T + t
         q_ok = front[:n_quads] & np.all(q_cam[:, :, 2] > 1e-3, axis=1)
         q_uv = project_points(q_cam, K)
-        for i in np.flatnonzero(q_ok).tolist():
-            polys.append((i, q_uv[i], None))
+        polys.extend((i, q_uv[i], None) for i in np.flatnonzero(q_ok).tolist())
     for j, (cap, hole) in enumerate(zip(faces.caps, faces.cap_holes, strict=True)):
         i = n_quads + j
         if not front[i]:
@@ -216,11 +230,15 @@ def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, wi
         origin = np.array([u_lo, v_lo], dtype=np.float64)
         cv2.fillPoly(mask, [np.round((uv - origin) * _SUBPIXEL).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
         if hole_uv is not None:
-            cv2.fillPoly(mask, [np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)], 0, cv2.LINE_8, _SHIFT)
+            cv2.fillPoly(
+                mask, [np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)], 0, cv2.LINE_8, _SHIFT
+            )
         inside = mask.view(np.bool_)
-        z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u_lo, v_lo, w, h)
+        z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
         zbuf = depth[v_lo:v_hi, u_lo:u_hi]
-        win = inside & (z < zbuf) & (z > 0)
+        # Fill-rule pixels just outside a face extrapolate its plane: below the table they are not the face.
+        inside &= (z > 0) & (z < table[v_lo:v_hi, u_lo:u_hi])
+        win = inside & (z < zbuf)
         label = face_labels[i]
         amo = amodal.get(label)
         if amo is None:

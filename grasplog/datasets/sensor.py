@@ -43,21 +43,19 @@ _NORMAL = NormalDist()
 class DepthStreams:
     """The depth stream's clean and measured images (both in the depth image's pixels)."""
 
-    __slots__ = ("clean_m", "labels", "raw")
+    __slots__ = ("clean_m", "raw")
 
-    def __init__(self, *, clean_m: F32Image, labels: npt.NDArray[np.uint16], raw: npt.NDArray[np.uint16]) -> None:
+    def __init__(self, *, clean_m: F32Image, raw: npt.NDArray[np.uint16]) -> None:
         self.clean_m = clean_m
-        self.labels = labels
         self.raw = raw
 
 
 def simulate_depth(
     *,
     canvas_depth_m: F32Image,
-    canvas_labels: npt.NDArray[np.uint16],
+    canvas_loss: F32Image,
     depth_from_canvas: FloatArray,
     preset: CameraPreset,
-    loss_by_label: FloatArray,
     noise: float,
     hole_rate: float,
     rng: np.random.Generator,
@@ -65,16 +63,18 @@ def simulate_depth(
     """Measured depth (uint16, ``preset.depth_scale_m`` units) from the clean canvas depth.
 
     ``canvas_depth_m`` holds 0 where nothing was hit; ``depth_from_canvas`` is the 2×3
-    affine mapping depth pixels to canvas pixels; ``loss_by_label[k]`` the depth-loss
-    susceptibility of label k's surface.
+    affine mapping depth pixels to canvas pixels; ``canvas_loss`` the depth-loss
+    susceptibility of the surface seen at each canvas pixel (0 … 1).
     """
     dw, dh = preset.depth.width, preset.depth.height
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
     clean = np.asarray(
-        cv2.warpAffine(canvas_depth_m, depth_from_canvas, (dw, dh), flags=flags, borderValue=0.0), dtype=np.float32
+        cv2.warpAffine(canvas_depth_m, depth_from_canvas, (dw, dh), flags=flags, borderValue=0.0),
+        dtype=np.float32,
     )
-    labels = np.asarray(
-        cv2.warpAffine(canvas_labels, depth_from_canvas, (dw, dh), flags=flags, borderValue=0), dtype=np.uint16
+    loss = np.asarray(
+        cv2.warpAffine(canvas_loss, depth_from_canvas, (dw, dh), flags=flags, borderValue=0.0),
+        dtype=np.float32,
     )
     valid = clean > 0
     z = clean
@@ -103,9 +103,12 @@ def simulate_depth(
         valid &= ~lost
     if hole_rate > 0:
         field = smooth_noise(rng, dh, dw, 10.0)
-        p_loss = np.clip(hole_rate * 2.0 * np.asarray(loss_by_label, dtype=np.float64), 1e-6, 0.97)
-        threshold = np.array([_NORMAL.inv_cdf(float(p)) for p in p_loss], dtype=np.float32)
-        holes = field < threshold[labels]
+        # Lose a pixel where the unit Gaussian field is below Φ⁻¹(p), p = 2·hole_rate·loss:
+        # thresholds from a table of 256 loss levels.
+        levels = np.clip(2.0 * hole_rate * (np.arange(256) + 0.5) / 256.0, 1e-6, 0.97)
+        table = np.array([_NORMAL.inv_cdf(float(p)) for p in levels], dtype=np.float32)
+        level = np.clip(loss * np.float32(256.0), 0, 255).astype(np.uint8)
+        holes = field < table[level]
         speckle_idx = rng.integers(0, dh * dw, size=int(0.02 * hole_rate * dh * dw))
         holes.flat[speckle_idx] = True
         valid &= ~holes
@@ -123,10 +126,12 @@ def simulate_depth(
         raw_f = np.rint(np.rint(z * np.float32(1.0 / unit)) * np.float32(unit / scale))
     raw_f[~valid] = 0
     raw = np.clip(raw_f, 0, 65535).astype(np.uint16)
-    return DepthStreams(clean_m=clean, labels=labels, raw=raw)
+    return DepthStreams(clean_m=clean, raw=raw)
 
 
-def finish_color(linear_rgb: F32Image, *, noise: float, rng: np.random.Generator, blur_px: float = 0.7) -> UInt8Image:
+def finish_color(
+    linear_rgb: F32Image, *, noise: float, rng: np.random.Generator, blur_px: float = 0.7
+) -> UInt8Image:
     """8-bit RGB from a float image in [0, 1]: lens blur, shot + read noise, clipping.
 
     The noise's standard deviation is ``noise`` · (1 + 3·√(level)) in 8-bit steps

@@ -80,8 +80,7 @@ class GraspSpec:
 
     Attributes:
         point_m: Point between the fingertips (object frame, m).
-        surface_z_m: Height of the visible surface above that point (object frame, m);
-            the image rectangle is centred on that surface point.
+        surface_z_m: Height of the object's top above that point (object frame, m).
         axis_xy: Closing axis in the object's xy plane (unit vector).
         width_m: Opening needed along the closing axis (m).
         label: What is grasped (``shaft``, ``handle``, ``body`` …).
@@ -119,7 +118,9 @@ def _rgb(color: tuple[int, int, int]) -> RGB:
     return (color[0] / 255.0, color[1] / 255.0, color[2] / 255.0)
 
 
-def _circle(radius_m: float, sides: int, *, center: tuple[float, float] = (0.0, 0.0), phase: float = 0.0) -> FloatArray:
+def _circle(
+    radius_m: float, sides: int, *, center: tuple[float, float] = (0.0, 0.0), phase: float = 0.0
+) -> FloatArray:
     angles = phase + np.arange(sides) * (2.0 * math.pi / sides)
     return np.stack([center[0] + radius_m * np.cos(angles), center[1] + radius_m * np.sin(angles)], axis=1)
 
@@ -139,7 +140,9 @@ def _arc_band(
     """A C-shaped band between two radii from ``start_rad`` to ``stop_rad`` (counter-clockwise)."""
     angles = np.linspace(start_rad, stop_rad, sides)
     outer = np.stack([center[0] + r_out * np.cos(angles), center[1] + r_out * np.sin(angles)], axis=1)
-    inner = np.stack([center[0] + r_in * np.cos(angles[::-1]), center[1] + r_in * np.sin(angles[::-1])], axis=1)
+    inner = np.stack(
+        [center[0] + r_in * np.cos(angles[::-1]), center[1] + r_in * np.sin(angles[::-1])], axis=1
+    )
     return np.concatenate([outer, inner], axis=0)
 
 
@@ -296,7 +299,13 @@ def _nut(color: RGB) -> ObjectModel:
     r_corner = across_flats / 2 / math.cos(math.pi / 6)
     parts = (
         _vertical(
-            _circle(r_corner, 6, phase=math.pi / 6), 0.0, h, color, hole=_circle(r_hole, 16), shiny=0.6, depth_loss=0.4
+            _circle(r_corner, 6, phase=math.pi / 6),
+            0.0,
+            h,
+            color,
+            hole=_circle(r_hole, 16),
+            shiny=0.6,
+            depth_loss=0.4,
         ),
     )
     grasps = (GraspSpec((0.0, 0.0, h / 2), h, _ALONG, across_flats, "flats"),)
@@ -334,7 +343,8 @@ def _bottle(color: RGB, *, lying: bool) -> ObjectModel:
         grasps = (GraspSpec((x_mid, 0.0, r), 2 * r, _ACROSS, 2 * r, "body"),)
         return ObjectModel("bottle", parts, grasps, 2 * r)
     parts = tuple(
-        _vertical(_circle(rad, 36), a, b, col, shiny=0.7, depth_loss=loss) for rad, a, b, col, loss in (*sections, label)
+        _vertical(_circle(rad, 36), a, b, col, shiny=0.7, depth_loss=loss)
+        for rad, a, b, col, loss in (*sections, label)
     )
     grip_z = _BOTTLE_BODY - 0.02
     grasps = (GraspSpec((0.0, 0.0, grip_z), length, _ALONG, 2 * r, "body"),)
@@ -364,7 +374,9 @@ def _knife(color: RGB) -> ObjectModel:
     h_handle = 0.017
     parts = (
         _vertical(blade, 0.006, 0.008, _STEEL, shiny=0.9, depth_loss=0.8),
-        _vertical(_rect(-0.002, 0.008, -0.0125, 0.0125), 0.0, h_handle, _DARK_STEEL, shiny=0.6, depth_loss=0.4),
+        _vertical(
+            _rect(-0.002, 0.008, -0.0125, 0.0125), 0.0, h_handle, _DARK_STEEL, shiny=0.6, depth_loss=0.4
+        ),
         _vertical(_rect(-0.105, -0.002, -0.012, 0.012), 0.0, h_handle, color, depth_loss=0.2),
     )
     grasps = (GraspSpec((-0.052, 0.0, h_handle / 2), h_handle, _ACROSS, 0.024, "handle"),)
@@ -468,7 +480,9 @@ _DEFAULT_COLORS: dict[str, tuple[int, int, int]] = {
 }
 
 
-def build_object(kind: str, *, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float) -> ObjectModel:
+def build_object(
+    kind: str, *, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float
+) -> ObjectModel:
     """The geometry and grasps of one ``kind`` in its object frame (m)."""
     if kind not in _DEFAULT_COLORS:
         message = f"expected an object kind in {KINDS}, got {kind!r}; use one of those names"
@@ -477,13 +491,12 @@ def build_object(kind: str, *, color_rgb: tuple[int, int, int] | None, lying: bo
         message = f"expected a scale in [0.1, 10], got {scale}; pass a plausible size factor"
         raise DatasetError(message)
     if lying and kind != "bottle":
-        message = f"expected lying=True only for a bottle, got kind {kind!r}; other kinds have one resting pose"
+        message = (
+            f"expected lying=True only for a bottle, got kind {kind!r}; other kinds have one resting pose"
+        )
         raise DatasetError(message)
     color = _rgb(color_rgb if color_rgb is not None else _DEFAULT_COLORS[kind])
-    if kind == "bottle":
-        model = _bottle(color, lying=lying)
-    else:
-        model = _BUILDERS[kind](color)
+    model = _bottle(color, lying=lying) if kind == "bottle" else _BUILDERS[kind](color)
     return _scaled(model, scale)
 
 

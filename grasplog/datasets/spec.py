@@ -113,7 +113,11 @@ class SceneSpec:
         if self.mount not in ("fixed", "hand"):
             message = f"expected mount 'fixed' or 'hand', got {self.mount!r}; pass one of those"
             raise DatasetError(message)
-        for name, value in (("lighting", self.lighting), ("noise", self.noise), ("hole_rate", self.hole_rate)):
+        for name, value in (
+            ("lighting", self.lighting),
+            ("noise", self.noise),
+            ("hole_rate", self.hole_rate),
+        ):
             if not math.isfinite(value) or value < 0:
                 message = f"expected {name} ≥ 0, got {value}; pass a non-negative factor"
                 raise DatasetError(message)
@@ -171,7 +175,7 @@ def default_T_base_from_world() -> Matrix4:  # noqa: N802
     T_world_from_base = np.eye(4)
     T_world_from_base[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     T_world_from_base[:3, 3] = (0.20, -0.30, 0.0)
-    return np.linalg.inv(T_world_from_base)
+    return np.asarray(np.linalg.inv(T_world_from_base), dtype=np.float64)
 
 
 def default_T_tool0_from_camera() -> Matrix4:  # noqa: N802

@@ -79,9 +79,10 @@ class GraspRect:
     """A ground-truth grasp as an image rectangle (DESIGN.md §3).
 
     Attributes:
-        center_px: (u, v) of the grasped surface point (px).
+        center_px: (u, v) of the point between the fingertips (px).
         angle_rad: Closing axis from +u towards +v, in [-π/2, π/2).
-        width_px: Opening along the closing axis in the image (px).
+        width_px: Opening along the closing axis in the image (px), both ends at the
+            fingertips' height.
         jaw_px: Jaw width across the closing axis in the image (px).
         width_m: Opening needed (m).
         jaw_m: Jaw width (m).
@@ -185,7 +186,9 @@ class Scene:
             if len(xs) == 0:
                 continue
             bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-            dets.append(Detection(t.instance_id, bbox, t.category, t.subcategory, 1.0, t.mask, class_name=t.kind))
+            dets.append(
+                Detection(t.instance_id, bbox, t.category, t.subcategory, 1.0, t.mask, class_name=t.kind)
+            )
         h, w = self.instance_ids.shape
         return DetectionArray(stamp_ns=self.stamp_ns, width=w, height=h, detections=tuple(dets))
 
@@ -215,7 +218,7 @@ class Scene:
     def ground_truth_grasps(self) -> GraspArray:
         """Every object's grasps (preferred first) with camera and base poses; target = nearest."""
         calib = self.observation.calibration
-        T_camera_from_world = np.linalg.inv(self.observation.calibration.T_world_from_camera)  # type: ignore[arg-type]
+        T_camera_from_world = _inverse(self.observation.calibration.T_world_from_camera)
         T_base_from_world = calib.T_base_from_world
         grasps = []
         for t in self.truth:
@@ -230,7 +233,7 @@ class Scene:
                 pose_base = None
                 if T_base_from_world is not None:
                     T_bg = T_base_from_world @ T_wg
-                    pose_base = Pose(tuple(T_bg[:3, 3]), _quat_xyzw(T_bg[:3, :3]), "base_link")  # type: ignore[arg-type]
+                    pose_base = Pose(_vec3(T_bg[:3, 3]), _quat_xyzw(T_bg[:3, :3]), "base_link")
                 grasps.append(
                     Grasp(
                         instance_id=t.instance_id,
@@ -246,7 +249,7 @@ class Scene:
                         width_px=g.width_px,
                         rule=f"truth:{t.kind}:{g.label}",
                         pose_camera=Pose(
-                            tuple(T_cg[:3, 3]),  # type: ignore[arg-type]
+                            _vec3(T_cg[:3, 3]),
                             _quat_xyzw(T_cg[:3, :3]),
                             "camera_color_optical_frame",
                         ),
@@ -261,6 +264,13 @@ class Scene:
 # --------------------------------------------------------------------------- helpers
 
 
+def _inverse(T: Matrix4 | None) -> Matrix4:
+    if T is None:
+        message = "expected a calibration with T_world_from_camera, got None; render scenes with render_scene"
+        raise DatasetError(message)
+    return np.asarray(np.linalg.inv(T), dtype=np.float64)
+
+
 def _valid_fraction(mask: BoolMask, measured_m: npt.NDArray[np.float32] | None, A: FloatArray) -> float:
     if measured_m is None:
         return 0.0
@@ -272,6 +282,10 @@ def _valid_fraction(mask: BoolMask, measured_m: npt.NDArray[np.float32] | None, 
     ok = np.zeros(len(us), dtype=bool)
     ok[inside] = measured_m[dv[inside], du[inside]] > 0
     return float(ok.mean()) if len(ok) else 0.0
+
+
+def _vec3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def _quat_xyzw(R: FloatArray) -> tuple[float, float, float, float]:
@@ -311,6 +325,15 @@ def _yaw_matrix(yaw_rad: float, translation: tuple[float, float, float]) -> Matr
     T[:2, :2] = [[c, -s], [s, c]]
     T[:3, 3] = translation
     return T
+
+
+_TABLE_DEPTH_LOSS = 0.005
+
+
+def _loss_map(face: npt.NDArray[np.int32], loss_by_face: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Depth-loss susceptibility of the surface at every pixel (the table's where no face)."""
+    lut = np.concatenate([np.array([_TABLE_DEPTH_LOSS], dtype=np.float32), loss_by_face])
+    return lut[face + 1]
 
 
 def _part_vertices(model: ObjectModel, T_world_from_object: Matrix4) -> list[FloatArray]:
@@ -390,11 +413,13 @@ def _canvas(preset: CameraPreset, A: FloatArray) -> tuple[int, int, int, int]:
     return -lo_u, -lo_v, hi_u - lo_u, hi_v - lo_v
 
 
-def _grasp_rect(g: GraspSpec, T_world_from_object: Matrix4, T_camera_from_world: Matrix4, K: FloatArray) -> GraspRect:
+def _grasp_rect(
+    g: GraspSpec, T_world_from_object: Matrix4, T_camera_from_world: Matrix4, K: FloatArray
+) -> GraspRect:
     R_wo, t_wo = T_world_from_object[:3, :3], T_world_from_object[:3, 3]
     R_cw, t_cw = T_camera_from_world[:3, :3], T_camera_from_world[:3, 3]
-    surface = R_wo @ np.array([g.point_m[0], g.point_m[1], g.surface_z_m]) + t_wo
     point = R_wo @ np.array(g.point_m) + t_wo
+    surface = point  # the rectangle is drawn where the fingertips close
     axis = R_wo @ np.array([g.axis_xy[0], g.axis_xy[1], 0.0])
     perp = R_wo @ np.array([-g.axis_xy[1], g.axis_xy[0], 0.0])
     jaw_m = 0.02
@@ -441,7 +466,9 @@ def resolve_preset(spec: SceneSpec) -> CameraPreset:
     """The spec's camera preset at the spec's resolution."""
     base = CAMERA_PRESETS.get(spec.camera)
     if base is None:
-        message = f"expected a camera preset in {sorted(CAMERA_PRESETS)}, got {spec.camera!r}; use one of those"
+        message = (
+            f"expected a camera preset in {sorted(CAMERA_PRESETS)}, got {spec.camera!r}; use one of those"
+        )
         raise DatasetError(message)
     return base.scaled(spec.width, spec.height, depth_width=spec.depth_width, depth_height=spec.depth_height)
 
@@ -451,7 +478,7 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     preset = resolve_preset(spec)
     W, H = preset.color.width, preset.color.height
     T_world_from_camera = spec.resolved_T_world_from_camera()
-    T_camera_from_world = np.linalg.inv(T_world_from_camera)
+    T_camera_from_world = _inverse(T_world_from_camera)
     K = preset.color.K()
     A = preset.color_to_depth()
     ox, oy, cw, ch = _canvas(preset, A)
@@ -465,7 +492,7 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     shiny: list[float] = []
     part_vertices: list[FloatArray] = []
     n_labels = len(placed)
-    loss_by_label = np.full(n_labels + 1, 0.02)
+    loss_by_part: list[float] = []
     surface_rng = np.random.default_rng([spec.seed, _STREAM_SURFACE])
     for obj in placed:
         factor = float(surface_rng.uniform(0.6, 1.4))
@@ -473,8 +500,8 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
             items.append((part, obj.T_world_from_object @ part.T_object_from_part, obj.label, len(albedo)))
             albedo.append(part.color)
             shiny.append(part.shiny)
+            loss_by_part.append(min(1.0, part.depth_loss * factor))
         part_vertices.extend(_part_vertices(obj.model, obj.T_world_from_object))
-        loss_by_label[obj.label] = max(p.depth_loss for p in obj.model.parts) * factor
     faces = build_faces(items)
     raster = rasterize(faces, K=K_canvas, T_camera_from_world=T_camera_from_world, width=cw, height=ch)
     raster.depth_m[np.isinf(raster.depth_m)] = 0.0
@@ -523,7 +550,9 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         if m_hit.any():
             plate_img = plate_lin.copy()
             plate_img[m_hit] = lut[marker_idx[m_raster.face[m_hit]]] * lit[m_hit][:, None]
-    plate_rgb = finish_color(plate_img, noise=spec.noise, rng=np.random.default_rng([spec.seed, _STREAM_PLATE]))
+    plate_rgb = finish_color(
+        plate_img, noise=spec.noise, rng=np.random.default_rng([spec.seed, _STREAM_PLATE])
+    )
 
     # Depth.
     A3 = np.vstack([A, [0.0, 0.0, 1.0]])
@@ -531,10 +560,9 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     depth_from_canvas[:, 2] += (ox, oy)
     streams = simulate_depth(
         canvas_depth_m=raster.depth_m,
-        canvas_labels=raster.labels,
+        canvas_loss=_loss_map(raster.face, np.asarray(loss_by_part, dtype=np.float32)[faces.parts]),
         depth_from_canvas=depth_from_canvas,
         preset=preset,
-        loss_by_label=loss_by_label,
         noise=spec.noise,
         hole_rate=spec.hole_rate,
         rng=np.random.default_rng([spec.seed, _STREAM_DEPTH]),
@@ -552,10 +580,14 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         amodal = amodal | mask
         if obj.instance_id == 0:
             half = 0.03 * obj.spec.scale
-            corners_obj = np.array([[-half, -half, 0.0006], [half, -half, 0.0006], [half, half, 0.0006], [-half, half, 0.0006]])
+            corners_obj = np.array(
+                [[-half, -half, 0.0006], [half, -half, 0.0006], [half, half, 0.0006], [-half, half, 0.0006]]
+            )
             corners_obj[:, 2] *= obj.spec.scale
             corners_w = corners_obj @ obj.T_world_from_object[:3, :3].T + obj.T_world_from_object[:3, 3]
-            corners_px = project_points(corners_w @ T_camera_from_world[:3, :3].T + T_camera_from_world[:3, 3], K)
+            corners_px = project_points(
+                corners_w @ T_camera_from_world[:3, :3].T + T_camera_from_world[:3, 3], K
+            )
             markers.append(MarkerTruth(obj.spec.kind, obj.T_world_from_object, corners_w, corners_px, mask))
             continue
         category, subcategory = KIND_CLASSES[obj.spec.kind]
@@ -563,7 +595,9 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         true_depth = float(clean_depth[mask].mean()) if n_vis else math.nan
         n_amodal = int(amodal.sum())
         occluded = 1.0 - n_vis / n_amodal if n_amodal else 0.0
-        grasps = tuple(_grasp_rect(g, obj.T_world_from_object, T_camera_from_world, K) for g in obj.model.grasps)
+        grasps = tuple(
+            _grasp_rect(g, obj.T_world_from_object, T_camera_from_world, K) for g in obj.model.grasps
+        )
         truths.append(
             ObjectTruth(
                 instance_id=obj.instance_id,

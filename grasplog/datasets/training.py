@@ -413,6 +413,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         return options.learning_rate * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
 
     metrics_path = options.output.with_suffix(".metrics.jsonl")
+    partial_path = options.output.with_suffix(".partial.pt")
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     cache: list[TrainingSample | None] = [None] * options.scenes
     epoch_losses: list[float] = []
@@ -479,16 +480,20 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
             epoch_losses.append(running / max(1, count))
             log.write(json.dumps({"event": "epoch", "epoch": epoch, "mean_loss": round(epoch_losses[-1], 6)}) + "\n")
             log.flush()
+            if epoch < options.epochs - 1:  # a look at the run so far; removed at the end
+                save_checkpoint(partial_path, spec=spec, state_dict=model.state_dict(), meta={"epoch": epoch})
         model.eval()
         meta = {
             "options": _options_dict(options),
             "steps": step,
             "epoch_losses": [round(x, 6) for x in epoch_losses],
             "torch": str(torch.__version__),
+            "datasets_code_sha256": _datasets_code_sha256(),
             "python": platform.python_version(),
         }
         state = {k: v.contiguous() for k, v in model.state_dict().items()}
         sha = save_checkpoint(options.output, spec=spec, state_dict=state, meta=meta)
+        partial_path.unlink(missing_ok=True)
         elapsed = time.perf_counter() - started
         log.write(json.dumps({"event": "done", "sha256": sha, "steps": step, "elapsed_s": round(elapsed, 1)}) + "\n")
     for _ in bar_iter:
@@ -505,6 +510,18 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         epoch_losses=tuple(epoch_losses),
         elapsed_s=elapsed,
     )
+
+
+def _datasets_code_sha256() -> str:
+    """sha256 over the synthetic cell's source files: the scenes depend on that code."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    folder = Path(__file__).parent
+    for path in sorted(folder.glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def _half(n: int) -> int:

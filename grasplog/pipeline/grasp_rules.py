@@ -92,7 +92,11 @@ class ObjectView:
 
 
 def object_view(
-    mask: BoolMask, *, bbox_px: tuple[int, int, int, int], jaw_px: float, margin_px: int = 4
+    mask: BoolMask,
+    *,
+    bbox_px: tuple[int, int, int, int],
+    jaw_px: float,
+    margin_px: int = 4,
 ) -> ObjectView | None:
     """The crop of ``mask`` around ``bbox_px`` (x0, y0 inclusive, x1, y1 exclusive); None when empty."""
     height, width = mask.shape
@@ -230,13 +234,37 @@ def long_lsd(
     extent = float(np.ptp(view.points_px[:, 0]) + 1.0), float(np.ptp(view.points_px[:, 1]) + 1.0)
     if lengths[0] < min_length_ratio * math.hypot(*extent):
         return None
-    first, second = segs[0], segs[1]
+    first = segs[0]
     a = math.atan2(first[3] - first[1], first[2] - first[0])
+    # The longest edge's partner: the longest other edge parallel to it on another line
+    # (a bottle's far side, not an occluder's edge); else the second longest (seed 000).
+    partner = None
+    for seg in segs[1:]:
+        b = math.atan2(seg[3] - seg[1], seg[2] - seg[0])
+        if abs(normalize_angle_rad(a - b)) > math.radians(parallel_deg):
+            continue
+        normal = np.array([-math.sin(a), math.cos(a)])
+        offsets = (seg[:2] - first[:2]) @ normal, (seg[2:] - first[:2]) @ normal
+        if min(abs(offsets[0]), abs(offsets[1])) >= 2.0:
+            partner = seg
+            break
+    if partner is not None:
+        b = math.atan2(partner[3] - partner[1], partner[2] - partner[0])
+        edge_axis = _axis_mean(a, b)
+        unit = np.array([math.cos(edge_axis), math.sin(edge_axis)])
+        normal = np.array([-unit[1], unit[0]])
+        ends = np.stack([first[:2], first[2:], partner[:2], partner[2:]])
+        along = ends @ unit
+        # The middle of both sides' union along the axis, halfway between the two lines.
+        mid_along = (float(along.min()) + float(along.max())) / 2.0
+        mid_across = float((ends @ normal).mean())
+        point = mid_along * unit + mid_across * normal
+        return _finish(view, (float(point[0]), float(point[1])), edge_axis + math.pi / 2, rule)
+    second = segs[1]
     b = math.atan2(second[3] - second[1], second[2] - second[0])
     edge_axis = _axis_mean(a, b)
-    difference = abs(normalize_angle_rad(a - b))
     center: tuple[float, float] | None = None
-    if difference > math.radians(parallel_deg):
+    if abs(normalize_angle_rad(a - b)) > math.radians(parallel_deg):
         center = _intersection(first, second)
         height, width = view.mask_u8.shape
         if center is not None and not (0 <= center[0] < width and 0 <= center[1] < height):

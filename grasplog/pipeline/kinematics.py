@@ -49,7 +49,6 @@ from importlib import resources
 from typing import Any, Final
 
 import numpy as np
-import numpy.typing as npt
 
 from grasplog.errors import InputError
 from grasplog.types import FloatArray, Matrix4
@@ -65,6 +64,7 @@ __all__ = [
     "load_robot",
     "pose_matrix",
     "rotation_error_rad",
+    "urdf_resource",
 ]
 
 #: Names of the packaged arm models.
@@ -87,9 +87,24 @@ _PACKAGED: Final[dict[str, tuple[str, str, tuple[float, ...], float]]] = {
     # (0.40, 0, 0.30) m for the TM5-700, (0.45, 0, 0.35) m for the TM5-900 and
     # (0.30, 0, 0.10) m for the OpenMANIPULATOR-P, whose ±π/2 limits allow a vertical
     # gripper only below z ≈ 0.19 m.
-    "tm5_700": ("techman_tm5", "tm5-700-nominal.urdf", (0.3107, -0.0713, 1.3497, 0.2924, 1.5708, 0.3107), 0.12),
-    "tm5_900": ("techman_tm5", "tm5-900-nominal.urdf", (0.2752, -0.1918, 1.6486, 0.114, 1.5708, 0.2752), 0.12),
-    "open_manipulator_p": ("open_manipulator_p", "open_manipulator_p.urdf", (0.0, 0.0581, 0.2546, 0.0, 1.2581, 0.0), 0.06),
+    "tm5_700": (
+        "techman_tm5",
+        "tm5-700-nominal.urdf",
+        (0.3107, -0.0713, 1.3497, 0.2924, 1.5708, 0.3107),
+        0.12,
+    ),
+    "tm5_900": (
+        "techman_tm5",
+        "tm5-900-nominal.urdf",
+        (0.2752, -0.1918, 1.6486, 0.114, 1.5708, 0.2752),
+        0.12,
+    ),
+    "open_manipulator_p": (
+        "open_manipulator_p",
+        "open_manipulator_p.urdf",
+        (0.0, 0.0581, 0.2546, 0.0, 1.2581, 0.0),
+        0.06,
+    ),
 }
 
 
@@ -199,13 +214,22 @@ class RobotModel:
     Build with :func:`load_robot`. Joint vectors are in the order of ``joint_names``.
     """
 
-    def __init__(self, *, name: str, urdf_text: str, home_rad: Sequence[float], keepout_radius_m: float) -> None:
+    def __init__(
+        self,
+        *,
+        name: str,
+        urdf_text: str,
+        home_rad: Sequence[float],
+        keepout_radius_m: float,
+        package_folder: Any = None,
+    ) -> None:
         import pinocchio as pin
 
         self._pin: Any = pin
         self.name = name
-        #: The packaged URDF (mesh paths relative to ``urdf_dir``), for /robot_description.
+        #: The packaged URDF (mesh paths relative to its folder, see :meth:`mesh_bytes`), for /robot_description.
         self.urdf_text = urdf_text
+        self._package_folder = package_folder
         try:
             self._model: Any = pin.buildModelFromXML(urdf_text)
         except (RuntimeError, ValueError) as err:
@@ -229,6 +253,7 @@ class RobotModel:
             (str(f.name), i) for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
         )
         self.link_names: tuple[str, ...] = tuple(n for n, _ in self._body_frames)
+        self._frame_ids: dict[str, int] = dict(self._body_frames)
         self.edges: tuple[LinkEdge, ...] = _urdf_edges(urdf_text)
         self.workspace: Workspace = self._build_workspace(keepout_radius_m)
 
@@ -236,8 +261,8 @@ class RobotModel:
 
     def frame_id(self, frame: str) -> int:
         """pinocchio's id of a link frame (``gripper``, ``tool0``, ``base_link``...)."""
-        fid = int(self._model.getFrameId(frame))
-        if fid >= len(self._model.frames):
+        fid = self._frame_ids.get(frame)
+        if fid is None:
             msg = f"{self.name} has no frame {frame!r}; frames are {', '.join(self.link_names)}"
             raise KinematicsError(msg)
         return fid
@@ -247,7 +272,7 @@ class RobotModel:
         if arr.shape != (self.nq,):
             msg = f"{what} must hold {self.nq} joint positions of {self.name} ({', '.join(self.joint_names)}), got {arr.shape[0]}"
             raise KinematicsError(msg)
-        if not np.all(np.isfinite(arr)):
+        if not math.isfinite(float(arr.sum())):  # NaN or Inf anywhere (cheaper than isfinite().all())
             msg = f"{what} must be finite, got {tuple(arr.tolist())}"
             raise KinematicsError(msg)
         return arr
@@ -290,6 +315,18 @@ class RobotModel:
             keepout_radius_m=keepout_radius_m,
         )
 
+    def mesh_bytes(self, filename: str) -> bytes:
+        """The bytes of a mesh the URDF references (``meshes/...``, relative to the URDF), for viewers."""
+        if self._package_folder is None or filename.startswith(("/", "package://")) or ".." in filename:
+            msg = f"{self.name} has no packaged mesh {filename!r}; URDF mesh paths are relative, like meshes/link1.stl"
+            raise KinematicsError(msg)
+        try:
+            data: bytes = self._package_folder.joinpath(filename).read_bytes()
+        except OSError as err:
+            msg = f"{self.name} has no packaged mesh {filename!r}: {err}"
+            raise KinematicsError(msg) from err
+        return data
+
     # ------------------------------------------------------------------ forward kinematics
 
     def fk(self, q: Sequence[float] | FloatArray, frame: str = "gripper") -> Matrix4:
@@ -299,8 +336,7 @@ class RobotModel:
         pin = self._pin
         with self._lock:
             pin.forwardKinematics(self._model, self._data, arr)
-            placement = pin.updateFramePlacement(self._model, self._data, fid)
-            matrix: Matrix4 = np.array(placement.homogeneous, dtype=np.float64)
+            matrix: Matrix4 = pin.updateFramePlacement(self._model, self._data, fid).homogeneous
         return matrix
 
     def frame_transforms(self, q: Sequence[float] | FloatArray) -> dict[str, Matrix4]:
@@ -309,7 +345,10 @@ class RobotModel:
         pin = self._pin
         with self._lock:
             pin.framesForwardKinematics(self._model, self._data, arr)
-            return {name: np.array(self._data.oMf[fid].homogeneous, dtype=np.float64) for name, fid in self._body_frames}
+            return {
+                name: np.array(self._data.oMf[fid].homogeneous, dtype=np.float64)
+                for name, fid in self._body_frames
+            }
 
     def edge_transforms(self, q: Sequence[float] | FloatArray) -> tuple[tuple[LinkEdge, Matrix4], ...]:
         """``T_parent_from_child`` of every URDF joint at ``q`` (for ``/tf`` and ``/tf_static``)."""
@@ -367,31 +406,35 @@ class RobotModel:
         q = self.clip(self.home_rad if q0 is None else self._q(q0, "q0"))
         fid = self.frame_id(frame)
         target = pin.SE3(R.copy(), T[:3, 3].copy())
-        eye6 = np.eye(6)
+        damping_eye = damping * np.eye(6)
+        target_position = target.translation.copy()
+        lower, upper = self._lower, self._upper
+        local = pin.ReferenceFrame.LOCAL
         model, data = self._model, self._data
         best: tuple[float, FloatArray, float, float] | None = None
         iterations = 0
         with self._lock:
-            for iterations in range(max_iterations + 1):  # noqa: B007 - used after the loop
+            for iterations in range(max_iterations + 1):
                 pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
                 current = pin.updateFramePlacement(model, data, fid)
-                J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL)
                 error = pin.log6(current.actInv(target)).vector
-                position_error = float(np.linalg.norm(target.translation - current.translation))
-                rotation_error = float(np.linalg.norm(error[3:]))
+                offset = target_position - current.translation
+                position_error = math.sqrt(float(offset @ offset))
+                rotation_error = math.sqrt(float(error[3:] @ error[3:]))
                 score = position_error + 0.1 * rotation_error
                 if best is None or score < best[0]:
-                    best = (score, q.copy(), position_error, rotation_error)
+                    best = (score, q, position_error, rotation_error)
                 if position_error <= tolerance_m and rotation_error <= tolerance_rad:
-                    best = (score, q.copy(), position_error, rotation_error)
+                    best = (score, q, position_error, rotation_error)
                     break
                 if iterations == max_iterations:
                     break
-                dq = J.T @ np.linalg.solve(J @ J.T + damping * eye6, error)
+                J = pin.getFrameJacobian(model, data, fid, local)
+                dq = J.T @ np.linalg.solve(J @ J.T + damping_eye, error)
                 largest = float(np.abs(dq).max())
                 if largest > max_step_rad:
                     dq *= max_step_rad / largest
-                q = np.clip(q + dq, self._lower, self._upper)
+                q = np.minimum(np.maximum(q + dq, lower), upper)  # a new array: best keeps its own
         assert best is not None
         _, q_best, position_error, rotation_error = best
         return IKResult(
@@ -453,5 +496,11 @@ def urdf_resource(name: str) -> Any:
 def load_robot(name: str) -> RobotModel:
     """The packaged model ``name`` (one of :data:`ROBOTS`), built once and cached."""
     resource = urdf_resource(name)
-    _, _, home, keepout = _PACKAGED[name]
-    return RobotModel(name=name, urdf_text=resource.read_text(encoding="utf-8"), home_rad=home, keepout_radius_m=keepout)
+    folder, _, home, keepout = _PACKAGED[name]
+    return RobotModel(
+        name=name,
+        urdf_text=resource.read_text(encoding="utf-8"),
+        home_rad=home,
+        keepout_radius_m=keepout,
+        package_folder=resources.files("grasplog.robots").joinpath(folder),
+    )

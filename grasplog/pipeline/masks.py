@@ -15,6 +15,7 @@ from grasplog.types import BoolMask, Detection, DetectionArray
 
 __all__ = [
     "bbox_of_mask",
+    "label_boxes",
     "crop_box",
     "ordered_detections",
     "replace_masks",
@@ -29,6 +30,25 @@ def bbox_of_mask(mask: BoolMask) -> tuple[int, int, int, int]:
         return (0, 0, 0, 0)
     cols = np.flatnonzero(mask.any(axis=0))
     return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
+
+
+def label_boxes(labels: npt.NDArray[np.int32]) -> dict[int, tuple[int, int, int, int]]:
+    """The box (x0, y0, x1, y1; end exclusive) of every label > 0 present, in one pass."""
+    ys, xs = np.nonzero(labels)
+    if ys.size == 0:
+        return {}
+    lab = labels[ys, xs]
+    n = int(lab.max()) + 1
+    x0 = np.full(n, np.iinfo(np.int64).max)
+    y0 = np.full(n, np.iinfo(np.int64).max)
+    x1 = np.full(n, -1)
+    y1 = np.full(n, -1)
+    np.minimum.at(x0, lab, xs)
+    np.minimum.at(y0, lab, ys)
+    np.maximum.at(x1, lab, xs)
+    np.maximum.at(y1, lab, ys)
+    present = np.flatnonzero(x1 >= 0)
+    return {int(i): (int(x0[i]), int(y0[i]), int(x1[i]) + 1, int(y1[i]) + 1) for i in present if i > 0}
 
 
 def crop_box(

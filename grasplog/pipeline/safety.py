@@ -72,7 +72,9 @@ class SafetyEnvelope:
 
     # ------------------------------------------------------------------ single checks
 
-    def check_joints(self, names: Sequence[str], positions_rad: Sequence[float], *, workspace: bool = True) -> str:
+    def check_joints(
+        self, names: Sequence[str], positions_rad: Sequence[float], *, workspace: bool = True
+    ) -> str:
         """Why a joint target is unsafe (names, NaN/Inf, limits, workspace), or ``""``.
 
         ``workspace=False`` skips the workspace checks (for a trajectory's start, the
@@ -122,7 +124,9 @@ class SafetyEnvelope:
             return f"max_velocity_rad_s must be finite and > 0, got {speed_rad_s}"
         limit = float(self._vmax.min())
         if speed_rad_s > limit + 1e-12:
-            return f"max_velocity_rad_s = {speed_rad_s:.4f} exceeds the slowest joint's limit {limit:.4f} rad/s"
+            return (
+                f"max_velocity_rad_s = {speed_rad_s:.4f} exceeds the slowest joint's limit {limit:.4f} rad/s"
+            )
         return ""
 
     def check_command(self, command: ArmCommand) -> str:
@@ -175,7 +179,9 @@ class SafetyEnvelope:
             if not reason and math.isfinite(width) and not 0.0 <= width <= self.max_gripper_width_m:
                 reason = f"gripper width {width:.4f} m is outside [0, {self.max_gripper_width_m:.4f}] m"
             if not reason and previous is not None:
-                reason = self.check_segment(previous, point.positions_rad, point.time_from_start_ns - previous_t)
+                reason = self.check_segment(
+                    previous, point.positions_rad, point.time_from_start_ns - previous_t
+                )
             reasons.append(reason)
             previous, previous_t = point.positions_rad, point.time_from_start_ns
         return tuple(reasons)

@@ -39,6 +39,11 @@ class ShapeFeatures:
         defect_depth: Deepest convexity defect over the equivalent radius.
         width_ratio: Along the long axis, the wide part's width over the narrow part's
             (90th over 20th percentile of the per-slice width).
+        end_ratio: The narrower end's width (the widest of the three end slices on each
+            side) over the middle's median width: > 1 for a spanner with two heads.
+        tone_split: The largest CIELAB ΔE between the mean colours of the two parts of
+            the object cut across its long axis (each part ≥ 25 % of its length): a
+            handle and a steel blade differ, a pen does not.
         height_m: The object's height above the local table (95th percentile, m);
             NaN without depth.
         height_ratio: Along the long axis, the mean height of the higher half over the
@@ -55,6 +60,8 @@ class ShapeFeatures:
     hole_offset: float
     defect_depth: float
     width_ratio: float
+    end_ratio: float
+    tone_split: float
     height_m: float
     height_ratio: float
     length_m: float
@@ -72,12 +79,15 @@ def _largest_contour(mask_u8: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.int
 
 
 def _axis_profiles(
-    mask: BoolMask, heights: npt.NDArray[np.float32] | None, angle_rad: float
-) -> tuple[float, float]:
-    """Width ratio and height ratio along the long axis (see :class:`ShapeFeatures`)."""
+    mask: BoolMask,
+    heights: npt.NDArray[np.float32] | None,
+    lab: npt.NDArray[np.float32] | None,
+    angle_rad: float,
+) -> tuple[float, float, float, float]:
+    """Width ratio, height ratio, tone split and end ratio along the long axis (see :class:`ShapeFeatures`)."""
     ys, xs = np.nonzero(mask)
     if xs.size < 10:
-        return 1.0, 1.0
+        return 1.0, 1.0, 0.0, 1.0
     cx, cy = xs.mean(), ys.mean()
     along = (xs - cx) * math.cos(angle_rad) + (ys - cy) * math.sin(angle_rad)
     lo, hi = float(along.min()), float(along.max())
@@ -85,11 +95,13 @@ def _axis_profiles(
     span = max(hi - lo, 1e-6)
     bins = np.minimum(((along - lo) / span * n_bins).astype(np.int64), n_bins - 1)
     widths = np.bincount(bins, minlength=n_bins).astype(np.float64)
-    inner = widths[1:-1] if n_bins > 4 else widths
+    inner = widths[1:-1]
     inner = inner[inner > 0]
     width_ratio = 1.0
     if inner.size >= 3:
         width_ratio = float(np.percentile(inner, 90) / max(np.percentile(inner, 20), 1.0))
+    middle = max(float(np.median(widths[5:11])), 1.0)
+    end_ratio = min(float(widths[:3].max()), float(widths[-3:].max())) / middle
     height_ratio = 1.0
     if heights is not None:
         h = heights[ys, xs]
@@ -101,7 +113,18 @@ def _axis_profiles(
                 h1 = max(float(np.mean(h[first])), 1e-4)
                 h2 = max(float(np.mean(h[second])), 1e-4)
                 height_ratio = max(h1, h2) / min(h1, h2)
-    return width_ratio, height_ratio
+    tone_split = 0.0
+    if lab is not None:
+        colours = lab[ys, xs]
+        sums = np.stack([np.bincount(bins, weights=colours[:, c], minlength=n_bins) for c in range(3)], axis=1)
+        counts = widths
+        for k in range(4, n_bins - 3):
+            na, nb = counts[:k].sum(), counts[k:].sum()
+            if na < 5 or nb < 5:
+                continue
+            delta = sums[:k].sum(axis=0) / na - sums[k:].sum(axis=0) / nb
+            tone_split = max(tone_split, float(np.sqrt((delta * delta).sum())))
+    return width_ratio, height_ratio, tone_split, end_ratio
 
 
 def _local_heights(
@@ -112,19 +135,22 @@ def _local_heights(
     x0: int,
     y0: int,
     ring_px: int,
+    stride: int = 1,
 ) -> npt.NDArray[np.float32] | None:
-    """Heights (m) of the mask's pixels above a plane fitted to the depth in a ring around it."""
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
-    m8 = mask.astype(np.uint8)
-    outer = cv2.dilate(m8, kernel) > 0
-    near = cv2.dilate(m8, np.ones((5, 5), np.uint8)) > 0
-    ring = outer & ~near & (depth_m > 0)
+    """Heights (m) above a plane fitted to the depth in a ring around the mask.
+
+    ``mask`` and ``depth_m`` sample the frame every ``stride`` px from (x0, y0); the
+    result has their shape, NaN outside the mask or without depth.
+    """
+    # Distance to the mask (linear time, unlike a large dilation kernel).
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3) * np.float32(stride)
+    ring = (dist > 2.5) & (dist <= ring_px) & (depth_m > 0)
     if np.count_nonzero(ring) < 20:
         return None
     fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
     rv, ru = np.nonzero(ring)
     zr = depth_m[rv, ru].astype(np.float64)
-    pts = np.stack([(ru + x0 - cx) / fx * zr, (rv + y0 - cy) / fy * zr, zr], axis=1)
+    pts = np.stack([(ru * stride + x0 - cx) / fx * zr, (rv * stride + y0 - cy) / fy * zr, zr], axis=1)
     normal = np.array([0.0, 0.0, 1.0])
     offset = 0.0
     for _ in range(3):
@@ -139,7 +165,7 @@ def _local_heights(
     heights = np.full(depth_m.shape, np.nan, dtype=np.float32)
     mv, mu = np.nonzero(mask & (depth_m > 0))
     zm = depth_m[mv, mu].astype(np.float64)
-    along = (mu + x0 - cx) / fx * normal[0] + (mv + y0 - cy) / fy * normal[1] + normal[2]
+    along = (mu * stride + x0 - cx) / fx * normal[0] + (mv * stride + y0 - cy) / fy * normal[1] + normal[2]
     heights[mv, mu] = (zm * along + offset).astype(np.float32)
     return heights
 
@@ -149,36 +175,47 @@ def shape_features(
     *,
     depth_m: npt.NDArray[np.float32] | None,
     intrinsics: CameraIntrinsics,
+    color_rgb: npt.NDArray[np.uint8] | None = None,
     ring_px: int = 12,
 ) -> ShapeFeatures:
-    """The features of one full-frame mask; ``depth_m`` is depth in colour pixels (0 = missing)."""
+    """The features of one full-frame mask; ``depth_m`` is depth in colour pixels (0 = missing).
+
+    ``color_rgb`` is the colour frame (for the tone split), or None.
+    """
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
     area = int(np.count_nonzero(mask))
     if area < 5:
-        return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, math.nan, 1.0, math.nan)
+        return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, math.nan, 1.0, math.nan)
     height, width = mask.shape
     x0, y0 = max(0, int(cols[0]) - ring_px - 3), max(0, int(rows[0]) - ring_px - 3)
     x1, y1 = min(width, int(cols[-1]) + ring_px + 4), min(height, int(rows[-1]) + ring_px + 4)
     crop = mask[y0:y1, x0:x1]
     heights = None
     depth_crop = None
+    scale = min(1.0, _MAX_CROP_PX / max(crop.shape))
+    stride = max(1, math.ceil(max(crop.shape) / _MAX_CROP_PX))
     if depth_m is not None:
         depth_crop = depth_m[y0:y1, x0:x1]
-        heights = _local_heights(crop, depth_crop, intrinsics, x0=x0, y0=y0, ring_px=ring_px)
-    scale = min(1.0, _MAX_CROP_PX / max(crop.shape))
+        heights = _local_heights(
+            crop[::stride, ::stride],
+            np.ascontiguousarray(depth_crop[::stride, ::stride]),
+            intrinsics,
+            x0=x0,
+            y0=y0,
+            ring_px=ring_px,
+            stride=stride,
+        )
     m8 = crop.astype(np.uint8)
     if scale < 1.0:
         size = (max(1, round(crop.shape[1] * scale)), max(1, round(crop.shape[0] * scale)))
         m8 = (cv2.resize(m8 * np.uint8(255), size, interpolation=cv2.INTER_AREA) > 127).astype(np.uint8)
-        heights_s = None
-        if heights is not None:
-            heights_s = cv2.resize(heights, size, interpolation=cv2.INTER_NEAREST)
-    else:
-        heights_s = heights
+    heights_s = None
+    if heights is not None:
+        heights_s = cv2.resize(heights, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_NEAREST)
     outer, holes = _largest_contour(m8)
     if outer is None or len(outer) < 3:
-        return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, math.nan, 1.0, math.nan)
+        return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, math.nan, 1.0, math.nan)
     filled_area = max(float(cv2.contourArea(outer)), 1.0)
     perimeter = max(float(cv2.arcLength(outer, closed=True)), 1e-6)
     circularity = min(1.0, 4.0 * math.pi * filled_area / perimeter**2)
@@ -212,7 +249,19 @@ def shape_features(
             defects = None
         if defects is not None and len(defects):
             defect_depth = float(np.asarray(defects).reshape(-1, 4)[:, 3].max()) / 256.0 / eq_radius
-    width_ratio, height_ratio = _axis_profiles(filled.astype(np.bool_), heights_s, angle_rad)
+    lab = None
+    if color_rgb is not None:
+        crop_rgb = np.ascontiguousarray(color_rgb[y0:y1, x0:x1])
+        if scale < 1.0:
+            crop_rgb = cv2.resize(crop_rgb, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_AREA)
+        lab = cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
+        lab[:, :, 0] *= np.float32(100.0 / 255.0)
+        lab[:, :, 1:] -= np.float32(128.0)
+    # The colour profile uses the mask as it is (holes excluded); the width profile the outline.
+    width_ratio, height_ratio, _, end_ratio = _axis_profiles(filled.astype(np.bool_), heights_s, None, angle_rad)
+    tone_split = 0.0
+    if lab is not None:
+        _, _, tone_split, _ = _axis_profiles(m8.astype(np.bool_), None, lab, angle_rad)
     height_m = math.nan
     length_m = math.nan
     if heights is not None:
@@ -220,7 +269,8 @@ def shape_features(
         if valid_h.size >= 5:
             height_m = float(np.percentile(valid_h, 95))
     if depth_crop is not None:
-        z = depth_crop[crop & (depth_crop > 0)]
+        dsub = depth_crop[::stride, ::stride]
+        z = dsub[crop[::stride, ::stride] & (dsub > 0)]
         if z.size:
             length_m = long_side / scale * float(np.median(z)) / intrinsics.fx
     return ShapeFeatures(
@@ -233,6 +283,8 @@ def shape_features(
         hole_offset=float(hole_offset),
         defect_depth=float(defect_depth),
         width_ratio=float(width_ratio),
+        end_ratio=float(end_ratio),
+        tone_split=float(tone_split),
         height_m=height_m,
         height_ratio=float(height_ratio),
         length_m=length_m,

@@ -132,13 +132,14 @@ class UdpArmLink:
                     raise ArmLinkError(msg)
                 self._epoch = welcome.epoch
             reply = self._request(msg_type, payload)
-            if reply.msg_type == expected:
-                return reply
             if reply.msg_type == proto.MSG_ACK:
                 status, reason = proto.decode_ack(reply.payload)
                 if proto.ACK_STATUS[status] == "stale_epoch":
                     self._epoch = None
                     continue
+            if reply.msg_type == expected:
+                return reply
+            if reply.msg_type == proto.MSG_ACK:
                 msg = f"the arm at {self._where()} refused {_NAMES[msg_type]}: {proto.ACK_STATUS[status]} {reason}".rstrip()
                 raise ArmLinkError(msg)
             msg = f"the arm at {self._where()} answered {_NAMES[msg_type]} with type 0x{reply.msg_type:02x}"

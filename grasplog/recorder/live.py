@@ -301,9 +301,11 @@ class _Cell:
         self.writer.write(
             topics.ground_truth(topics.OBJECT_DEPTHS), scene.ground_truth_depths(), log_time_ns=t
         )
-        self.writer.write(
-            topics.ground_truth(topics.GRASP_CANDIDATES), scene.ground_truth_grasps(), log_time_ns=t
-        )
+        grasps = scene.ground_truth_grasps()
+        self.writer.write(topics.ground_truth(topics.GRASP_CANDIDATES), grasps, log_time_ns=t)
+        target = grasps.target()
+        if target is not None:
+            self.writer.write(topics.ground_truth(topics.GRASP_TARGET), target, log_time_ns=t)
 
     # ------------------------------------------------------------------ arm
 

@@ -53,6 +53,8 @@ CALIBRATION_SQUARE_HEIGHT_M: Final = 0.0006
 OBJECT_KINDS: Final = ("pen", "ruler", "tape_roll", "puck", "bottle", "mug", "scissors", "knife")
 
 _STACK_COLORS: Final = ((200, 40, 40), (40, 150, 70), (40, 80, 200), (230, 190, 40), (150, 60, 170))
+#: Stack bottles are 0.8× the synthetic bottle (53 mm across), inside the 80 mm gripper.
+_STACK_BOTTLE_SCALE: Final = 0.8
 _BACKGROUNDS: Final = ("wood", "plain", "mat", "cloth")
 
 #: Observe poses (rad) for an eye-in-hand camera, found by a seeded search over joint
@@ -350,7 +352,7 @@ def demo_scenario(
                     for a in np.linspace(0, 2 * math.pi, 8)
                 ]
             )
-            if _visible(ring, T_wc, intr, margin_px=50.0):
+            if _visible(ring, T_wc, intr, margin_px=0.08 * width):
                 return x, y
         msg = f"the camera of this scenario sees no room for a {2 * radius_m:.2f} m object on the table"
         raise InputError(msg)
@@ -398,7 +400,7 @@ def demo_scenario(
                 # Alternate layers: bottles side by side, the next layer across them.
                 layer, slot = divmod(i, 2)
                 yaw = float(rng.uniform(-0.15, 0.15)) + (math.pi / 2 if layer % 2 else 0.0)
-                offset = (slot - 0.5) * 0.07 if stack_size - layer * 2 > 1 else 0.0
+                offset = (slot - 0.5) * 0.06 if stack_size - layer * 2 > 1 else 0.0
                 dx, dy = (offset, 0.0) if layer % 2 else (0.0, offset)
                 pile.append(
                     ObjectSpec(
@@ -408,6 +410,7 @@ def demo_scenario(
                         yaw,
                         color_rgb=_STACK_COLORS[i % len(_STACK_COLORS)],
                         lying=True,
+                        scale=_STACK_BOTTLE_SCALE,
                     )
                 )
             placements.append(

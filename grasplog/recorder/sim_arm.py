@@ -74,6 +74,9 @@ class SimulatedArm:
         if not math.isfinite(rate_hz) or rate_hz <= 0:
             msg = f"rate_hz must be a positive number, got {rate_hz}"
             raise ArmLinkError(msg)
+        if not math.isfinite(gripper_speed_m_s) or gripper_speed_m_s <= 0:
+            msg = f"gripper_speed_m_s must be a positive number, got {gripper_speed_m_s}"
+            raise ArmLinkError(msg)
         self.robot = robot
         self.period_ns = round(1e9 / rate_hz)
         q0 = np.asarray(robot.home_rad if start_rad is None else start_rad, dtype=np.float64)
@@ -112,7 +115,9 @@ class SimulatedArm:
             reason = self._submit(command)
             if reason:
                 self.refused += 1
-                _LOG.warning("simulated arm refused %s command %d: %s", command.kind, command.sequence, reason)
+                _LOG.warning(
+                    "simulated arm refused %s command %d: %s", command.kind, command.sequence, reason
+                )
             else:
                 self.executed += 1
             return reason
@@ -196,7 +201,8 @@ class SimulatedArm:
                     self._gripper_m += math.copysign(self._gripper_speed * remaining, delta)
                     remaining = 0.0
                 continue
-            assert target.q is not None and target.speed_rad_s is not None
+            assert target.q is not None
+            assert target.speed_rad_s is not None
             delta_q = target.q - self._q
             needed = float(np.max(np.abs(delta_q) / target.speed_rad_s))
             if needed <= remaining:

@@ -10,6 +10,7 @@ session do not depend on thread timing.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Final
 
@@ -36,13 +37,18 @@ class _TopicFileState:
 
 
 class FileHealth:
-    """The writer thread's deterministic view of each topic."""
+    """The writer thread's deterministic view of each topic (safe to read from any thread)."""
 
     def __init__(self) -> None:
         self._topics: dict[str, _TopicFileState] = {}
+        self._lock = threading.Lock()
 
     def record(self, topic: str, *, sequence: int, log_time_ns: int) -> None:
         """Count one message written (``sequence`` as assigned at ``write``)."""
+        with self._lock:
+            self._record(topic, sequence, log_time_ns)
+
+    def _record(self, topic: str, sequence: int, log_time_ns: int) -> None:
         state = self._topics.get(topic)
         if state is None:
             state = self._topics[topic] = _TopicFileState()
@@ -62,8 +68,9 @@ class FileHealth:
         state.last_log_ns = max(state.last_log_ns, log_time_ns)
 
     def written(self, topic: str) -> int:
-        state = self._topics.get(topic)
-        return 0 if state is None else state.written
+        with self._lock:
+            state = self._topics.get(topic)
+            return 0 if state is None else state.written
 
     def snapshot(self, producer: dict[str, tuple[int, int]] | None = None) -> tuple[TopicHealth, ...]:
         """Per-topic counters, sorted by topic.
@@ -71,6 +78,10 @@ class FileHealth:
         ``producer`` maps topic → (received, dropped) from the producer view; when given
         (at close), it replaces the file view's estimate of those two counters.
         """
+        with self._lock:
+            return self._snapshot(producer)
+
+    def _snapshot(self, producer: dict[str, tuple[int, int]] | None) -> tuple[TopicHealth, ...]:
         names = set(self._topics) | set(producer or {})
         out = []
         for name in sorted(names):

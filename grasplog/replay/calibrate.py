@@ -92,6 +92,8 @@ class CalibrationReport:
         observe_q: Arm joint positions at the placements (eye-in-hand), else ().
         corner_offset_px: Mean distance between the detected and the marked corners (px;
             NaN when not detected).
+        refined_errors_mm: Per touched point, the 3-D error of the jointly refined
+            solution (mm; empty without refinement), point order as ``points``.
     """
 
     session: str
@@ -104,6 +106,7 @@ class CalibrationReport:
     recorded: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     observe_q: tuple[float, ...] = ()
     corner_offset_px: float = math.nan
+    refined_errors_mm: tuple[float, ...] = ()
 
     @property
     def pnp_rms_px(self) -> float:
@@ -120,6 +123,10 @@ class CalibrationReport:
     def se3_rms_mm(self) -> float:
         return self._rms([p.se3_error_mm for p in self.points])
 
+    @property
+    def refined_rms_mm(self) -> float:
+        return self._rms(list(self.refined_errors_mm))
+
     def summary(self) -> str:
         """A table for the terminal: PnP, per-point errors, differences from the recording."""
         c = self.calibration
@@ -129,7 +136,12 @@ class CalibrationReport:
             f"reprojection RMS {self.pnp_rms_px:.3f} px, max {max(self.pnp_errors_px, default=math.nan):.3f} px",
             f"square corners detected {self.corner_offset_px:.2f} px (mean) from the marked ones",
             f"world → base: {len(self.points)} touched points; planar map (seed 000 eq. 28) RMS "
-            f"{self.planar_rms_mm:.2f} mm, SE(3) RMS {self.se3_rms_mm:.2f} mm",
+            f"{self.planar_rms_mm:.2f} mm, SE(3) RMS {self.se3_rms_mm:.2f} mm"
+            + (
+                f"; refined jointly over all points: RMS {self.refined_rms_mm:.2f} mm (the solution)"
+                if self.refined_errors_mm
+                else ""
+            ),
             "",
             f"{'placement':>9} {'point':>5} {'u px':>8} {'v px':>8} {'x base mm':>10} {'y base mm':>10} {'z base mm':>10} "
             f"{'planar mm':>9} {'SE(3) mm':>9}",
@@ -195,8 +207,9 @@ class CalibrationReport:
                     "measured_base_m": list(p.measured_base_m),
                     "planar_error_mm": p.planar_error_mm,
                     "se3_error_mm": p.se3_error_mm,
+                    "refined_error_mm": self.refined_errors_mm[i] if self.refined_errors_mm else None,
                 }
-                for p in self.points
+                for i, p in enumerate(self.points)
             ],
             "recorded": {name: dict(diff) for name, diff in self.recorded.items()},
         }
@@ -342,12 +355,22 @@ def _q(state: ArmState | None, names: tuple[str, ...]) -> tuple[float, ...] | No
 
 
 def calibrate_session(
-    path: str | Path, *, pnp_method: g.PnPMethod = "sqpnp", corners: Literal["marked", "detected"] = "marked"
+    path: str | Path,
+    *,
+    pnp_method: g.PnPMethod = "sqpnp",
+    corners: Literal["marked", "detected"] = "marked",
+    refine: bool = True,
+    sigma_px: float = 0.3,
+    sigma_m: float = 0.001,
 ) -> CalibrationReport:
     """Solve camera → world → base from the calibration placements of a session.
 
-    ``corners="detected"`` feeds PnP the square's corners found in the colour frames
-    (sub-pixel) instead of the marked ones; either way their offset is reported.
+    First seed 000's way: PnP on the reference square, then the planar map (eq. 28) and
+    an SE(3) fit over the touched points (``points`` report their residuals). With
+    ``refine`` both transforms are then refined together over every marked and touched
+    point (``sigma_px``, ``sigma_m``: the expected marking and measuring errors) and the
+    refined ones are the solution. ``corners="detected"`` feeds PnP the square's corners
+    found in the colour frames (sub-pixel) instead of the marked ones.
     """
     spath = str(path)
     reader, recorded, places, arm = _read(spath)
@@ -360,6 +383,9 @@ def calibrate_session(
             arm=arm,
             pnp_method=pnp_method,
             corners=corners,
+            refine=refine,
+            sigma_px=sigma_px,
+            sigma_m=sigma_m,
         )
     except GrasplogError:
         raise
@@ -379,6 +405,9 @@ def _solve(
     arm: str,
     pnp_method: g.PnPMethod,
     corners: str,
+    refine: bool,
+    sigma_px: float,
+    sigma_m: float,
 ) -> CalibrationReport:
     if not places:
         msg = f"{spath} has no calibration placements (placement_start events with part 'calibration'); record the calibration part of the scenario"
@@ -433,7 +462,7 @@ def _solve(
                 raise CalibrationError(msg)
         observe_q = q_ref
 
-    pix, world_pts, measured, ids = [], [], [], []
+    pix, world_pts, measured, ids, heights = [], [], [], [], []
     for p in places:
         height = float(p.info.get("height_m", 0.0))
         normal_c = T_cw[:3, :3] @ np.array([0.0, 0.0, 1.0])
@@ -447,6 +476,7 @@ def _solve(
             pix.append(e.pixel_uv)
             world_pts.append(g.transform_points(T_wc, hit_c)[0])
             measured.append(e.position_base_m)
+            heights.append(height)
             ids.append((p.placement_id, e.point_id))
     if len(world_pts) < 3:
         msg = f"{spath} has {len(world_pts)} usable touched points; world → base needs at least 3 (seed 000 uses 4 placements × 3)"
@@ -471,19 +501,42 @@ def _solve(
         for (pid, qid), uvp, w, b, pp, sp in zip(ids, pix, W, B, planar_pred, se3_pred, strict=True)
     )
     diffs: dict[str, dict[str, float]] = {}
-    if recorded.T_base_from_world is not None:
-        diffs["T_base_from_world"] = _diff(np.asarray(recorded.T_base_from_world), T_bw)
+    seed_T_wc, seed_T_bw = T_wc, T_bw
+    refined_errors: tuple[float, ...] = ()
+    if refine:
+        T_cw_r, T_bw = _refine(
+            T_cw,
+            T_bw,
+            marked_uv=uv,
+            marked_world=world,
+            touched_uv=np.asarray(pix, dtype=np.float64),
+            touched_base=B,
+            heights=np.asarray(heights, dtype=np.float64),
+            intr=intr,
+            sigma_px=sigma_px,
+            sigma_m=sigma_m,
+        )
+        T_wc = g.invert_transform(T_cw_r)
+        W_r = _pixels_to_world(np.asarray(pix, dtype=np.float64), np.asarray(heights), T_cw_r, intr)
+        refined_errors = tuple(
+            float(v) for v in 1000.0 * np.linalg.norm(g.transform_points(T_bw, W_r) - B, axis=1)
+        )
+    for prefix, T_wc_x, T_bw_x in (("", T_wc, T_bw), ("seed 000 ", seed_T_wc, seed_T_bw)):
+        if not refine and prefix:
+            continue
+        if recorded.T_base_from_world is not None:
+            diffs[prefix + "T_base_from_world"] = _diff(np.asarray(recorded.T_base_from_world), T_bw_x)
+        if hand and recorded.T_tool0_from_camera is not None:
+            T_tc_x = g.invert_transform(robot.fk(observe_q, frame="tool0")) @ T_bw_x @ T_wc_x
+            diffs[prefix + "T_tool0_from_camera"] = _diff(np.asarray(recorded.T_tool0_from_camera), T_tc_x)
+        if not hand and recorded.T_world_from_camera is not None:
+            diffs[prefix + "T_world_from_camera"] = _diff(np.asarray(recorded.T_world_from_camera), T_wc_x)
     if hand:
-        T_bt = robot.fk(observe_q, frame="tool0")
-        T_tc = g.invert_transform(T_bt) @ T_bw @ T_wc
-        if recorded.T_tool0_from_camera is not None:
-            diffs["T_tool0_from_camera"] = _diff(np.asarray(recorded.T_tool0_from_camera), T_tc)
+        T_tc = g.invert_transform(robot.fk(observe_q, frame="tool0")) @ T_bw @ T_wc
         solved = dataclasses.replace(
             recorded, T_world_from_camera=None, T_base_from_world=T_bw, T_tool0_from_camera=T_tc
         )
     else:
-        if recorded.T_world_from_camera is not None:
-            diffs["T_world_from_camera"] = _diff(np.asarray(recorded.T_world_from_camera), T_wc)
         solved = dataclasses.replace(
             recorded, T_world_from_camera=T_wc, T_base_from_world=T_bw, T_tool0_from_camera=None
         )
@@ -498,7 +551,89 @@ def _solve(
         recorded=diffs,
         observe_q=observe_q,
         corner_offset_px=corner_offset_px,
+        refined_errors_mm=refined_errors,
     )
+
+
+def _pixels_to_world(uv: FloatArray, heights: FloatArray, T_cw: Matrix4, intr: Any) -> FloatArray:
+    """Pixels on the planes z_world = height (one per pixel), in the world frame."""
+    T_wc = g.invert_transform(T_cw)
+    normal_c = T_cw[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    out = np.empty((len(uv), 3))
+    for i, (p, h) in enumerate(zip(uv, heights, strict=True)):
+        point_c = g.transform_points(T_cw, [[0.0, 0.0, float(h)]])[0]
+        hit = g.ray_plane_intersection([p], intr, plane_point_camera_m=point_c, plane_normal_camera=normal_c)
+        out[i] = g.transform_points(T_wc, hit)[0]
+    return out
+
+
+def _perturb(T: Matrix4, d: FloatArray) -> Matrix4:
+    angle = float(np.linalg.norm(d[:3]))
+    rot = g.rotation_about_axis(d[:3], angle) if angle > 0 else np.eye(3)
+    return g.make_transform(rot @ T[:3, :3], T[:3, 3] + d[3:])
+
+
+def _refine(
+    T_cw: Matrix4,
+    T_bw: Matrix4,
+    *,
+    marked_uv: FloatArray,
+    marked_world: FloatArray,
+    touched_uv: FloatArray,
+    touched_base: FloatArray,
+    heights: FloatArray,
+    intr: Any,
+    sigma_px: float,
+    sigma_m: float,
+    iterations: int = 40,
+) -> tuple[Matrix4, Matrix4]:
+    """Camera → world and world → base refined together (Levenberg-Marquardt).
+
+    Residuals, each over its expected noise: the marked points' reprojection (px), the
+    touched points' reprojection through base → world → camera (px, the measurement
+    error seen at the point's range added), and the touched points' height above the
+    square's face (m). The seed's PnP constrains range and tilt from a 6 cm square only;
+    the touched points spread over the table pin them down.
+    """
+
+    def residuals(x: FloatArray) -> FloatArray:
+        Tc, Tb = _perturb(T_cw, x[:6]), _perturb(T_bw, x[6:])
+        r1 = (g.project(g.transform_points(Tc, marked_world), intr) - marked_uv).ravel() / sigma_px
+        pw = g.transform_points(g.invert_transform(Tb), touched_base)
+        pc = g.transform_points(Tc, pw)
+        sigma = np.sqrt(sigma_px**2 + (intr.fx * sigma_m / np.maximum(pc[:, 2], 1e-3)) ** 2)
+        r2 = ((g.project(pc, intr) - touched_uv) / sigma[:, None]).ravel()
+        r3 = (pw[:, 2] - heights) / sigma_m
+        out: FloatArray = np.nan_to_num(np.concatenate([r1, r2, r3]), nan=1e6)
+        return out
+
+    x = np.zeros(12)
+    r = residuals(x)
+    cost = float(r @ r)
+    lam = 1e-3
+    eps = 1e-7
+    for _ in range(iterations):
+        J = np.empty((r.size, 12))
+        for k in range(12):
+            step = np.zeros(12)
+            step[k] = eps
+            J[:, k] = (residuals(x + step) - r) / eps
+        JtJ = J.T @ J
+        grad = J.T @ r
+        improved = False
+        for _ in range(10):
+            dx = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -grad)
+            r_new = residuals(x + dx)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                x, r, cost = x + dx, r_new, cost_new
+                lam = max(lam / 3, 1e-9)
+                improved = True
+                break
+            lam *= 5
+        if not improved or float(np.max(np.abs(dx))) < 1e-10:
+            break
+    return _perturb(T_cw, x[:6]), _perturb(T_bw, x[6:])
 
 
 def _t3(v: Any) -> tuple[float, float, float]:

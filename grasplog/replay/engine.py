@@ -40,14 +40,14 @@ from pathlib import Path
 from typing import Any, Final
 
 from grasplog import topics
-from grasplog.errors import GrasplogError, PipelineError, ReplayError
+from grasplog.errors import ConfigError, GrasplogError, PipelineError, ReplayError
 from grasplog.pipeline.config import PipelineConfig, apply_overrides
 from grasplog.pipeline.core import Pipeline
 from grasplog.recorder.clock import VirtualClock
 from grasplog.recorder.metadata import SessionInfo
-from grasplog.recorder.writer import SessionWriter
+from grasplog.recorder.writer import Compression, SessionWriter
 from grasplog.replay.diff import ConfigDifference, DiffReport, config_differences, diff_sessions
-from grasplog.replay.identity import InputHasher, is_copied_input, is_pipeline_output
+from grasplog.replay.identity import InputHasher, is_copied_input
 from grasplog.replay.pairing import header_stamp_ns
 from grasplog.types import (
     ArmState,
@@ -74,6 +74,7 @@ __all__ = [
 #: Metadata record a replay adds: what it replayed, with which input and config.
 META_REPLAY: Final = "grasplog.replay"
 _COLOR_TOPICS: Final = (topics.COLOR_IMAGE, topics.COLOR_COMPRESSED)
+_IMAGE_OUTPUTS: Final = frozenset({topics.INSTANCES, topics.REFINED})
 # Records a replay writes itself instead of copying.
 _OWN_METADATA: Final = frozenset(
     {
@@ -256,6 +257,17 @@ class _DepthTracker:
         self.recent.append(depth)
 
 
+def _resolves_without_stored(
+    config_file: str | Path | None, assignments: Sequence[str], segmenter: str | None
+) -> bool:
+    """True when the overrides alone resolve: the stored config is what fails."""
+    try:
+        apply_overrides(None, config_file=config_file, assignments=assignments, segmenter=segmenter)
+    except ConfigError:
+        return False
+    return True
+
+
 def _stored_config(reader: Any) -> dict[str, Any] | None:
     stored = reader.pipeline_config()
     return dict(stored) if stored else None
@@ -282,6 +294,9 @@ class ReplayEngine:
         all_frames: Run on every colour frame.
         show_progress: Progress bar on a terminal.
         timer: The latency counter (ns); only ``grasplog.timing`` sees it.
+        compression: Chunk compression of every topic of the replay file (None keeps
+            the writer's per-topic defaults; goldens use zstd to stay small). It changes
+            the file's bytes, never its messages.
     """
 
     def __init__(
@@ -295,6 +310,7 @@ class ReplayEngine:
         all_frames: bool = False,
         show_progress: bool = False,
         timer: Callable[[], int] = time.perf_counter_ns,
+        compression: Compression | None = None,
     ) -> None:
         from grasplog.replay.reader import SessionReader
 
@@ -304,18 +320,28 @@ class ReplayEngine:
             raise ReplayError(msg)
         self._reader = SessionReader(self.session)
         self._stored = _stored_config(self._reader)
-        self.config = (
-            config
-            if config is not None
-            else apply_overrides(
-                self._stored, config_file=config_file, assignments=assignments, segmenter=segmenter
-            )
-        )
+        if config is not None:
+            self.config = config
+        else:
+            try:
+                self.config = apply_overrides(
+                    self._stored, config_file=config_file, assignments=assignments, segmenter=segmenter
+                )
+            except ConfigError as err:
+                if self._stored is not None and _resolves_without_stored(config_file, assignments, segmenter):
+                    msg = (
+                        f"the pipeline config stored in {self.session} does not resolve with this grasplog "
+                        f"({err}); override the offending keys with --config/--set, or re-record the session "
+                        "(a golden: remake it with tests/golden/make_goldens.py --force)"
+                    )
+                    raise ReplayError(msg) from err
+                raise
         resolved = json.loads(self.config.canonical_json())
         self.config_differences = config_differences(self._stored, resolved) if self._stored else ()
         self.all_frames = all_frames
         self.show_progress = show_progress
         self._timer = timer
+        self._compression = compression
 
     def close(self) -> None:
         """Release the session file."""
@@ -337,7 +363,10 @@ class ReplayEngine:
 
     def _frames_with_outputs(self) -> set[int]:
         present = set(self._reader.topics())
-        wanted = [t for t in topics.PIPELINE_TOPICS if t in present]
+        # Every frame the pipeline ran on has its detections (or, when segment was skipped,
+        # nothing at all); reading the small topics spares the image chunks.
+        small = [t for t in topics.PIPELINE_TOPICS if t in present and t not in _IMAGE_OUTPUTS]
+        wanted = small or [t for t in topics.PIPELINE_TOPICS if t in present]
         stamps: set[int] = set()
         if wanted:
             for m in self._reader.messages(topics=wanted, decode=False):
@@ -378,7 +407,13 @@ class ReplayEngine:
             info = SessionInfo()
         pipeline = Pipeline(self.config)
         output.parent.mkdir(parents=True, exist_ok=True)
-        writer = _ReplayWriter(output, clock=VirtualClock(), session_info=info, diagnostics_interval_ns=0)
+        writer = _ReplayWriter(
+            output,
+            clock=VirtualClock(),
+            session_info=info,
+            diagnostics_interval_ns=0,
+            default_compression=self._compression,
+        )
         state = _RunState(keep_messages=keep_messages)
         try:
             for name, record in meta.items():
@@ -452,11 +487,14 @@ class ReplayEngine:
                     raise ReplayError(msg)
                 self._run_frame(pipeline, writer, state, head, frame_calib)
 
-        messages: Iterator[Any] = self._reader.messages(decode=False)
-        for m in progress(messages, desc="replay", unit="msg", enabled=None if self.show_progress else False):
+        inputs = sorted(t for t in present if is_copied_input(t))
+        total = sum(s.count for t, s in self._reader.topics().items() if t in inputs)
+        messages: Iterator[Any] = self._reader.messages(inputs, decode=False)
+        shown = progress(
+            messages, total=total, desc="replay", unit="msg", enabled=None if self.show_progress else False
+        )
+        for m in shown:
             topic = m.topic
-            if is_pipeline_output(topic) or not is_copied_input(topic):
-                continue
             if topic == color_topic:
                 state.color_frames += 1
                 stamp = header_stamp_ns(m.msgtype, m.data)

@@ -35,6 +35,7 @@ from grasplog.replay.diff import DiffReport, config_differences, diff_sessions
 from grasplog.replay.identity import InputHasher
 
 __all__ = [
+    "GOLDEN_COMPRESSION",
     "GOLDEN_RECORD",
     "GOLDEN_SESSION",
     "GOLDEN_TOLERANCES",
@@ -53,6 +54,16 @@ GOLDEN_SESSION: Final = "golden.mcap"
 GOLDEN_RECORD: Final = "golden.json"
 GOLDEN_TOLERANCES: Final = "tolerances.toml"
 _RECORD_FORMAT: Final = 1
+
+
+def _golden_compression() -> Any:
+    from grasplog.recorder.writer import Compression
+
+    return Compression("zstd", 19)
+
+
+#: Chunk compression of golden sessions (small in the repository; messages unchanged).
+GOLDEN_COMPRESSION: Final = _golden_compression()
 #: Distributions whose versions a golden records (constraints.txt pins them for make test).
 _PINNED: Final = ("grasplog", "numpy", "opencv-python-headless", "mcap", "rosbags", "pin", "torch")
 
@@ -314,6 +325,6 @@ def update_golden(golden: str | Path, *, force: bool = False) -> AcceptResult:
         raise GoldenError(msg)
     with tempfile.TemporaryDirectory(prefix="grasplog-golden-") as tmp:
         out = Path(tmp) / f"{paths.session.stem}.replay.mcap"
-        with ReplayEngine(paths.session) as engine:
+        with ReplayEngine(paths.session, compression=GOLDEN_COMPRESSION) as engine:
             engine.run(out)
         return accept_golden(out, golden, force=force)

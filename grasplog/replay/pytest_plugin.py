@@ -86,7 +86,7 @@ def assert_replay_matches(
     """
     from grasplog.replay.diff import diff_sessions, session_path
     from grasplog.replay.engine import ReplayEngine
-    from grasplog.replay.golden import accept_golden, golden_paths
+    from grasplog.replay.golden import GOLDEN_COMPRESSION, accept_golden, golden_paths
 
     target = Path(golden) if golden is not None else Path(session)
     paths = golden_paths(target)
@@ -94,7 +94,7 @@ def assert_replay_matches(
     source = session_path(session)
     with tempfile.TemporaryDirectory(prefix="grasplog-replay-") as tmp:
         out = Path(tmp) / f"{source.stem}.replay.mcap"
-        with ReplayEngine(source) as engine:
+        with ReplayEngine(source, compression=GOLDEN_COMPRESSION if update else None) as engine:
             engine.run(out)
         if update:
             return accept_golden(out, target, force=force, tolerances=policy).diff

@@ -70,7 +70,9 @@ def main(argv: list[str]) -> int:
     dst.mkdir(parents=True, exist_ok=True)
     for path in sorted(src.glob("*.stl")):
         simplified = cluster_triangles(read_binary_stl(path), cell=cell)
-        write_binary_stl(dst / path.name, simplified, header=f"grasplog: {path.name} clustered at {cell}".encode())
+        write_binary_stl(
+            dst / path.name, simplified, header=f"grasplog: {path.name} clustered at {cell}".encode()
+        )
     return 0
 
 

@@ -40,11 +40,11 @@ T_BASE_FROM_DH0 = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0.159], 
 URDF_AXES = ((0, 0, 1), (0, 1, 0), (0, 1, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0))
 
 
-def _dh_frames(q: np.ndarray) -> list[np.ndarray]:
+def _dh_frames(q: np.ndarray, table: tuple[tuple[float, float, float], ...] = DH_TABLE3) -> list[np.ndarray]:
     """T_base_from_DHk, k = 1..6, by the modified DH convention Rx(α) Tx(a) Rz(θ) Tz(d)."""
     T = T_BASE_FROM_DH0.copy()
     frames = []
-    for (a, alpha, d), theta in zip(DH_TABLE3, np.asarray(q) + DH_THETA_OFFSET, strict=True):
+    for (a, alpha, d), theta in zip(table, np.asarray(q) + DH_THETA_OFFSET, strict=True):
         ca, sa, ct, st_ = math.cos(alpha), math.sin(alpha), math.cos(theta), math.sin(theta)
         step = np.array(
             [
@@ -84,7 +84,9 @@ OMP_Q = st.lists(st.floats(-math.pi / 2, math.pi / 2), min_size=6, max_size=6)
 def test_open_manipulator_matches_seed002_dh_table(q: list[float]) -> None:
     """Every DH frame origin lies on its URDF joint axis, and the axes are the DH z axes."""
     dh = _dh_frames(np.asarray(q))
-    for k, (frame, (origin, axis)) in enumerate(zip(dh, _urdf_joint_axes(np.asarray(q)), strict=True), start=1):
+    for k, (frame, (origin, axis)) in enumerate(
+        zip(dh, _urdf_joint_axes(np.asarray(q)), strict=True), start=1
+    ):
         assert frame[:3, 2] @ axis == pytest.approx(1.0, abs=1e-9), f"joint {k} axis"
         # 0.1 mm: the paper rounds a2 = 265.699 mm to 265.69 mm.
         assert _distance_to_line(frame[:3, 3], origin, axis) < 1e-4, f"joint {k} origin"
@@ -106,15 +108,10 @@ def test_open_manipulator_wrist_centre_and_flange(seed: int) -> None:
 def test_dh_check_can_fail() -> None:
     """A wrong link length in the table is caught (the comparison is not vacuous)."""
     q = np.array([0.2, 0.3, -0.4, 0.5, 0.6, -0.7])
-    global DH_TABLE3
-    saved = DH_TABLE3
-    try:
-        DH_TABLE3 = (*saved[:3], (0.030, -math.pi / 2, 0.268), *saved[4:])
-        dh = _dh_frames(q)
-        origin, axis = _urdf_joint_axes(q)[4]
-        assert _distance_to_line(dh[4][:3, 3], origin, axis) > 1e-3
-    finally:
-        DH_TABLE3 = saved
+    wrong_d4 = (*DH_TABLE3[:3], (0.030, -math.pi / 2, 0.268), *DH_TABLE3[4:])
+    origin, axis = _urdf_joint_axes(q)[4]
+    assert _distance_to_line(_dh_frames(q)[4][:3, 3], origin, axis) < 1e-4
+    assert _distance_to_line(_dh_frames(q, wrong_d4)[4][:3, 3], origin, axis) > 1e-3
 
 
 # --------------------------------------------------------------------------- limits
@@ -129,12 +126,15 @@ def test_joint_limits_vs_seed002_table1() -> None:
     ):
         assert lo == pytest.approx(-math.pi / 2)
         assert hi == pytest.approx(math.pi / 2)
-        assert math.radians(lo_deg) <= lo and hi <= math.radians(hi_deg)
+        assert math.radians(lo_deg) <= lo
+        assert hi <= math.radians(hi_deg)
         if (math.radians(lo_deg), math.radians(hi_deg)) != pytest.approx((lo, hi)):
             wider.append(k)
     assert wider == [1, 4, 6]
     doc = kinematics.__doc__ or ""
-    assert "±180" in doc and "Table 1" in doc and "1, 4 and 6" in doc
+    assert "±180" in doc
+    assert "Table 1" in doc
+    assert "1, 4 and 6" in doc
 
 
 @pytest.mark.parametrize("name", ["tm5_700", "tm5_900"])
@@ -148,7 +148,9 @@ def test_tm5_has_six_joints_and_the_urdf_limits(name: str) -> None:
         "wrist_2_joint",
         "wrist_3_joint",
     )
-    np.testing.assert_allclose(robot.upper_rad, [4.71238898038469, math.pi, 2.705260340591211, math.pi, math.pi, 4.71238898038469])
+    np.testing.assert_allclose(
+        robot.upper_rad, [4.71238898038469, math.pi, 2.705260340591211, math.pi, math.pi, 4.71238898038469]
+    )
     np.testing.assert_allclose(robot.lower_rad, -np.asarray(robot.upper_rad))
     np.testing.assert_allclose(robot.velocity_limit_rad_s, [math.pi] * 3 + [5 * math.pi / 4] * 3)
 
@@ -202,9 +204,14 @@ def test_load_robot_is_cached() -> None:
 def _reachable_q(name: str, data: st.DataObject) -> np.ndarray:
     robot = load_robot(name)
     q = np.array(
-        [data.draw(st.floats(lo + 0.05, hi - 0.05)) for lo, hi in zip(robot.lower_rad, robot.upper_rad, strict=True)]
+        [
+            data.draw(st.floats(lo + 0.05, hi - 0.05))
+            for lo, hi in zip(robot.lower_rad, robot.upper_rad, strict=True)
+        ]
     )
-    J = pin.computeFrameJacobian(robot._model, robot._model.createData(), q, robot.frame_id("gripper"), pin.LOCAL)
+    J = pin.computeFrameJacobian(
+        robot._model, robot._model.createData(), q, robot.frame_id("gripper"), pin.LOCAL
+    )
     assume(np.linalg.svd(J, compute_uv=False).min() > 0.02)  # away from singularities
     return q
 

@@ -28,8 +28,23 @@ from grasplog.types import (
 
 INTRINSICS = CameraIntrinsics(width=4, height=4, fx=1.0, fy=1.0, cx=2.0, cy=2.0)
 # A reachable grasp per robot: (x, y, z) m of the gripper in base_link.
-REACHABLE = {"tm5_700": (0.40, -0.10, 0.03), "tm5_900": (0.50, 0.10, 0.05), "open_manipulator_p": (0.30, 0.05, 0.03)}
-LABELS = ("approach_1", "approach_2", "approach_3", "approach_4", "approach_5", "open", "rotate", "descend", "close", "lift")
+REACHABLE = {
+    "tm5_700": (0.40, -0.10, 0.03),
+    "tm5_900": (0.50, 0.10, 0.05),
+    "open_manipulator_p": (0.30, 0.05, 0.03),
+}
+LABELS = (
+    "approach_1",
+    "approach_2",
+    "approach_3",
+    "approach_4",
+    "approach_5",
+    "open",
+    "rotate",
+    "descend",
+    "close",
+    "lift",
+)
 
 
 def _top_grasp(position: tuple[float, float, float], yaw_rad: float) -> np.ndarray:
@@ -81,13 +96,20 @@ def test_plan_follows_seed002_approach(robot: str) -> None:
     assert len(trajectory.points) == 1 + len(LABELS)
     assert len(commands) == len(LABELS)
     assert all(c.accepted for c in commands), [c.reason for c in commands]
-    assert [c.kind for c in commands] == ["move_joints"] * 5 + ["gripper", "move_joints", "move_joints", "gripper", "move_joints"]
+    assert [c.kind for c in commands] == ["move_joints"] * 5 + [
+        "gripper",
+        "move_joints",
+        "move_joints",
+        "gripper",
+        "move_joints",
+    ]
     assert [c.sequence for c in commands] == list(range(len(LABELS)))
     assert all(c.stamp_ns == 1234 and c.instance_id == 4 for c in commands)
     points = trajectory.points
     np.testing.assert_allclose(points[0].positions_rad, model.home_rad)
     times = [p.time_from_start_ns for p in points]
-    assert times == sorted(times) and len(set(times)) == len(times)
+    assert times == sorted(times)
+    assert len(set(times)) == len(times)
     # Every point inside the limits and no segment faster than the URDF limits.
     for p in points:
         assert model.within_limits(p.positions_rad)
@@ -101,8 +123,12 @@ def test_plan_follows_seed002_approach(robot: str) -> None:
     assert points[9].gripper_width_m == 0.0
     assert points[6].positions_rad == points[5].positions_rad
     # Pre-grasp 0.10 m back along the approach axis; lift 0.10 m straight up.
-    np.testing.assert_allclose(model.fk(points[7].positions_rad)[:3, 3], T_grasp[:3, 3] - 0.1 * T_grasp[:3, 2], atol=1e-4)
-    np.testing.assert_allclose(model.fk(points[10].positions_rad)[:3, 3], T_grasp[:3, 3] + [0, 0, 0.1], atol=1e-4)
+    np.testing.assert_allclose(
+        model.fk(points[7].positions_rad)[:3, 3], T_grasp[:3, 3] - 0.1 * T_grasp[:3, 2], atol=1e-4
+    )
+    np.testing.assert_allclose(
+        model.fk(points[10].positions_rad)[:3, 3], T_grasp[:3, 3] + [0, 0, 0.1], atol=1e-4
+    )
     # Motion commands carry the trajectory's joint targets.
     for command, point in zip(commands, points[1:], strict=True):
         if command.kind == "move_joints":
@@ -146,23 +172,33 @@ def test_plan_starts_from_the_arm_state() -> None:
         joint_names=tuple(robot.joint_names[i] for i in order),
         position_rad=tuple(float(q[i]) for i in order),
     )
-    trajectory, commands = _planner("tm5_900")(_observation(state), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3)))
-    assert trajectory is not None and all(c.accepted for c in commands)
+    trajectory, commands = _planner("tm5_900")(
+        _observation(state), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3))
+    )
+    assert trajectory is not None
+    assert all(c.accepted for c in commands)
     np.testing.assert_allclose(trajectory.points[0].positions_rad, q)
 
 
 def test_arm_state_of_another_robot_is_refused() -> None:
     state = ArmState(stamp_ns=0, joint_names=("joint1",), position_rad=(0.0,))
-    trajectory, commands = _planner("tm5_900")(_observation(state), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3)))
+    trajectory, commands = _planner("tm5_900")(
+        _observation(state), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3))
+    )
     assert trajectory is None
-    assert len(commands) == 1 and not commands[0].accepted and "do not cover" in commands[0].reason
+    assert len(commands) == 1
+    assert not commands[0].accepted
+    assert "do not cover" in commands[0].reason
 
 
 def test_unreachable_target_is_refused_with_the_ik_reason() -> None:
-    trajectory, commands = _planner("open_manipulator_p")(_observation(), _grasp(_top_grasp((0.9, 0.0, 0.3), 0.0)))
+    trajectory, commands = _planner("open_manipulator_p")(
+        _observation(), _grasp(_top_grasp((0.9, 0.0, 0.3), 0.0))
+    )
     assert trajectory is None
     assert len(commands) == 1
-    assert commands[0].kind == "move_cartesian" and not commands[0].accepted
+    assert commands[0].kind == "move_cartesian"
+    assert not commands[0].accepted
     assert "IK did not converge" in commands[0].reason
 
 
@@ -172,21 +208,33 @@ def test_infeasible_grasp_is_planned_but_refused(width_m: float, feasible: bool)
         _observation(), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3), width_m=width_m, feasible=feasible)
     )
     assert trajectory is not None
-    assert commands and not any(c.accepted for c in commands)
+    assert commands
+    assert not any(c.accepted for c in commands)
     assert "infeasible" in commands[0].reason
 
 
 def test_target_below_the_table_is_refused_by_the_envelope() -> None:
-    trajectory, commands = _planner("tm5_900", table_z_m=0.1)(_observation(), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3)))
+    trajectory, commands = _planner("tm5_900", table_z_m=0.1)(
+        _observation(), _grasp(_top_grasp(REACHABLE["tm5_900"], 0.3))
+    )
     assert trajectory is not None
     first_refused = next(i for i, c in enumerate(commands) if not c.accepted)
-    assert commands[first_refused].kind == "move_joints" and "box" in commands[first_refused].reason
+    assert commands[first_refused].kind == "move_joints"
+    assert "box" in commands[first_refused].reason
     assert all(not c.accepted for c in commands[first_refused:])
     assert all(c.accepted for c in commands[:first_refused])
 
 
 def test_missing_pose_skips() -> None:
-    grasp = Grasp(instance_id=1, center_px=(0, 0), angle_rad=0, width_m=0.02, depth_m=0.5, category="long", subcategory="long")
+    grasp = Grasp(
+        instance_id=1,
+        center_px=(0, 0),
+        angle_rad=0,
+        width_m=0.02,
+        depth_m=0.5,
+        category="long",
+        subcategory="long",
+    )
     with pytest.raises(StageSkipped, match="no pose"):
         _planner("tm5_900")(_observation(), grasp)
 
@@ -207,7 +255,9 @@ def test_output_bytes_are_deterministic() -> None:
 def test_registered_as_plan_dls_with_a_validated_config() -> None:
     info = get_stage("plan", "dls")
     assert info.factory is DlsPlanner
-    config = resolve_config([{"plan": {"approach_height_m": 0.2}, "pipeline": {"robot": "open_manipulator_p"}}])
+    config = resolve_config(
+        [{"plan": {"approach_height_m": 0.2}, "pipeline": {"robot": "open_manipulator_p"}}]
+    )
     assert config.stage("plan").params.approach_height_m == 0.2
     with pytest.raises(ConfigError, match="approach_height_m"):
         resolve_config([{"plan": {"approach_height_m": -0.1}}])

@@ -59,7 +59,9 @@ def test_refuses_nan_and_inf_targets(envelope: SafetyEnvelope, bad: float) -> No
 def test_refuses_nan_speed_and_pose(envelope: SafetyEnvelope) -> None:
     assert "max_velocity" in envelope.check_command(_move(HOME, speed=math.nan))
     pose = Pose(position_m=(0.5, math.nan, 0.2), orientation_xyzw=(1.0, 0.0, 0.0, 0.0), frame_id="base_link")
-    cartesian = ArmCommand(stamp_ns=0, sequence=0, kind="move_cartesian", pose_base=pose, max_velocity_rad_s=0.5)
+    cartesian = ArmCommand(
+        stamp_ns=0, sequence=0, kind="move_cartesian", pose_base=pose, max_velocity_rad_s=0.5
+    )
     assert "NaN/Inf" in envelope.check_command(cartesian)
     inf_gripper = ArmCommand(stamp_ns=0, sequence=0, kind="gripper", gripper_width_m=math.inf)
     assert "NaN/Inf" in envelope.check_command(inf_gripper)
@@ -67,7 +69,8 @@ def test_refuses_nan_speed_and_pose(envelope: SafetyEnvelope) -> None:
 
 def test_refuses_out_of_limit_joint_naming_it(envelope: SafetyEnvelope) -> None:
     reason = envelope.check_command(_move(_with(HOME, 2, 2.8)))
-    assert "elbow_joint" in reason and "limits" in reason
+    assert "elbow_joint" in reason
+    assert "limits" in reason
 
 
 def test_refuses_wrong_joint_names(envelope: SafetyEnvelope) -> None:
@@ -86,7 +89,8 @@ def test_refuses_too_fast_between_waypoints(envelope: SafetyEnvelope) -> None:
     # 1 rad in 0.2 s = 5 rad/s > π rad/s on shoulder_1_joint
     reasons = envelope.check_trajectory(_trajectory((HOME, 0.0), (moved, 0.2)))
     assert reasons[0] == ""
-    assert "shoulder_1_joint" in reasons[1] and "rad/s" in reasons[1]
+    assert "shoulder_1_joint" in reasons[1]
+    assert "rad/s" in reasons[1]
     assert envelope.check_trajectory(_trajectory((HOME, 0.0), (moved, 0.5))) == ("", "")
     assert "increase" in envelope.check_trajectory(_trajectory((HOME, 1.0), (moved, 1.0)))[1]
 
@@ -106,13 +110,16 @@ def test_refuses_elbow_below_the_table(envelope: SafetyEnvelope) -> None:
     q = (0.0, 2.0, -2.0, 0.0, 0.0, 0.0)
     assert ROBOT.fk(q)[2, 3] > 0.0
     reason = envelope.check_joints(ROBOT.joint_names, q)
-    assert "link_3" in reason and "below the table" in reason
+    assert "link_3" in reason
+    assert "below the table" in reason
 
 
 def test_refuses_cartesian_targets_outside_the_workspace(envelope: SafetyEnvelope) -> None:
     def cartesian(p: tuple[float, float, float]) -> ArmCommand:
         pose = Pose(position_m=p, orientation_xyzw=(1.0, 0.0, 0.0, 0.0), frame_id="base_link")
-        return ArmCommand(stamp_ns=0, sequence=0, kind="move_cartesian", pose_base=pose, max_velocity_rad_s=0.5)
+        return ArmCommand(
+            stamp_ns=0, sequence=0, kind="move_cartesian", pose_base=pose, max_velocity_rad_s=0.5
+        )
 
     assert envelope.check_command(cartesian((0.5, 0.0, 0.2))) == ""
     assert "reach" in envelope.check_command(cartesian((1.0, 0.9, 0.3)))
@@ -151,7 +158,8 @@ def test_judge_uses_the_trajectory_timing(envelope: SafetyEnvelope) -> None:
     moved = _with(HOME, 0, HOME[0] + 1.0)
     commands = (_move(moved, sequence=0),)
     fast = envelope.judge(commands, trajectory=_trajectory((HOME, 0.0), (moved, 0.1)))
-    assert not fast[0].accepted and "rad/s" in fast[0].reason
+    assert not fast[0].accepted
+    assert "rad/s" in fast[0].reason
     slow = envelope.judge(commands, trajectory=_trajectory((HOME, 0.0), (moved, 2.0)))
     assert slow[0].accepted
     with pytest.raises(ValueError, match="one command per point"):
@@ -161,7 +169,8 @@ def test_judge_uses_the_trajectory_timing(envelope: SafetyEnvelope) -> None:
 def test_judge_passes_upstream_refusals_through(envelope: SafetyEnvelope) -> None:
     refused = dataclasses.replace(_move(HOME), accepted=False, reason="IK did not converge")
     judged = envelope.judge((refused,))
-    assert not judged[0].accepted and judged[0].reason == "IK did not converge"
+    assert not judged[0].accepted
+    assert judged[0].reason == "IK did not converge"
 
 
 def test_start_point_may_be_outside_the_workspace(envelope: SafetyEnvelope) -> None:

@@ -67,7 +67,9 @@ def raw(server: ArmServer) -> Iterator[socket.socket]:
     sock.close()
 
 
-def _datagram(msg_type: int, payload: bytes, *, sequence: int, epoch: int = 1234, client: int = 9, key: bytes = KEY) -> bytes:
+def _datagram(
+    msg_type: int, payload: bytes, *, sequence: int, epoch: int = 1234, client: int = 9, key: bytes = KEY
+) -> bytes:
     return proto.pack(msg_type, client_id=client, epoch=epoch, sequence=sequence, payload=payload, key=key)
 
 
@@ -78,7 +80,9 @@ def _resign(body: bytes, key: bytes = KEY) -> bytes:
 # --------------------------------------------------------------------------- good traffic
 
 
-def test_good_command_is_acknowledged_and_executed(arm: SimulatedArm, server: ArmServer, link: UdpArmLink) -> None:
+def test_good_command_is_acknowledged_and_executed(
+    arm: SimulatedArm, server: ArmServer, link: UdpArmLink
+) -> None:
     target = (HOME[0] + 0.2, *HOME[1:])
     assert link.send(_move(target)) is True
     assert link.last_ack == ("accepted", "")
@@ -87,13 +91,17 @@ def test_good_command_is_acknowledged_and_executed(arm: SimulatedArm, server: Ar
     assert state is not None
     np.testing.assert_allclose(state.position_rad, target)
     assert state.joint_names == ROBOT.joint_names
-    assert server.acknowledged == 1 and arm.executed == 1
+    assert server.acknowledged == 1
+    assert arm.executed == 1
     assert server.rejected == {}
 
 
-def test_unsafe_command_is_answered_false_and_not_executed(arm: SimulatedArm, server: ArmServer, link: UdpArmLink) -> None:
+def test_unsafe_command_is_answered_false_and_not_executed(
+    arm: SimulatedArm, server: ArmServer, link: UdpArmLink
+) -> None:
     assert link.send(_move((10.0, *HOME[1:]))) is False
-    assert link.last_ack[0] == "unsafe" and "shoulder_1_joint" in link.last_ack[1]
+    assert link.last_ack[0] == "unsafe"
+    assert "shoulder_1_joint" in link.last_ack[1]
     assert arm.executed == 0
     assert server.rejected == {"unsafe": 1}
 
@@ -123,11 +131,15 @@ def _bad_datagrams() -> dict[str, bytes]:
         "bad_magic": _resign(b"XX" + body[2:]),
         "wrong_version": _resign(body[:2] + bytes([2]) + body[3:]),
         "length_mismatch": _resign(body[:24] + struct.pack(">H", len(command) - 1) + body[26:]),
-        "bad_hmac": _datagram(proto.MSG_COMMAND, command, sequence=5, key=b"another key of 32 bytes........."),
+        "bad_hmac": _datagram(
+            proto.MSG_COMMAND, command, sequence=5, key=b"another key of 32 bytes........."
+        ),
         "unknown_type": _datagram(0x42, command, sequence=5),
         "stale_epoch": _datagram(proto.MSG_COMMAND, command, sequence=5, epoch=99),
         "malformed_payload": _datagram(proto.MSG_COMMAND, command[:-3], sequence=5),
-        "refused_upstream": _datagram(proto.MSG_COMMAND, proto.encode_command(_move(HOME, accepted=False)), sequence=5),
+        "refused_upstream": _datagram(
+            proto.MSG_COMMAND, proto.encode_command(_move(HOME, accepted=False)), sequence=5
+        ),
         "reply_type": _datagram(proto.MSG_ACK, proto.encode_ack(0), sequence=5),
     }
 
@@ -140,7 +152,8 @@ def test_every_bad_datagram_is_counted_by_reason_and_never_executed(
     assert link.state() is not None  # the server handles datagrams in order: the bad one is counted now
     expected = "unknown_type" if reason == "reply_type" else reason
     assert server.rejected == {expected: 1}
-    assert arm.executed == 0 and arm.idle
+    assert arm.executed == 0
+    assert arm.idle
 
 
 def test_unauthenticated_datagrams_get_no_reply(raw: socket.socket) -> None:
@@ -151,7 +164,9 @@ def test_unauthenticated_datagrams_get_no_reply(raw: socket.socket) -> None:
             raw.recv(2048)
 
 
-def test_replayed_and_out_of_order_datagrams(arm: SimulatedArm, server: ArmServer, raw: socket.socket) -> None:
+def test_replayed_and_out_of_order_datagrams(
+    arm: SimulatedArm, server: ArmServer, raw: socket.socket
+) -> None:
     first = _datagram(proto.MSG_COMMAND, proto.encode_command(_move((HOME[0] + 0.1, *HOME[1:]))), sequence=10)
     raw.send(first)
     ack = proto.unpack(raw.recv(2048), key=KEY)
@@ -164,7 +179,8 @@ def test_replayed_and_out_of_order_datagrams(arm: SimulatedArm, server: ArmServe
     older = _datagram(proto.MSG_COMMAND, proto.encode_command(_move(HOME)), sequence=3)
     raw.send(older)
     status, detail = proto.decode_ack(proto.unpack(raw.recv(2048), key=KEY).payload)
-    assert proto.ACK_STATUS[status] == "out_of_order" and "sequence 3" in detail
+    assert proto.ACK_STATUS[status] == "out_of_order"
+    assert "sequence 3" in detail
     assert arm.executed == 1
     assert server.rejected == {"duplicate": 1, "out_of_order": 1}
 
@@ -174,8 +190,9 @@ def _last_reply(server: ArmServer, client: int) -> bytes:
 
 
 def test_wrong_key_times_out_with_a_clear_message(server: ArmServer) -> None:
-    with UdpArmLink(server.address, key=b"z" * 32, timeout_s=0.05, retries=1) as link, pytest.raises(
-        ArmLinkError, match=r"did not answer HELLO .* 2 tries.*same key"
+    with (
+        UdpArmLink(server.address, key=b"z" * 32, timeout_s=0.05, retries=1) as link,
+        pytest.raises(ArmLinkError, match=r"did not answer HELLO .* 2 tries.*same key"),
     ):
         link.state()
     assert server.rejected == {"bad_hmac": 2}
@@ -186,7 +203,10 @@ def test_no_server_times_out() -> None:
     sock.bind(("127.0.0.1", 0))
     address = sock.getsockname()
     sock.close()  # nothing listens there now
-    with UdpArmLink(address, key=KEY, timeout_s=0.05, retries=2) as link, pytest.raises(ArmLinkError, match="3 tries"):
+    with (
+        UdpArmLink(address, key=KEY, timeout_s=0.05, retries=2) as link,
+        pytest.raises(ArmLinkError, match="3 tries"),
+    ):
         link.send(_move(HOME))
 
 
@@ -208,7 +228,7 @@ def test_key_and_bind_checks(arm: SimulatedArm) -> None:
     with pytest.raises(ArmLinkError, match="at least 16"):
         UdpArmLink(("127.0.0.1", 9), key=b"short")
     with pytest.raises(ArmLinkError, match="loopback"):
-        ArmServer(arm, key=KEY, host="0.0.0.0")  # noqa: S104 - refused on purpose
+        ArmServer(arm, key=KEY, host="0.0.0.0")
 
 
 # --------------------------------------------------------------------------- codec
@@ -232,6 +252,7 @@ NAMES = st.text(min_size=1, max_size=20)
     instance=st.integers(0, 2**31),
 )
 def test_command_codec_round_trips(
+    *,
     kind: str,
     names: list[str],
     targets: list[float],
@@ -278,7 +299,7 @@ def test_state_codec_round_trips(n: int, data: st.DataObject) -> None:
         gripper_width_m=data.draw(FINITE),
     )
     decoded = proto.decode_state(proto.encode_state(state))
-    assert decoded == state
+    assert dataclasses.asdict(decoded) == dataclasses.asdict(state)  # ArmState compares by identity
 
 
 @settings(max_examples=200, deadline=None)

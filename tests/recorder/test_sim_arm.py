@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from grasplog.errors import ArmLinkError
-from grasplog.pipeline.kinematics import load_robot, rotation_error_rad
 from grasplog.pipeline.geometry import pose_from_matrix
+from grasplog.pipeline.kinematics import load_robot, rotation_error_rad
 from grasplog.recorder.sim_arm import SimulatedArm
 from grasplog.types import ArmCommand
 
@@ -105,7 +105,8 @@ def test_unsafe_and_refused_commands_are_not_executed() -> None:
         stamp_ns=0, sequence=0, kind="gripper", gripper_width_m=0.02, accepted=False, reason="x"
     )
     assert "upstream" in arm.submit(refused)
-    assert arm.refused == 3 and arm.executed == 0
+    assert arm.refused == 3
+    assert arm.executed == 0
     arm.advance_to(SECOND)
     np.testing.assert_allclose(arm.state().position_rad, HOME)
     assert arm.state().gripper_width_m == 0.0

@@ -34,7 +34,7 @@ def _chunk_indexes(path: Path) -> list[object]:
 
 def test_every_topic_round_trips(tiny_session: Path) -> None:
     rng = np.random.default_rng(0)
-    expected = {t: v for t, v in frame_values(START_NS, rng)}
+    expected = dict(frame_values(START_NS, rng))
     with SessionReader(tiny_session) as reader:
         summaries = reader.topics()
         for topic in expected:
@@ -123,7 +123,7 @@ def test_two_producer_threads_lose_nothing(tmp_path: Path) -> None:
         summary = writer.close()
     assert summary.total_dropped == 0
     with SessionReader(path) as reader:
-        states = [m for m in reader.messages([topics.JOINT_STATES])]
+        states = list(reader.messages([topics.JOINT_STATES]))
         assert sorted(m.sequence for m in states) == list(range(2 * n))
         per_joint = {
             j: [m.value.position_rad[0] for m in states if m.value.joint_names == (j,)] for j in "ab"
@@ -206,7 +206,8 @@ def test_metadata_calibration_pipeline_timing_attachment(tiny_session: Path) -> 
         assert meta["grasplog.timing"] == {"segment": "1.5"}
         assert json.loads(meta["grasplog.session"]["tool_versions"]) == {"grasplog": "test"}
         (att,) = reader.attachments()
-        assert att.name == "robot.urdf" and att.data.startswith(b"<robot")
+        assert att.name == "robot.urdf"
+        assert att.data.startswith(b"<robot")
         tf_static = list(reader.messages([topics.TF_STATIC]))
         frames = {(t.parent_frame, t.child_frame) for m in tf_static for t in m.value}
         assert ("world", "camera_color_optical_frame") in frames
@@ -284,9 +285,12 @@ def test_full_disk_leaves_a_recoverable_file(tmp_path: Path) -> None:
     line = proc.stdout.strip().splitlines()[-1]
     assert line.startswith("ERROR")
     kept = int(line.split()[1])
-    assert str(path) in line and f"keeps {kept} messages" in line
+    assert str(path) in line
+    assert f"keeps {kept} messages" in line
     assert 0 < kept < 200
-    with pytest.warns(UserWarning, match=f"recovered {kept} messages"), SessionReader(path) as reader:
+    with pytest.warns(UserWarning, match=f"recovered {kept} messages"):
+        reader = SessionReader(path)
+    with reader:
         assert reader.truncated
         assert reader.recovered_messages == kept
         assert sum(1 for _ in reader.messages()) == kept

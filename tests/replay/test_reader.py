@@ -29,7 +29,8 @@ def test_total_order_and_filters(tiny_session: Path) -> None:
         window = list(reader.messages(start_ns=START_NS + FRAME_NS, end_ns=START_NS + 3 * FRAME_NS))
         assert {m.log_time_ns for m in window} == {START_NS + FRAME_NS, START_NS + 2 * FRAME_NS}
         raw = next(reader.messages([topics.JOINT_STATES], decode=False))
-        assert raw.value is None and len(raw.data) > 0
+        assert raw.value is None
+        assert len(raw.data) > 0
         assert reader.start_ns == START_NS
         assert reader.end_ns >= START_NS + 4 * FRAME_NS
         rate = reader.topics()[topics.COLOR_IMAGE].rate_hz
@@ -77,10 +78,9 @@ def test_truncated_file_reads_up_to_its_last_intact_record(
     cut.write_bytes(data[: int(len(data) * fraction)])
     with SessionReader(tiny_session) as full:
         everything = [(m.topic, m.sequence, bytes(m.data)) for m in full.messages()]
-    with (
-        pytest.warns(UserWarning, match=r"truncated .*recovered (\d+) messages"),
-        SessionReader(cut) as reader,
-    ):
+    with pytest.warns(UserWarning, match=r"truncated .*recovered (\d+) messages"):
+        reader = SessionReader(cut)
+    with reader:
         got = [(m.topic, m.sequence, bytes(m.data)) for m in reader.messages()]
         assert reader.truncated
         assert len(got) == reader.recovered_messages
@@ -94,8 +94,11 @@ def test_cut_in_the_summary_loses_nothing(tiny_session: Path, tmp_path: Path) ->
     cut.write_bytes(data[:-40])  # footer and magic gone, data section intact
     with SessionReader(tiny_session) as full:
         n = full.message_count
-    with pytest.warns(UserWarning, match=f"recovered {n} messages"), SessionReader(cut) as reader:
-        assert reader.truncated and reader.data_complete
+    with pytest.warns(UserWarning, match=f"recovered {n} messages"):
+        reader = SessionReader(cut)
+    with reader:
+        assert reader.truncated
+        assert reader.data_complete
         assert reader.recovered_messages == n
         assert reader.calibration() is not None
 

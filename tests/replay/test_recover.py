@@ -20,7 +20,8 @@ def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
 def test_intact_file_is_recovered_completely(tiny_session: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
     report = recover_session(tiny_session, out, show_progress=False)
-    assert report.complete and report.lost == 0
+    assert report.complete
+    assert report.lost == 0
     assert report.kept == len(_messages(tiny_session))
     assert _messages(out) == _messages(tiny_session)
     with SessionReader(out) as reader:
@@ -36,7 +37,8 @@ def test_truncated_file_keeps_every_intact_message(tiny_session: Path, tmp_path:
     cut.write_bytes(data[: len(data) * 2 // 3])
     out = tmp_path / "out.mcap"
     report = recover_session(cut, out, show_progress=False)
-    assert not report.complete and report.lost is None
+    assert not report.complete
+    assert report.lost is None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with SessionReader(cut) as reader:
@@ -62,7 +64,8 @@ def test_corrupt_chunk_is_skipped_and_counted(tiny_session: Path, tmp_path: Path
     report = recover_session(bad, tmp_path / "out.mcap", show_progress=False)
     total = len(_messages(tiny_session))
     assert not report.complete
-    assert report.lost is not None and report.lost > 0
+    assert report.lost is not None
+    assert report.lost > 0
     assert report.kept + report.lost == total
     assert "CRC" in " ".join(report.problems)
 
@@ -74,3 +77,11 @@ def test_nothing_readable_is_an_error(tmp_path: Path) -> None:
         recover_session(junk, tmp_path / "out.mcap")
     with pytest.raises(InputError):
         recover_session(junk, junk)
+
+
+def test_footer_cut_off_loses_nothing(tiny_session: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(tiny_session.read_bytes()[:-30])
+    report = recover_session(cut, tmp_path / "out.mcap", show_progress=False)
+    assert report.complete
+    assert report.kept == len(_messages(tiny_session))

@@ -96,18 +96,36 @@ GOLDENS = sorted(p for p in GOLDEN_DIR.glob("*/golden.mcap"))
 
 @pytest.mark.parametrize("golden", GOLDENS, ids=[p.parent.name for p in GOLDENS])
 @pytest.mark.parametrize(
-    ("assignment", "stage", "untouched"),
+    ("assignment", "stage", "topic", "untouched"),
     [
-        ("refine.kernel_px=11", "refine", UPSTREAM_OF_REFINE),
-        ('depth.method="skip"', "depth", UPSTREAM_OF_DEPTH),
+        ("refine.kernel_px=11", "refine", topics.REFINED, UPSTREAM_OF_REFINE),
+        ('depth.method="skip"', "depth", topics.OBJECT_DEPTHS, UPSTREAM_OF_DEPTH),
     ],
     ids=["refine-kernel", "depth-imputation"],
 )
 def test_real_stages_diverge_where_they_changed(
-    golden: Path, tmp_path: Path, assignment: str, stage: str, untouched: tuple[str, ...]
+    golden: Path, tmp_path: Path, assignment: str, stage: str, topic: str, untouched: tuple[str, ...]
 ) -> None:
     _run(golden, tmp_path / "r.mcap", assignment)
-    _assert_only_from(diff_sessions(golden, tmp_path / "r.mcap"), stage, untouched)
+    # Under the defaults the change may stay within tolerance at its own stage (a wider
+    # kernel barely moves a bottle's mask) and surface downstream: the divergence then
+    # still names the changed stage as the first that differed, and nothing upstream moved.
+    report = diff_sessions(golden, tmp_path / "r.mcap")
+    assert report.first_divergence is not None, report.table()
+    assert report.first_divergence.upstream_stage == stage, report.table()
+    counts = {t.topic: t for t in report.topics}
+    for name in untouched:
+        assert counts[name].identical == counts[name].matched > 0, name
+    # With the changed stage's own topic held exact, the first divergence is that stage.
+    strict = tmp_path / "strict.toml"
+    field = "ids" if topic == topics.REFINED else "depth_m"
+    rule = "{exact = true}" if topic == topics.REFINED else "{abs_mm = 0.0}"
+    strict.write_text(
+        f'[topic."{topic}"]\n{field} = {rule}\nmethods = {{abs_mm = 0.0}}\n'
+        if topic == topics.OBJECT_DEPTHS
+        else f'[topic."{topic}"]\n{field} = {rule}\n'
+    )
+    _assert_only_from(diff_sessions(golden, tmp_path / "r.mcap", tolerances=strict), stage, untouched)
 
 
 def test_goldens_exist_for_the_real_pipeline() -> None:

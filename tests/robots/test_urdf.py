@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from grasplog.errors import GrasplogError
 from grasplog.pipeline.kinematics import ROBOTS, load_robot, urdf_resource
 
 ROBOTS_DIR = Path(str(resources.files("grasplog.robots")))
@@ -60,7 +61,8 @@ def test_no_ros_package_paths_and_meshes_resolve(name: str) -> None:
     meshes = [m.get("filename") for m in _tree(name).iter("mesh")]
     assert meshes, "the viewer expects collision meshes"
     for filename in meshes:
-        assert filename is not None and not filename.startswith("/")
+        assert filename is not None
+        assert not filename.startswith("/")
         path = folder / filename
         data = path.read_bytes()
         (count,) = struct.unpack_from("<I", data, 80)
@@ -123,3 +125,15 @@ def test_tm5_zero_pose_matches_provenance(name: str, z_m: float) -> None:
     """PROVENANCE: at q = 0 the TM5 points straight up, tool0 at (0, −0.2354, z)."""
     T = load_robot(name).fk(np.zeros(6), "tool0")
     np.testing.assert_allclose(T[:3, 3], [0.0, -0.2354, z_m], atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mesh_bytes_for_the_viewer(name: str) -> None:
+    robot = load_robot(name)
+    first = next(_tree(name).iter("mesh")).get("filename")
+    assert first is not None
+    assert robot.mesh_bytes(first)[80:84] != b""
+    with pytest.raises(GrasplogError, match="no packaged mesh"):
+        robot.mesh_bytes("../kinematics.py")
+    with pytest.raises(GrasplogError, match="no packaged mesh"):
+        robot.mesh_bytes("meshes/missing.stl")

@@ -1,16 +1,18 @@
 """classify.shape and classify.segmenter: seed 000's eight object types.
 
-``shape`` decides from the mask and the depth under it (see
+``shape`` decides from the mask, the depth under it and the colour along it (see
 :mod:`grasplog.pipeline.shape_features`), in this order:
 
-1. a round outline with a centred hole is ``circle/hollow`` (washer, nut, tape roll);
+1. a round outline with a centred hole, or a round one too small for its hole to show
+   (``small_round_max_mm``), is ``circle/hollow`` (washer, nut, tape roll);
 2. an object standing taller than ``columnar_min_height_mm`` is ``columnar``, with a handle
    when its outline has an off-centre hole or a deep convexity defect (a mug);
 3. a flat round outline is ``circle/solid`` (a puck);
-4. a flat thin or elongated outline is ``blade`` when its width or its height changes
-   along its axis (a handle and a blade), ``round_grasp`` when it has holes (the rings of
-   scissors, a ring spanner), else ``blade_with_grasp``; a uniform one is ``long``;
-5. anything else is ``blade/blade_with_grasp``.
+4. a flat outline neither thin nor elongated is ``blade/blade_with_grasp`` (scissors);
+5. a thin one made of two parts of different colour or width (a handle and a blade:
+   knife, screwdriver) is ``blade/blade_with_grasp``; a short one (a screw), one with a
+   hole or with both ends wider than its middle (a spanner) is ``blade/round_grasp``;
+   the rest is ``long`` (pen, ruler, hex key).
 
 ``segmenter`` keeps the classes the segmenter gave (a learned segmenter knows them).
 """
@@ -19,6 +21,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from grasplog.errors import ConfigError
 from grasplog.pipeline.registry import StageContext, register
@@ -34,24 +38,30 @@ class ClassifyConfig:
 
     columnar_min_height_mm: float = 40.0
     """Objects standing at least this high above the table are columnar (mm)."""
-    hole_min_fraction: float = 0.03
+    hole_min_fraction: float = 0.02
     """Holes covering at least this share of the outline count as a hole."""
-    hole_max_offset: float = 0.35
+    hole_max_offset: float = 0.5
     """A hole this close to the centre (over the equivalent radius) makes a ring."""
     circle_max_elongation: float = 1.35
     """Round outlines are at most this elongated."""
-    circle_min_circularity: float = 0.7
+    circle_min_circularity: float = 0.6
     """Round outlines have at least this circularity (4π·area / perimeter²)."""
+    small_round_max_mm: float = 40.0
+    """A flat round object at most this long is a nut or a washer (its hole is a few px)."""
     handle_min_defect: float = 0.25
     """A convexity defect this deep (over the equivalent radius) is a handle's gap."""
     long_min_elongation: float = 2.5
     """Long and blade objects are at least this elongated ..."""
     long_max_thinness: float = 0.3
     """... or at most this thick over their length (an L-shaped hex key)."""
-    blade_min_width_ratio: float = 1.6
+    blade_min_tone_split: float = 28.0
+    """Two parts differing by this CIELAB ΔE along the axis are a handle and a blade."""
+    blade_min_width_ratio: float = 2.5
     """A width ratio along the axis of at least this means a handle and a blade."""
-    blade_min_height_ratio: float = 2.0
-    """A height ratio along the axis of at least this means a handle and a blade."""
+    short_max_mm: float = 70.0
+    """A thin one-tone object at most this long grasps round (a screw's head) (mm)."""
+    round_min_end_ratio: float = 1.3
+    """Both ends this much wider than the middle make a round grasp (a spanner's heads)."""
     ring_px: int = 12
     """Width of the ring around a mask where the local table is fitted (px)."""
 
@@ -69,7 +79,10 @@ class ClassifyConfig:
                 ("long_min_elongation", self.long_min_elongation >= 1),
                 ("long_max_thinness", 0 < self.long_max_thinness <= 1),
                 ("blade_min_width_ratio", self.blade_min_width_ratio >= 1),
-                ("blade_min_height_ratio", self.blade_min_height_ratio >= 1),
+                ("blade_min_tone_split", self.blade_min_tone_split >= 0),
+                ("small_round_max_mm", self.small_round_max_mm >= 0),
+                ("short_max_mm", self.short_max_mm >= 0),
+                ("round_min_end_ratio", self.round_min_end_ratio >= 1),
                 ("ring_px", self.ring_px >= 2),
             )
             if not ok
@@ -87,9 +100,10 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
         features.elongation <= config.circle_max_elongation
         and features.circularity >= config.circle_min_circularity
     )
-    if centred_hole and round_outline:
+    size_mm = features.length_m * 1000.0 if math.isfinite(features.length_m) else math.inf
+    if round_outline and (centred_hole or size_mm <= config.small_round_max_mm):
         return "circle", "hollow"
-    tall = not math.isnan(features.height_m) and features.height_m * 1000.0 >= config.columnar_min_height_mm
+    tall = math.isfinite(features.height_m) and features.height_m * 1000.0 >= config.columnar_min_height_mm
     if tall:
         handle = (has_hole and not centred_hole) or (
             features.defect_depth >= config.handle_min_defect and features.elongation < config.long_min_elongation
@@ -98,19 +112,13 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
     if round_outline:
         return "circle", "solid"
     thin = features.elongation >= config.long_min_elongation or features.thinness <= config.long_max_thinness
-    if thin:
-        two_parts = (
-            features.width_ratio >= config.blade_min_width_ratio
-            or features.height_ratio >= config.blade_min_height_ratio
-        )
-        if has_hole:
-            return "blade", "round_grasp"
-        if two_parts:
-            return "blade", "blade_with_grasp"
-        return "long", "long"
-    if has_hole:
+    if not thin:
+        return "blade", "blade_with_grasp"
+    if features.tone_split >= config.blade_min_tone_split or features.width_ratio >= config.blade_min_width_ratio:
+        return "blade", "blade_with_grasp"
+    if size_mm <= config.short_max_mm or has_hole or features.end_ratio >= config.round_min_end_ratio:
         return "blade", "round_grasp"
-    return "blade", "blade_with_grasp"
+    return "long", "long"
 
 
 def _with_class(det: Detection, category: Category, subcategory: Subcategory) -> Detection:
@@ -139,8 +147,9 @@ class ShapeClassifier:
 
         depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
         intr = observation.calibration.color
+        rgb = np.ascontiguousarray(observation.color.rgb())
         return tuple(
-            shape_features(det.mask, depth_m=depth_m, intrinsics=intr, ring_px=self.config.ring_px)
+            shape_features(det.mask, depth_m=depth_m, intrinsics=intr, color_rgb=rgb, ring_px=self.config.ring_px)
             for det in detections.detections
         )
 

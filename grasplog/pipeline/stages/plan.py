@@ -166,7 +166,9 @@ class DlsPlanner:
 
     # ------------------------------------------------------------------ public
 
-    def __call__(self, observation: Observation, target: Grasp) -> tuple[JointTrajectory | None, tuple[ArmCommand, ...]]:
+    def __call__(
+        self, observation: Observation, target: Grasp
+    ) -> tuple[JointTrajectory | None, tuple[ArmCommand, ...]]:
         if target.pose_base is None:
             msg = f"the target (object {target.instance_id}) has no pose in base_link"
             raise StageSkipped(msg)
@@ -208,19 +210,22 @@ class DlsPlanner:
         T_start = self.robot.fk(q_start, "gripper")
         flipped = T_grasp.copy()
         flipped[:3, :2] *= -1.0  # turned by π about the approach axis: x, y reversed
-        candidates = sorted(
-            (T_grasp, flipped), key=lambda T: abs(_turn_about_z(T_start[:3, :3], T[:3, :3]))
-        )
+        candidates = sorted((T_grasp, flipped), key=lambda T: abs(_turn_about_z(T_start[:3, :3], T[:3, :3])))
         failures: list[str] = []
         for T_target in candidates:
             try:
                 return self._plan_for(q_start, T_start, T_target, target)
             except _PlanFailure as failure:
                 failures.append(str(failure))
-        msg = f"no joint solution for the grasp on object {target.instance_id}: " + "; with the jaws turned by π: ".join(failures)
+        msg = (
+            f"no joint solution for the grasp on object {target.instance_id}: "
+            + "; with the jaws turned by π: ".join(failures)
+        )
         raise _PlanFailure(msg)
 
-    def _plan_for(self, q_start: FloatArray, T_start: Matrix4, T_target: Matrix4, target: Grasp) -> list[_Step]:
+    def _plan_for(
+        self, q_start: FloatArray, T_start: Matrix4, T_target: Matrix4, target: Grasp
+    ) -> list[_Step]:
         cfg = self.config
         approach = T_target[:3, 2]
         turn = _turn_about_z(T_start[:3, :3], T_target[:3, :3])
@@ -276,14 +281,18 @@ class DlsPlanner:
 
     def _trajectory(self, stamp_ns: int, q_start: FloatArray, steps: list[_Step]) -> JointTrajectory:
         zeros = tuple(0.0 for _ in self.robot.joint_names)
-        points = [TrajectoryPoint(positions_rad=_floats(q_start), velocities_rad_s=zeros, time_from_start_ns=0)]
+        points = [
+            TrajectoryPoint(positions_rad=_floats(q_start), velocities_rad_s=zeros, time_from_start_ns=0)
+        ]
         t_ns = 0
         previous = q_start
         for step in steps:
             if step.kind == "gripper":
                 dt_s = self.config.gripper_time_s
             else:
-                dt_s = max(self.config.min_segment_s, float(np.max(np.abs(step.q - previous) / self._speed_rad_s)))
+                dt_s = max(
+                    self.config.min_segment_s, float(np.max(np.abs(step.q - previous) / self._speed_rad_s))
+                )
             t_ns += math.ceil(dt_s * 1e9)
             points.append(
                 TrajectoryPoint(

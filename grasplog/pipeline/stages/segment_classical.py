@@ -29,12 +29,18 @@ import numpy.typing as npt
 
 from grasplog.errors import ConfigError
 from grasplog.pipeline.depthmap import depth_in_color_frame
-from grasplog.pipeline.masks import bbox_of_mask, ordered_detections, upsample_label_crop
+from grasplog.pipeline.masks import bbox_of_mask, label_boxes, ordered_detections, upsample_label_crop
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.tableplane import TablePlane, fit_table_plane, pixel_rays, plane_heights_m
 from grasplog.types import Detection, DetectionArray, Observation
 
-__all__ = ["ClassicalSegmentConfig", "ClassicalSegmenter", "TableSegmentation", "segment_table_scene"]
+__all__ = [
+    "ClassicalSegmentConfig",
+    "ClassicalSegmenter",
+    "TableSegmentation",
+    "plate_foreground",
+    "segment_table_scene",
+]
 
 I32 = npt.NDArray[np.int32]
 F32 = npt.NDArray[np.float32]
@@ -56,9 +62,9 @@ class ClassicalSegmentConfig:
     """Pixels higher than this above the table are not objects (mm)."""
     plane_inlier_mm: float = 6.0
     """RANSAC inlier distance of the table plane (mm)."""
-    ransac_iterations: int = 96
+    ransac_iterations: int = 64
     """RANSAC plane hypotheses per frame."""
-    ransac_samples: int = 2000
+    ransac_samples: int = 1200
     """Depth points sampled for RANSAC (the least-squares refinement uses all)."""
     depth_jump_mm: float = 12.0
     """A depth step larger than this between neighbouring work pixels separates objects (mm)."""
@@ -66,7 +72,7 @@ class ClassicalSegmentConfig:
     """... or larger than this fraction of the depth, whichever is larger."""
     use_background: bool = True
     """With a background plate, pixels differing from it in colour are object pixels."""
-    plate_threshold: float = 30.0
+    plate_threshold: float = 50.0
     """Colour distance to the plate (RGB levels, 3×3 mean) above which a pixel is an object's."""
     flat_height_mm: float = 2.5
     """Thin objects: the locally averaged height must exceed this (mm) ..."""
@@ -88,6 +94,8 @@ class ClassicalSegmentConfig:
     """A split part must hold at least this share of the piece it was cut from."""
     merge_enclosed_fraction: float = 0.7
     """A piece whose rim is at least this share of one other piece joins it."""
+    merge_fragment_fraction: float = 0.25
+    """A piece at most this share of its neighbour's size may join it (see merge_gap_px)."""
     merge_gap_px: int = 6
     """Pieces this close whose heights agree at the contact join (full-res px)."""
     max_instances: int = 64
@@ -116,6 +124,7 @@ class ClassicalSegmentConfig:
             ("split_min_part", 0 < self.split_min_part < 0.5),
             ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
             ("merge_gap_px", self.merge_gap_px >= 1),
+            ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
             ("max_instances", self.max_instances >= 1),
         ]
         bad = [name for name, ok in checks if not ok]
@@ -152,6 +161,27 @@ def _table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> 
                 smooth += padded[dl : dl + 8, da : da + 16, db : db + 16]
     rare_bins = (smooth / (27.0 * total) < share).reshape(-1)
     return np.asarray(rare_bins[idx], dtype=np.bool_)
+
+
+def plate_foreground(
+    color_rgb: npt.NDArray[np.uint8], plate_rgb: npt.NDArray[np.uint8], *, threshold: float
+) -> Mask:
+    """Pixels whose colour differs from the background plate by more than ``threshold``.
+
+    The distance is the RGB Euclidean distance averaged over 3×3. A cast shadow (the
+    plate's colour, only darker: brightness ratio 0.2-0.95 and a chromatic distortion
+    under a quarter of the threshold) is not foreground.
+    """
+    img = color_rgb.astype(np.float32)
+    bg = plate_rgb.astype(np.float32)
+    diff = img - bg
+    dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
+    bb = (bg * bg).sum(axis=2) + np.float32(1.0)
+    ratio = (img * bg).sum(axis=2) / bb
+    resid = img - ratio[:, :, None] * bg
+    distortion = cv2.blur(np.sqrt((resid * resid).sum(axis=2)), (3, 3))
+    shadow = (ratio > 0.2) & (ratio < 0.95) & (distortion < np.float32(threshold / 4.0))
+    return np.asarray((dist > np.float32(threshold)) & ~shadow, dtype=np.bool_)
 
 
 def _depth_cuts(depth_m: F32, *, jump_m: float, jump_rel: float) -> Mask:
@@ -201,12 +231,20 @@ def _find(parent: list[int], i: int) -> int:
     return i
 
 
-def _merge_pieces(labels: I32, heights_m: F32, *, step_m: float, gap_px: int, enclosed_fraction: float) -> I32:
+def _merge_pieces(
+    labels: I32,
+    heights_m: F32,
+    *,
+    step_m: float,
+    gap_px: int,
+    enclosed_fraction: float,
+    fragment_fraction: float,
+) -> I32:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
-    Two pieces within ``gap_px`` of each other join when their heights near the contact
-    differ by at most ``step_m`` (one surface with a gap of missing depth: a knife's blade
-    and handle, a bottle's label and body); a piece whose rim is at least
+    A piece at most ``fragment_fraction`` the size of a neighbour within ``gap_px`` joins
+    it when their heights near the contact differ by at most ``step_m`` (a fragment cut
+    off by missing depth: a screwdriver's ferrule, a bit of a bottle's label); a piece whose rim is at least
     ``enclosed_fraction`` one other piece joins it (the inside of a mug, a bottle's cap
     ringed by its shoulder). A stacked object stands far above the one below it at
     their contact, so the two stay apart.
@@ -220,14 +258,12 @@ def _merge_pieces(labels: I32, heights_m: F32, *, step_m: float, gap_px: int, en
     ring_kernel = np.ones((3, 3), dtype=np.uint8)
     height, width = labels.shape
     h0 = np.nan_to_num(heights_m, nan=np.nan)
-    for label in range(1, n + 1):
-        piece = labels == label
-        if not np.any(piece):
-            continue
-        x0, y0, x1, y1 = bbox_of_mask(piece)
+    boxes = label_boxes(labels)
+    areas = np.bincount(labels.reshape(-1), minlength=n + 1)
+    for label, (x0, y0, x1, y1) in sorted(boxes.items()):
         x0, y0 = max(0, x0 - gap_px - 2), max(0, y0 - gap_px - 2)
         x1, y1 = min(width, x1 + gap_px + 2), min(height, y1 + gap_px + 2)
-        sub = piece[y0:y1, x0:x1]
+        sub = labels[y0:y1, x0:x1] == label
         sub_u8 = sub.astype(np.uint8)
         lab_sub = labels[y0:y1, x0:x1]
         h_sub = h0[y0:y1, x0:x1]
@@ -246,7 +282,8 @@ def _merge_pieces(labels: I32, heights_m: F32, *, step_m: float, gap_px: int, en
             hb = h_sub[mine_near]
             ha, hb = ha[np.isfinite(ha)], hb[np.isfinite(hb)]
             joined = False
-            if ha.size >= 2 and hb.size >= 2:
+            small = min(areas[label], areas[other]) <= fragment_fraction * max(areas[label], areas[other])
+            if small and ha.size >= 2 and hb.size >= 2:
                 joined = abs(float(np.median(ha)) - float(np.median(hb))) <= step_m
             if not joined and ring_labels.size:
                 share_mine = float(np.count_nonzero(ring_labels == other)) / ring_labels.size
@@ -275,14 +312,10 @@ def _split_by_cores(
     """
     out = labels.copy()
     next_label = int(labels.max()) + 1
-    for label in range(1, int(labels.max()) + 1):
-        piece = labels == label
-        if not np.any(piece):
-            continue
-        x0, y0, x1, y1 = bbox_of_mask(piece)
+    for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
         x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
         x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
-        sub = piece[y0:y1, x0:x1].astype(np.uint8)
+        sub = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
         dist = cv2.distanceTransform(sub, cv2.DIST_L2, 3)
         peak = float(dist.max())
         if peak < max(min_core_px, 1.0):
@@ -368,17 +401,15 @@ def segment_table_scene(
     lab = cv2.cvtColor(color, cv2.COLOR_RGB2LAB)
     rare = _table_color_rare(lab, table, config.table_color_share)
     open2 = np.ones((2, 2), np.uint8)
+    high_raw = high
     high = cv2.morphologyEx(high.astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
     # Thin candidates beside a tall object must also differ in colour from the table,
     # so that a slightly raised rim of table next to a box does not join the box.
     near_high = cv2.dilate(high.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     if plate is not None:
         # A background plate shows every object, however thin, by its colour difference.
-        diff = cv2.absdiff(color, plate).astype(np.float32)
-        dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
-        thin = cv2.morphologyEx(
-            (dist > np.float32(config.plate_threshold)).astype(np.uint8), cv2.MORPH_OPEN, open2
-        ) > 0
+        plate_fg = plate_foreground(color, plate, threshold=config.plate_threshold)
+        thin = cv2.morphologyEx(plate_fg.astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
     else:
         thin = cv2.morphologyEx((low & (rare | ~near_high)).astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
     fg = high | thin
@@ -394,6 +425,7 @@ def segment_table_scene(
         step_m=config.depth_jump_mm / 1000.0,
         gap_px=max(1, round(config.merge_gap_px / step)),
         enclosed_fraction=config.merge_enclosed_fraction,
+        fragment_fraction=config.merge_fragment_fraction,
     )
     labels = _split_by_cores(
         labels,
@@ -405,7 +437,8 @@ def segment_table_scene(
     if plate is None:
         labels = _keep_objects(labels, high=high, lab=lab, min_contrast=config.flat_min_contrast)
     fill = ~valid & rare
-    labels = _propagate(labels, fill | fg, max(0, round(config.hole_fill_px / step)))
+    # Pixels the opening removed (speckle between depth holes) rejoin their instance too.
+    labels = _propagate(labels, fill | fg | high_raw, max(0, round(config.hole_fill_px / step)))
     labels = _drop_small(labels, min_area_work)
     return TableSegmentation(labels=labels, heights_m=h, plane=plane, step=step)
 
@@ -422,6 +455,7 @@ def _keep_objects(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min_co
         return labels
     counts = np.bincount(labels.reshape(-1), minlength=n + 1)
     high_counts = np.bincount(labels[high], minlength=n + 1)
+    boxes = label_boxes(labels)
     out = labels.copy()
     kernel = np.ones((3, 3), dtype=np.uint8)
     lab_f = lab.astype(np.float32)
@@ -430,18 +464,18 @@ def _keep_objects(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min_co
     for label in range(1, n + 1):
         if counts[label] == 0 or high_counts[label] >= 0.3 * counts[label]:
             continue
-        piece = labels == label
-        x0, y0, x1, y1 = bbox_of_mask(piece)
+        x0, y0, x1, y1 = boxes[label]
         x0, y0 = max(0, x0 - 4), max(0, y0 - 4)
         x1, y1 = min(labels.shape[1], x1 + 4), min(labels.shape[0], y1 + 4)
-        sub = piece[y0:y1, x0:x1]
+        sub = labels[y0:y1, x0:x1] == label
         ring = (cv2.dilate(sub.astype(np.uint8), kernel, iterations=3) > 0) & ~sub & (labels[y0:y1, x0:x1] == 0)
         if not np.any(ring):
             continue
         region = lab_f[y0:y1, x0:x1]
         delta = region[sub].mean(axis=0) - region[ring].mean(axis=0)
         if float(np.sqrt((delta * delta).sum())) < min_contrast:
-            out[piece] = 0
+            region_out = out[y0:y1, x0:x1]
+            region_out[sub] = 0
     return out
 
 
@@ -516,11 +550,14 @@ class ClassicalSegmenter:
         x0, y0, x1, y1 = bbox_of_mask(mask)
         g = step + 2
         x0, y0, x1, y1 = max(0, x0 - g), max(0, y0 - g), min(width, x1 + g), min(height, y1 + g)
-        diff = cv2.absdiff(color_rgb[y0:y1, x0:x1], plate_rgb[y0:y1, x0:x1]).astype(np.float32)
-        dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
+        fg = plate_foreground(
+            np.ascontiguousarray(color_rgb[y0:y1, x0:x1]),
+            np.ascontiguousarray(plate_rgb[y0:y1, x0:x1]),
+            threshold=self.config.plate_threshold,
+        )
         sub = mask[y0:y1, x0:x1].astype(np.uint8)
         grown = cv2.dilate(sub, np.ones((2 * step + 1, 2 * step + 1), np.uint8)) > 0
-        new = grown & (dist > np.float32(self.config.plate_threshold))
+        new = grown & fg
         if np.count_nonzero(new) < 0.6 * np.count_nonzero(sub):
             return mask
         out = np.zeros_like(mask)
@@ -543,12 +580,9 @@ class ClassicalSegmenter:
         thr = self.config.height_threshold_mm / 1000.0
         h0 = np.nan_to_num(result.heights_m, nan=-1.0)
         dets: list[Detection] = []
-        for label in range(1, n + 1):
-            piece = labels == label
-            x0, y0, x1, y1 = bbox_of_mask(piece)
-            if x1 == 0:
-                continue
-            support = float(np.count_nonzero(piece & (h0 > thr))) / float(np.count_nonzero(piece))
+        for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
+            piece = labels[y0:y1, x0:x1] == label
+            support = float(np.count_nonzero(piece & (h0[y0:y1, x0:x1] > thr))) / float(np.count_nonzero(piece))
             mask = upsample_label_crop(labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height)
             if plate_rgb is not None:
                 mask = self._plate_refine(mask, color_rgb=color_rgb, plate_rgb=plate_rgb, step=step)

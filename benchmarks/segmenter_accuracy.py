@@ -1,0 +1,285 @@
+"""Segmenter accuracy on bench-v1 scenes with unseen seeds and unseen table finishes.
+
+Scenes: ``bench-v1`` seeds from ``EVAL_SEED_BASE`` upwards (training never draws them)
+whose table finish is one of ``HELD_OUT_BACKGROUNDS`` (cloth, clutter: never rendered in
+training), until ``--scenes`` are found. Each scene's scenario (isolated, touching,
+stacked bottles, same-colour tools) is the one bench-v1 drew for it.
+
+Metrics (grasplog.replay.metrics, COCO definition): mask AP50 and AP50:95, class-aware
+(mean over the seven subcategories present) and class-agnostic; recall at IoU 0.5; per
+kind and per bottle colour (seed 002 Tables 2 and 4 layout) the recognition rate — the
+share of ground-truth objects matched at mask IoU ≥ 0.5 by a detection of the right
+subcategory — with the mean score of those detections beside it.
+
+Segmenters: the learned one (shipped weights, or ``--weights``), and the classical one
+followed by the shape classifier (the default pipeline's segment + classify) as the
+baseline, in the same run. ``--ablation W1 W2 W3`` evaluates extra weights files side by
+side (seed 000 Table 1: no augmentation / augmentation / augmentation + background
+replacement).
+
+Usage::
+
+    .venv/bin/python benchmarks/segmenter_accuracy.py --scenes 200
+    .venv/bin/python benchmarks/segmenter_accuracy.py --scenes 200 --ablation a.pt b.pt c.pt
+
+The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from grasplog.datasets.presets import BOTTLE_COLORS, scene_spec
+from grasplog.datasets.synthetic import Scene, render_scene
+from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS
+from grasplog.pipeline.config import apply_overrides
+from grasplog.pipeline.registry import get_stage
+from grasplog.progress import progress
+from grasplog.replay.metrics import COCO_THRESHOLDS, average_precision, mask_iou_matrix, match_frame
+from grasplog.types import SUBCATEGORIES, DetectionArray
+
+SCENARIOS = ("isolated", "touching", "stacked", "tools")
+TARGETS_AP50 = {"isolated": 0.90, "stacked": 0.80, "tools": 0.75}
+COLOR_NAMES = ("green", "red", "blue", "orange", "light blue", "yellow", "purple", "white")
+
+Segment = Callable[[Scene], DetectionArray]
+
+
+def bench_scenario(seed: int) -> str:
+    """The scenario bench-v1 draws for ``seed`` (the preset's first draw; see presets.scene_spec)."""
+    from grasplog.datasets.presets import _PRESET_STREAM
+
+    rng = np.random.default_rng([seed, _PRESET_STREAM["bench-v1"]])
+    return str(rng.choice(list(SCENARIOS), p=[0.30, 0.25, 0.25, 0.20]))
+
+
+def eval_seeds(n: int) -> list[int]:
+    """The first ``n`` bench-v1 seeds from EVAL_SEED_BASE with a held-out table finish."""
+    seeds: list[int] = []
+    seed = EVAL_SEED_BASE
+    while len(seeds) < n:
+        if scene_spec("bench-v1", seed=seed).background in HELD_OUT_BACKGROUNDS:
+            seeds.append(seed)
+        seed += 1
+    return seeds
+
+
+@dataclass
+class Tally:
+    """Per-frame IoU matrices and scores, class-aware and agnostic, plus recognition counts."""
+
+    frames: list[tuple[np.ndarray, list[float]]] = field(default_factory=list)
+    per_class: dict[str, list[tuple[np.ndarray, list[float]]]] = field(
+        default_factory=lambda: defaultdict(list)
+    )
+    recognised: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))  # score or NaN
+    latency_ms: list[float] = field(default_factory=list)
+
+    def add(self, scene: Scene, dets: DetectionArray, *, scenario: str | None) -> None:
+        truth_masks = [t.mask for t in scene.truth]
+        pred_masks = [d.mask for d in dets]
+        scores = [float(d.score) for d in dets]
+        iou = mask_iou_matrix(pred_masks, truth_masks)
+        self.frames.append((iou, scores))
+        for sub in SUBCATEGORIES:
+            pi = [i for i, d in enumerate(dets) if d.subcategory == sub]
+            ti = [j for j, t in enumerate(scene.truth) if t.subcategory == sub]
+            if pi or ti:
+                self.per_class[sub].append((iou[np.ix_(pi, ti)], [scores[i] for i in pi]))
+        # recognition: matched at IoU >= 0.5 by a detection of the right subcategory
+        match = match_frame(iou, scores, threshold=0.5)
+        truth_to_pred = {j: i for i, j in enumerate(match.pred_to_truth) if j >= 0}
+        for j, t in enumerate(scene.truth):
+            i = truth_to_pred.get(j)
+            ok = i is not None and dets.detections[i].subcategory == t.subcategory
+            value = scores[i] if ok and i is not None else math.nan
+            self.recognised[f"kind:{t.kind}"].append(value)
+            if scenario is not None:
+                self.recognised[f"scenario:{scenario}"].append(value)
+                if scenario == "stacked" and t.kind == "bottle":
+                    self.recognised[f"stacked bottle:{_color_name(t)}"].append(value)
+
+    def summary(self) -> dict[str, Any]:
+        ap50 = average_precision(self.frames, threshold=0.5)
+        ap = float(np.mean([average_precision(self.frames, threshold=t) for t in COCO_THRESHOLDS]))
+        class_ap50 = [average_precision(f, threshold=0.5) for f in self.per_class.values()]
+        class_ap = [
+            float(np.mean([average_precision(f, threshold=t) for t in COCO_THRESHOLDS]))
+            for f in self.per_class.values()
+        ]
+        n_truth = sum(f[0].shape[1] for f in self.frames)
+        found = sum(
+            sum(1 for v in match_frame(i, s, threshold=0.5).truth_iou if v > 0) for i, s in self.frames
+        )
+        return {
+            "ap50": _nanmean(class_ap50),
+            "ap50_95": _nanmean(class_ap),
+            "ap50_agnostic": ap50,
+            "ap50_95_agnostic": ap,
+            "recall50": found / n_truth if n_truth else math.nan,
+            "objects": n_truth,
+            "latency_ms_median": float(np.median(self.latency_ms)) if self.latency_ms else math.nan,
+        }
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def _color_name(truth: Any) -> str:
+    spec = getattr(truth, "spec", None)
+    color = getattr(spec, "color_rgb", None)
+    if color is None:
+        return "other"
+    for name, ref in zip(COLOR_NAMES, BOTTLE_COLORS, strict=True):
+        if tuple(color) == tuple(ref):
+            return name
+    return "other"
+
+
+def build_segmenter(flag: str, *, threads: int) -> tuple[Segment, tuple[tuple[str, str], ...]]:
+    """A callable scene → detections for ``classical`` (+ shape classifier) or a weights file/name."""
+    if flag == "classical":
+        config = apply_overrides(assignments=[f"pipeline.threads={threads}"])
+        seg_cfg = config.stage("segment")
+        cls_cfg = config.stage("classify")
+        seg = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
+        classify = get_stage("classify", cls_cfg.impl).factory(cls_cfg.params, config.context)
+
+        def run_classical(scene: Scene) -> DetectionArray:
+            dets = seg.segment(scene.observation)
+            return classify(scene.observation, dets)  # type: ignore[no-any-return]
+
+        return run_classical, ()
+    config = apply_overrides(
+        segmenter="learned", assignments=[f"pipeline.threads={threads}", f'segment.weights="{flag}"']
+    )
+    stage = config.stage("segment")
+    learned = get_stage("segment", "learned").factory(stage.params, config.context)
+
+    def run_learned(scene: Scene) -> DetectionArray:
+        return learned.segment(scene.observation)  # type: ignore[no-any-return]
+
+    return run_learned, learned.model_info()
+
+
+def evaluate(
+    segmenters: dict[str, Segment], seeds: Sequence[int], *, show_progress: bool
+) -> dict[str, dict[str, Tally]]:
+    """Tallies per segmenter and per scenario (plus ``all``)."""
+    tallies: dict[str, dict[str, Tally]] = {name: defaultdict(Tally) for name in segmenters}
+    for seed in progress(seeds, total=len(seeds), desc="scenes", unit="scene", enabled=show_progress):
+        scenario = bench_scenario(seed)
+        scene = render_scene(scene_spec("bench-v1", seed=seed))
+        for name, segment in segmenters.items():
+            start = time.perf_counter()
+            dets = segment(scene)
+            elapsed = (time.perf_counter() - start) * 1000
+            for group in ("all", scenario):
+                tallies[name][group].add(scene, dets, scenario=scenario if group == "all" else None)
+                tallies[name][group].latency_ms.append(elapsed)
+    return tallies
+
+
+def _fmt(x: float) -> str:
+    return "  n/a" if math.isnan(x) else f"{x:5.3f}"
+
+
+def print_tables(tallies: dict[str, dict[str, Tally]]) -> dict[str, dict[str, dict[str, Any]]]:
+    names = list(tallies)
+    summary = {n: {g: t.summary() for g, t in tallies[n].items()} for n in names}
+    print("\nMask AP (class-aware over subcategories; agnostic in brackets), recall at IoU 0.5")
+    print(
+        f"{'scenes':<10} {'segmenter':<22} {'AP50':>6} {'AP50:95':>8} {'[AP50]':>7} {'[AP]':>6} {'recall':>7} {'objects':>8} {'ms':>6}"
+    )
+    for group in ("all", *SCENARIOS):
+        for n in names:
+            s = summary[n].get(group)
+            if s is None:
+                continue
+            print(
+                f"{group:<10} {n:<22} {_fmt(s['ap50']):>6} {_fmt(s['ap50_95']):>8} {_fmt(s['ap50_agnostic']):>7} "
+                f"{_fmt(s['ap50_95_agnostic']):>6} {_fmt(s['recall50']):>7} {s['objects']:>8} {s['latency_ms_median']:6.1f}"
+            )
+    print("\nRecognition rate (share matched at IoU >= 0.5 with the right subcategory) and mean score")
+    keys = sorted({k for n in names for k in tallies[n]["all"].recognised})
+    print(f"{'class':<22} {'n':>5} " + " ".join(f"{n[:18]:>20}" for n in names))
+    for key in keys:
+        row = []
+        count = 0
+        for n in names:
+            values = tallies[n]["all"].recognised.get(key, [])
+            count = len(values)
+            hits = [v for v in values if not math.isnan(v)]
+            rate = len(hits) / len(values) if values else math.nan
+            mean = float(np.mean(hits)) if hits else math.nan
+            row.append(f"{_fmt(rate)} ({_fmt(mean)})".rjust(20))
+        print(f"{key:<22} {count:>5} " + " ".join(row))
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenes", type=int, default=200)
+    parser.add_argument("--weights", default="segmenter-v1", help="shipped weights name or a .pt file")
+    parser.add_argument("--ablation", nargs="*", default=[], metavar="W.pt", help="extra weights to compare")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+
+    segmenters: dict[str, Segment] = {}
+    models: dict[str, Any] = {}
+    segmenters["learned"], models["learned"] = build_segmenter(args.weights, threads=args.threads)
+    for path in args.ablation:
+        label = f"ablation:{path.rsplit('/', 1)[-1]}"
+        segmenters[label], models[label] = build_segmenter(path, threads=args.threads)
+    if not args.no_baseline:
+        segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
+    seeds = eval_seeds(args.scenes)
+    print(
+        f"{len(seeds)} bench-v1 scenes, seeds {seeds[0]}..{seeds[-1]}, tables {'/'.join(HELD_OUT_BACKGROUNDS)} (unseen in training)"
+    )
+    print(f"models: {json.dumps(models)}")
+    tallies = evaluate(segmenters, seeds, show_progress=sys.stderr.isatty())
+    summary = print_tables(tallies)
+    print("\nTargets (class-aware mask AP50): " + ", ".join(f"{k} >= {v}" for k, v in TARGETS_AP50.items()))
+    learned = summary["learned"]
+    baseline = summary.get("classical", {}).get("all", {}).get("ap50", math.nan)
+    value = learned["all"]["ap50"]
+    result = {
+        "benchmark": "segmenter_accuracy",
+        "value": round(value, 4),
+        "unit": "mask_ap50",
+        "baseline": None if math.isnan(baseline) else round(baseline, 4),
+        "ratio": None if math.isnan(baseline) or baseline == 0 else round(value / baseline, 3),
+        "target": TARGETS_AP50,
+        "scenes": len(seeds),
+        "by_scenario": {
+            n: {
+                g: {
+                    k: (None if isinstance(v, float) and math.isnan(v) else round(v, 4)) for k, v in s.items()
+                }
+                for g, s in groups.items()
+            }
+            for n, groups in summary.items()
+        },
+    }
+    print(json.dumps(result, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,257 @@
+"""The record loop: synthetic scenarios end to end, JPEG mode, eye-in-hand, signals, live sources."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from grasplog import topics
+from grasplog.pipeline.config import default_config
+from grasplog.pipeline.core import Pipeline
+from grasplog.recorder.live import RecordOptions, record, record_scenario
+from grasplog.recorder.scenario import Scenario, demo_scenario
+from grasplog.replay.reader import SessionReader
+from grasplog.types import ArmState, ColorImage, Observation
+
+EXPECTED_TOPICS = {
+    topics.COLOR_IMAGE,
+    topics.COLOR_INFO,
+    topics.DEPTH_IMAGE,
+    topics.DEPTH_INFO,
+    topics.BACKGROUND,
+    topics.ROBOT_DESCRIPTION,
+    topics.TF,
+    topics.TF_STATIC,
+    topics.JOINT_STATES,
+    topics.DETECTIONS,
+    topics.INSTANCES,
+    topics.REFINED,
+    topics.OBJECT_DEPTHS,
+    topics.GRASP_CANDIDATES,
+    topics.GRASP_TARGET,
+    topics.ARM_COMMAND,
+    topics.ARM_TRAJECTORY,
+    topics.EVENTS,
+    topics.DIAGNOSTICS,
+    topics.ground_truth(topics.DETECTIONS),
+    topics.ground_truth(topics.INSTANCES),
+    topics.ground_truth(topics.OBJECT_DEPTHS),
+    topics.ground_truth(topics.GRASP_CANDIDATES),
+}
+
+
+def small(*, seed: int = 5, arm: str = "tm5_900", mount: str = "fixed") -> Scenario:
+    """One calibration placement, two object placements and a 2-bottle stack, 320×240, 1 frame each."""
+    s = demo_scenario(
+        seed=seed,
+        width=320,
+        height=240,
+        frames_per_placement=1,
+        arm=arm,
+        mount=mount,
+        stack_size=2,  # type: ignore[arg-type]
+    )
+    keep = (s.placements[0], s.placements[4], s.placements[9], s.placements[-1])
+    return dataclasses.replace(s, placements=keep)
+
+
+@pytest.fixture(scope="module")
+def fixed_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    path = tmp_path_factory.mktemp("live") / "small.mcap"
+    report = record_scenario(small(), path)
+    return path, report
+
+
+def test_small_scenario_records_every_expected_topic(fixed_session: tuple[Path, object]) -> None:
+    path, report = fixed_session
+    with SessionReader(path) as reader:
+        found = reader.topics()
+        assert set(found) >= EXPECTED_TOPICS, EXPECTED_TOPICS - set(found)
+        assert found[topics.ROBOT_DESCRIPTION].count == 1
+        assert found[topics.COLOR_IMAGE].count == 5  # 1 + 2 + 2 stack rounds
+        assert found[topics.BACKGROUND].count == 5
+        assert found[topics.JOINT_STATES].rate_hz == pytest.approx(100.0, rel=0.01)
+        assert reader.health()[topics.COLOR_IMAGE].dropped == 0
+        names = [a.name for a in reader.attachments()]
+        assert "robot_description.urdf" in names
+        calib = reader.calibration()
+        assert calib is not None
+        assert calib.mount == "fixed"
+        assert calib.T_world_from_camera is not None
+        events = [m.value for m in reader.messages([topics.EVENTS])]
+        info = reader.session_info
+    kinds = [e.kind for e in events]
+    assert kinds.count("placement_start") == kinds.count("placement_end") == 5
+    touches = [e for e in events if e.kind == "touch_point"]
+    assert len([e for e in touches if json.loads(e.text)["role"] == "touched"]) == 3
+    assert len([e for e in touches if json.loads(e.text)["role"] == "marked"]) == 6
+    assert all(
+        np.isfinite(e.position_base_m).all() for e in touches if json.loads(e.text)["role"] == "touched"
+    )
+    results = [json.loads(e.text) for e in events if e.kind == "grasp_result"]
+    assert len(results) == 4
+    assert all(isinstance(r["success"], bool) for r in results)
+    assert info is not None
+    assert info.host == ""  # demo: no host
+    assert report.frames == 5  # type: ignore[attr-defined]
+    assert "wrote" in report.summary()  # type: ignore[attr-defined]
+
+
+def test_the_stack_is_cleared_one_object_per_round(fixed_session: tuple[Path, object]) -> None:
+    path, _ = fixed_session
+    with SessionReader(path) as reader:
+        starts = [
+            json.loads(m.value.text)
+            for m in reader.messages([topics.EVENTS])
+            if m.value.kind == "placement_start"
+        ]
+    stack = [s for s in starts if s["part"] == "stack"]
+    assert [len(s["objects"]) for s in stack] == [2, 1]
+
+
+def test_same_scenario_gives_the_same_bytes(fixed_session: tuple[Path, object], tmp_path: Path) -> None:
+    path, _ = fixed_session
+    again = tmp_path / "again.mcap"
+    record_scenario(small(), again)
+    assert again.read_bytes() == path.read_bytes()
+    other = tmp_path / "other.mcap"
+    record_scenario(small(seed=6), other)
+    assert other.read_bytes() != path.read_bytes()
+
+
+def test_jpeg_mode_feeds_the_pipeline_the_decoded_frame(tmp_path: Path) -> None:
+    s = dataclasses.replace(small(), placements=small().placements[1:2])
+    path = tmp_path / "jpeg.mcap"
+    record_scenario(s, path, color_encoding="jpeg")
+    with SessionReader(path) as reader:
+        found = reader.topics()
+        assert topics.COLOR_COMPRESSED in found
+        assert topics.COLOR_IMAGE not in found
+        calib = reader.calibration()
+        msgs = list(reader.messages())
+    assert calib is not None
+    color = next(m.value for m in msgs if m.topic == topics.COLOR_COMPRESSED)
+    depth = next(m.value for m in msgs if m.topic == topics.DEPTH_IMAGE)
+    plate = next(m.value for m in msgs if m.topic == topics.BACKGROUND)
+    states = [m for m in msgs if m.topic == topics.JOINT_STATES and m.log_time_ns <= color.stamp_ns]
+    state: ArmState = states[-1].value
+    recorded = next(m.value for m in msgs if m.topic == topics.INSTANCES)
+    obs = Observation(color=color, depth=depth, calibration=calib, arm_state=state, background=plate)
+    config = dataclasses.replace(
+        default_config(), context=dataclasses.replace(default_config().context, robot="tm5_900")
+    )
+    rerun = Pipeline(config).run(obs)
+    assert rerun.instances is not None
+    np.testing.assert_array_equal(rerun.instances.ids, recorded.ids)
+    # The decoded frame really is lossy: it differs from a fresh lossless render.
+    from grasplog.recorder.sources import Shot, SyntheticCamera
+
+    scene_spec = s.scene_spec(s.placements[0], T_world_from_camera=s.T_world_from_camera)  # type: ignore[arg-type]
+    raw = SyntheticCamera.render(Shot(scene_spec, 1, 0), 0, stamp_ns=color.stamp_ns).observation.color
+    assert not np.array_equal(raw.pixels, color.pixels)
+
+
+def test_eye_in_hand_records_the_hand_eye_chain(tmp_path: Path) -> None:
+    s = small(arm="open_manipulator_p", mount="hand")
+    s = dataclasses.replace(s, placements=s.placements[:2])
+    path = tmp_path / "hand.mcap"
+    record_scenario(s, path)
+    with SessionReader(path) as reader:
+        calib = reader.calibration()
+        targets = [m.value for m in reader.messages([topics.GRASP_TARGET])]
+        statics = [t for m in reader.messages([topics.TF_STATIC]) for t in m.value]
+        truth = [m.value for m in reader.messages([topics.ground_truth(topics.GRASP_CANDIDATES)])]
+    assert calib is not None
+    assert calib.mount == "hand"
+    assert calib.T_tool0_from_camera is not None
+    assert calib.T_world_from_camera is None
+    assert ("tool0", "camera_color_optical_frame") in {(t.parent_frame, t.child_frame) for t in statics}
+    located = [t for t in targets if t.pose_base is not None]
+    assert located, "the eye-in-hand chain located no target"
+    # The located target lies near one of the true grasps in the base frame.
+    grasp = located[-1]
+    true_positions = np.array(
+        [g.pose_base.position_m for arr in truth for g in arr.grasps if g.pose_base is not None]
+    )
+    assert (
+        float(np.min(np.linalg.norm(true_positions - np.asarray(grasp.pose_base.position_m), axis=1))) < 0.03
+    )
+
+
+def test_sigterm_closes_the_file_cleanly(tmp_path: Path) -> None:
+    path = tmp_path / "demo.mcap"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "grasplog", "record", "--demo", "-o", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 2_000_000):
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped by SIGTERM" in out
+    with SessionReader(path) as reader:
+        assert not reader.truncated
+        assert reader.topics()[topics.COLOR_IMAGE].count >= 1
+        assert reader.summary_message_count == reader.message_count
+
+
+def test_record_from_an_image_folder(tmp_path: Path) -> None:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    camera = {
+        "width": 96,
+        "height": 72,
+        "fx": 90.0,
+        "fy": 90.0,
+        "cx": 47.5,
+        "cy": 35.5,
+        "depth_scale_m": 0.001,
+    }
+    (folder / "CAMERA.json").write_text(json.dumps(camera), encoding="utf-8")
+    for i in range(2):
+        rgb = np.full((72, 96, 3), 200, np.uint8)
+        rgb[30:40, 40:60] = (20, 40, 160)
+        depth = np.full((72, 96), 600, np.uint16)
+        depth[30:40, 40:60] = 560
+        cv2.imwrite(str(folder / f"{i}_color.png"), rgb[:, :, ::-1])
+        cv2.imwrite(str(folder / f"{i}_depth.png"), depth)
+    out = tmp_path / "live.mcap"
+    report = record(RecordOptions(output=out, source=f"folder:{folder}", config=default_config()))
+    assert report.frames == 2
+    with SessionReader(out) as reader:
+        found = reader.topics()
+        assert found[topics.COLOR_IMAGE].count == 2
+        assert topics.JOINT_STATES in found
+        info = reader.session_info
+    assert info is not None
+    assert info.start_time_ns > 0  # a live session keeps its wall-clock start
+    assert isinstance(report.summary(), str)
+
+
+def test_colour_image_type_is_what_the_reader_returns(fixed_session: tuple[Path, object]) -> None:
+    path, _ = fixed_session
+    with SessionReader(path) as reader:
+        first = next(iter(reader.messages([topics.COLOR_IMAGE])))
+    assert isinstance(first.value, ColorImage)
+    assert first.value.stamp_ns == first.log_time_ns
