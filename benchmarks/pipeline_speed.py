@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/pipeline_speed.py [--scenes 12] [--runs 5]
 
 Pinned to CPU 0 (``os.sched_setaffinity``), every thread count 1 (OpenCV, OpenMP,
-BLAS). bench-v1 scenes are rendered first (not timed) at 640×480 and 1280×720; each
+BLAS). Stage latencies are the thread's CPU time (``time.thread_time_ns``): on a shared
+machine, wall time also counts the time other processes hold the core (the wall-clock
+total is printed beside it). bench-v1 scenes are rendered first (not timed) at 640×480 and 1280×720; each
 run passes every scene through the default pipeline and takes each stage's median and
 p95 latency; the figures are the medians over ``--runs`` runs.
 
@@ -75,7 +77,9 @@ def measure(width: int, height: int, *, scenes: int, runs: int, first_seed: int)
     for _ in range(runs):
         samples: dict[str, list[float]] = defaultdict(list)
         for obs in observations:
-            out = pipeline.run(obs)
+            wall_start = time.perf_counter_ns()
+            out = pipeline.run(obs, timer=time.thread_time_ns)
+            samples["total_wall"].append((time.perf_counter_ns() - wall_start) / 1e6)
             total = 0.0
             for slot, ns in out.latency_ns:
                 samples[slot].append(ns / 1e6)
@@ -84,12 +88,12 @@ def measure(width: int, height: int, *, scenes: int, runs: int, first_seed: int)
             # Same-run comparison of the grasp step on the refined detections it saw.
             detections = out.detections
             if detections is not None and out.object_depths is not None:
-                start = time.perf_counter_ns()
+                start = time.thread_time_ns()
                 grasp_stage(obs, detections, out.object_depths)
-                mine = (time.perf_counter_ns() - start) / 1e6
-                start = time.perf_counter_ns()
+                mine = (time.thread_time_ns() - start) / 1e6
+                start = time.thread_time_ns()
                 seed_faithful_grasp(obs, detections, lsd)
-                seed = (time.perf_counter_ns() - start) / 1e6
+                seed = (time.thread_time_ns() - start) / 1e6
             else:
                 mine = seed = 0.0
             samples["grasp_only"].append(mine)
@@ -117,12 +121,12 @@ def main() -> None:
         results[f"{width}x{height}"] = stats
         print(f"{width}×{height}: {args.scenes} bench-v1 scenes, median of {args.runs} runs, CPU 0, 1 thread")
         print(f"  {'stage':<24}{'median ms':>10}{'p95 ms':>10}")
-        for key in (*SLOT_ORDER, "total"):
+        for key in (*SLOT_ORDER, "total", "total_wall"):
             if key in stats:
                 med, high = stats[key]
                 print(f"  {key:<24}{med:10.2f}{high:10.2f}")
         for key, label in (
-            ("grasp_only", "grasp (crop + hull)"),
+            ("grasp_only", "grasp (crop + hull), again"),
             ("grasp_seed_faithful", "grasp, seed-faithful"),
             ("total_seed_faithful", "total, seed-faithful"),
         ):
@@ -132,7 +136,8 @@ def main() -> None:
         base = stats["total_seed_faithful"][0]
         print(
             f"  → {1000 / total:.1f} frames/s (p95 {1000 / stats['total'][1]:.1f}); seed-faithful grasp step: "
-            f"{1000 / base:.1f} frames/s; objects per frame (median) {stats['objects'][0]:.0f}"
+            f"{1000 / base:.1f} frames/s; wall clock {1000 / stats['total_wall'][0]:.1f} frames/s; "
+            f"objects per frame (median) {stats['objects'][0]:.0f}"
         )
     vga = results["640x480"]
     fps = 1000.0 / vga["total"][0]
@@ -146,7 +151,7 @@ def main() -> None:
         "target": 30,
     }
     for res, stats in results.items():
-        for key in (*SLOT_ORDER, "total", "grasp_seed_faithful"):
+        for key in (*SLOT_ORDER, "total", "total_wall", "grasp_seed_faithful"):
             if key in stats:
                 summary[f"{key}_ms_{res}"] = [round(stats[key][0], 3), round(stats[key][1], 3)]
     print(json.dumps(summary))

@@ -220,7 +220,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     mode = "serve" if args.serve else "spawn" if args.spawn else "save"
     save = args.save or (str(Path(args.session).with_suffix(".rrd")) if mode == "save" else None)
-    message = view_session(args.session, mode=mode, save_path=save)
+    message = view_session(args.session, mode=mode, save_path=save, port=args.port)
     print(message)
     return EXIT_OK
 
@@ -423,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument(
         "--serve", action="store_true", help="serve the recording to a web viewer (Ctrl-C stops)"
     )
+    p.add_argument("--port", type=int, default=None, help="gRPC port of --serve (default: rerun's 9876)")
 
     p = _add(
         sub,

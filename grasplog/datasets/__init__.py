@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from grasplog.datasets.camera import CAMERA_PRESETS, CameraPreset
+from grasplog.datasets.export import export_dataset
 from grasplog.datasets.shapes import KIND_CLASSES
 from grasplog.datasets.spec import ObjectSpec, SceneSpec
 from grasplog.datasets.synthetic import (
@@ -26,6 +27,7 @@ __all__ = [
     "ObjectTruth",
     "Scene",
     "SceneSpec",
+    "export_dataset",
     "make_scene",
     "render_scene",
 ]

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from grasplog.datasets.render import FaceSet, project_points
 from grasplog.types import FloatArray, Matrix4
 
-__all__ = ["Light", "face_colors", "random_light", "shadow_mask", "vignette"]
+__all__ = ["Light", "face_colors", "random_light", "shadow_mask", "smooth_colors", "vignette"]
 
 F32Image = npt.NDArray[np.float32]
 
@@ -80,6 +80,52 @@ def face_colors(
     spec = shiny[parts] * np.clip(np.sum(normals * half, axis=1), 0.0, 1.0) ** 40 * 0.9
     color = albedo[parts] * shade[:, None] + spec[:, None]
     return np.asarray(color, dtype=np.float32)
+
+
+def smooth_colors(
+    faces: FaceSet,
+    face_index: npt.NDArray[np.int64],
+    points_world_m: tuple[F32Image, F32Image, F32Image],
+    *,
+    albedo: FloatArray,
+    shiny: FloatArray,
+    light: Light,
+    camera_center_world_m: FloatArray,
+) -> F32Image:
+    """Per-pixel shading of cylinder sides with the cylinder's own normal (N×3 float32).
+
+    ``points_world_m`` are the pixels' surface points as x, y, z arrays; the highlight
+    uses the direction from each face's centre to the camera.
+    """
+    f32 = np.float32
+    px, py, pz = points_world_m
+    ax, ay, az = (faces.axis_points[:, k].astype(f32)[face_index] for k in range(3))
+    dx, dy, dz = (faces.axis_dirs[:, k].astype(f32)[face_index] for k in range(3))
+    rx, ry, rz = px - ax, py - ay, pz - az
+    along = rx * dx + ry * dy + rz * dz
+    rx -= along * dx
+    ry -= along * dy
+    rz -= along * dz
+    inv = faces.smooth.astype(f32)[face_index] / np.maximum(np.sqrt(rx * rx + ry * ry + rz * rz), f32(1e-9))
+    rx *= inv
+    ry *= inv
+    rz *= inv
+    L = light.direction.astype(f32)
+    lambert = np.maximum(rx * L[0] + ry * L[1] + rz * L[2], f32(0.0))
+    shade = f32(light.ambient) + f32(light.diffuse) * lambert
+    view = camera_center_world_m - faces.centers
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    half = view + light.direction
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    hx, hy, hz = (half[:, k].astype(f32)[face_index] for k in range(3))
+    nh = np.clip(rx * hx + ry * hy + rz * hz, f32(0.0), f32(1.0))
+    nh2 = nh * nh
+    nh8 = (nh2 * nh2) ** 2
+    spec = (shiny.astype(f32)[faces.parts] * f32(0.9))[face_index] * (nh8 * nh2) ** 4  # (n·h)^40
+    parts = faces.parts[face_index]
+    out = albedo.astype(f32)[parts] * shade[:, None]
+    out += spec[:, None]
+    return out
 
 
 def shadow_mask(

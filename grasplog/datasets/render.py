@@ -1,17 +1,22 @@
-"""A small z-buffer rasteriser for prisms seen through a pinhole camera.
+"""A small z-buffer rasteriser for prisms and cylinders seen through a pinhole camera.
 
 Each prism becomes planar faces: two caps (the outline, with its hole cut out) and one
-quad per outline or hole edge. A face is filled with ``cv2.fillPoly`` (1/16 px vertex
-precision) inside its bounding box and its depth is exact per pixel: for a plane
+quad per outline or hole edge. A planar face is filled with ``cv2.fillPoly`` (1/16 px
+vertex precision) inside its bounding box and its depth is exact per pixel: for a plane
 n·p = d in the camera frame, the depth along the optical axis at pixel (u, v) is
-z = d / (n · ((u - cx)/fx, (v - cy)/fy, 1)). Back faces are culled; the z-buffer
-resolves occlusion and stacking. The table is the plane z = 0 of the world frame,
-behind everything. Projection, culling and bounding boxes are computed for all quads
-at once; only the fill and depth test run per face.
+z = d / (n · ((u - cx)/fx, (v - cy)/fy, 1)).
+
+When an outline (or hole) is a regular polygon of ≥ 8 vertices, its side is drawn as
+the true cylinder instead of quads: every pixel's ray is intersected with the cylinder
+(the near root for an outer side, the far root for the wall of a hole) and kept where
+the hit lies between the caps. Cylinders are thereby exact and cheap (one pass per
+side instead of one per facet). Back faces are culled; the z-buffer resolves occlusion
+and stacking. The table is the plane z = 0 of the world frame, behind everything.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -30,37 +35,61 @@ IntArray = npt.NDArray[np.int64]
 
 @dataclass(frozen=True, slots=True, eq=False)
 class FaceSet:
-    """Every face of a scene (world frame, m): quads first, then caps.
+    """Every surface of a scene (world frame, m): quads, then caps, then cylinder sides.
 
-    Face ``i`` has outward unit normal ``normals[i]``, centre ``centers[i]``, instance
-    label ``labels[i]`` (1…n objects, then markers) and part index ``parts[i]``.
+    Surface ``i`` has label ``labels[i]`` (1…n objects, then markers) and part index
+    ``parts[i]``; planar ones have an outward unit normal ``normals[i]`` through
+    ``centers[i]``. Cylinder ``j`` (surface ``n_quads + n_caps + j``) has its axis
+    through ``axis_points`` along the unit ``axis_dirs``, radius ``radii[j]``, extent
+    ``[s0[j], s1[j]]`` along the axis, and ``smooth`` +1 for an outer side, -1 for the
+    wall of a hole (0 for planar surfaces); ``hulls[j]`` bounds it (world points).
     """
 
     quads: FloatArray
     caps: tuple[FloatArray, ...]
     cap_holes: tuple[FloatArray | None, ...]
+    hulls: tuple[FloatArray, ...]
+    radii: FloatArray
+    s0: FloatArray
+    s1: FloatArray
     normals: FloatArray
     centers: FloatArray
     labels: IntArray
     parts: IntArray
+    smooth: npt.NDArray[np.int8]
+    axis_points: FloatArray
+    axis_dirs: FloatArray
 
     def __len__(self) -> int:
         return len(self.labels)
 
+    @property
+    def n_planar(self) -> int:
+        """Quads and caps."""
+        return len(self.quads) + len(self.caps)
+
     def subset_labels(self, keep: npt.NDArray[np.bool_]) -> tuple[FaceSet, IntArray]:
-        """The faces whose label is in ``keep`` (a bool per label) and their indices here."""
-        n_quads = len(self.quads)
+        """The surfaces whose label is in ``keep`` (a bool per label) and their indices here."""
+        n_quads, n_planar = len(self.quads), self.n_planar
         idx = np.flatnonzero(keep[self.labels])
         q = idx[idx < n_quads]
-        c = idx[idx >= n_quads] - n_quads
+        c = idx[(idx >= n_quads) & (idx < n_planar)] - n_quads
+        y = idx[idx >= n_planar] - n_planar
         subset = FaceSet(
             quads=self.quads[q],
             caps=tuple(self.caps[i] for i in c),
             cap_holes=tuple(self.cap_holes[i] for i in c),
+            hulls=tuple(self.hulls[i] for i in y),
+            radii=self.radii[y],
+            s0=self.s0[y],
+            s1=self.s1[y],
             normals=self.normals[idx],
             centers=self.centers[idx],
             labels=self.labels[idx],
             parts=self.parts[idx],
+            smooth=self.smooth[idx],
+            axis_points=self.axis_points[idx],
+            axis_dirs=self.axis_dirs[idx],
         )
         return subset, idx
 
@@ -72,8 +101,8 @@ class Raster:
     Attributes:
         depth_m: Depth along the optical axis (float32; +inf where nothing was hit).
         labels: Instance label of the surface seen (0 = table).
-        face: Index into the face set of the face seen (-1 = table).
-        amodal: Per label, the pixels its faces cover before the depth test.
+        face: Index into the face set of the surface seen (-1 = table).
+        amodal: Per label, the pixels its surfaces cover before the depth test.
     """
 
     depth_m: npt.NDArray[np.float32]
@@ -82,67 +111,153 @@ class Raster:
     amodal: dict[int, npt.NDArray[np.bool_]]
 
 
-def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
-    """Faces of every ``(prism, T_world_from_part, label, part index)``."""
-    quads, q_normals, q_labels, q_parts = [], [], [], []
-    caps: list[FloatArray] = []
-    holes: list[FloatArray | None] = []
-    c_normals, c_labels, c_parts = [], [], []
-    for prism, T, label, part in items:
+def _round_center(loop: FloatArray) -> tuple[tuple[float, float], float] | None:
+    """Centre and circumradius of a polygon whose ≥ 8 vertices lie on one circle, else None."""
+    if len(loop) < 8:
+        return None
+    center = loop.mean(axis=0)
+    radii = np.linalg.norm(loop - center, axis=1)
+    if radii.max() - radii.min() > 1e-6 * radii.max():
+        return None
+    return (float(center[0]), float(center[1])), float(radii.mean())
+
+
+_CAP_SIDES = 96
+
+
+def _cap_loop(loop: FloatArray, *, outside: bool) -> FloatArray:
+    """A cap's outline: round loops become a fine polygon around (or inside) the true circle."""
+    round_ = _round_center(loop)
+    if round_ is None:
+        return loop
+    (cx, cy), radius = round_
+    n = max(_CAP_SIDES, len(loop))
+    r = radius / math.cos(math.pi / n) if outside else radius
+    phase = math.atan2(loop[0, 1] - cy, loop[0, 0] - cx)
+    angles = phase + np.arange(n) * (2.0 * math.pi / n)
+    return np.stack([cx + r * np.cos(angles), cy + r * np.sin(angles)], axis=1)
+
+
+class _Builder:
+    def __init__(self) -> None:
+        self.quads: list[FloatArray] = []
+        self.q_normals: list[FloatArray] = []
+        self.q_labels: list[int] = []
+        self.q_parts: list[int] = []
+        self.caps: list[FloatArray] = []
+        self.holes: list[FloatArray | None] = []
+        self.c_normals: list[FloatArray] = []
+        self.c_labels: list[int] = []
+        self.c_parts: list[int] = []
+        self.hulls: list[FloatArray] = []
+        self.cyl: list[tuple[FloatArray, FloatArray, float, float, float, int, int, int]] = []
+
+    def side(self, prism: Prism, loop: FloatArray, outward: float, T: Matrix4, label: int, part: int) -> None:
         R, t = T[:3, :3], T[:3, 3]
-        loops: list[tuple[FloatArray, float]] = [(prism.outline, 1.0)]
-        if prism.hole is not None:
-            loops.append((prism.hole, -1.0))
-        for loop, outward in loops:
-            nxt = np.roll(loop, -1, axis=0)
-            edge = nxt - loop
-            n_xy = outward * np.stack([edge[:, 1], -edge[:, 0]], axis=1)
-            length = np.linalg.norm(n_xy, axis=1)
-            ok = length > 0
-            n = len(loop)
-            z0 = np.full((n, 1), prism.z0)
-            z1 = np.full((n, 1), prism.z1)
-            local = np.stack(
+        round_ = _round_center(loop)
+        if round_ is not None:
+            (cx, cy), radius = round_
+            # Bound the true circle (outside the inscribed polygon) for the candidate pixels.
+            grow = 1.0 / math.cos(math.pi / len(loop))
+            ring = (loop - (cx, cy)) * grow + (cx, cy)
+            local = np.concatenate(
                 [
-                    np.concatenate([loop, z0], axis=1),
-                    np.concatenate([nxt, z0], axis=1),
-                    np.concatenate([nxt, z1], axis=1),
-                    np.concatenate([loop, z1], axis=1),
-                ],
-                axis=1,
-            )[ok]
-            quads.append(local @ R.T + t)
-            normal = np.concatenate([n_xy[ok] / length[ok, None], np.zeros((int(ok.sum()), 1))], axis=1)
-            q_normals.append(normal @ R.T)
-            q_labels.append(np.full(int(ok.sum()), label))
-            q_parts.append(np.full(int(ok.sum()), part))
-        for z, sign, order in ((prism.z1, 1.0, slice(None)), (prism.z0, -1.0, slice(None, None, -1))):
-            pts = (
-                np.concatenate([prism.outline[order], np.full((len(prism.outline), 1), z)], axis=1) @ R.T + t
+                    np.concatenate([ring, np.full((len(ring), 1), prism.z0)], axis=1),
+                    np.concatenate([ring, np.full((len(ring), 1), prism.z1)], axis=1),
+                ]
             )
-            caps.append(pts)
-            if prism.hole is None:
-                holes.append(None)
+            self.hulls.append(local @ R.T + t)
+            axis_point = R @ np.array([cx, cy, 0.0]) + t
+            self.cyl.append((axis_point, R[:, 2].copy(), radius, prism.z0, prism.z1, int(outward), label, part))
+            return
+        nxt = np.roll(loop, -1, axis=0)
+        edge = nxt - loop
+        n_xy = outward * np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+        length = np.linalg.norm(n_xy, axis=1)
+        ok = length > 0
+        n = len(loop)
+        z0 = np.full((n, 1), prism.z0)
+        z1 = np.full((n, 1), prism.z1)
+        local = np.stack(
+            [
+                np.concatenate([loop, z0], axis=1),
+                np.concatenate([nxt, z0], axis=1),
+                np.concatenate([nxt, z1], axis=1),
+                np.concatenate([loop, z1], axis=1),
+            ],
+            axis=1,
+        )[ok]
+        self.quads.append(local @ R.T + t)
+        normal = np.concatenate([n_xy[ok] / length[ok, None], np.zeros((int(ok.sum()), 1))], axis=1)
+        self.q_normals.append(normal @ R.T)
+        self.q_labels.extend([label] * int(ok.sum()))
+        self.q_parts.extend([part] * int(ok.sum()))
+
+    def caps_of(self, prism: Prism, T: Matrix4, label: int, part: int) -> None:
+        R, t = T[:3, :3], T[:3, 3]
+        outline = _cap_loop(prism.outline, outside=True)
+        hole_loop = None if prism.hole is None else _cap_loop(prism.hole, outside=False)
+        for z, sign, order in ((prism.z1, 1.0, slice(None)), (prism.z0, -1.0, slice(None, None, -1))):
+            pts = np.concatenate([outline[order], np.full((len(outline), 1), z)], axis=1)
+            self.caps.append(pts @ R.T + t)
+            if hole_loop is None:
+                self.holes.append(None)
             else:
-                hole = np.concatenate([prism.hole[order], np.full((len(prism.hole), 1), z)], axis=1)
-                holes.append(hole @ R.T + t)
-            c_normals.append(sign * R[:, 2])
-            c_labels.append(label)
-            c_parts.append(part)
-    quad_arr = np.concatenate(quads) if quads else np.zeros((0, 4, 3))
-    normals = np.concatenate([*q_normals, np.array(c_normals).reshape(-1, 3)]) if quads else np.zeros((0, 3))
-    centers = np.concatenate([quad_arr.mean(axis=1), np.array([c.mean(axis=0) for c in caps]).reshape(-1, 3)])
-    labels = (
-        np.concatenate([*q_labels, np.array(c_labels, dtype=np.int64)]).astype(np.int64)
-        if quads
-        else np.zeros(0, np.int64)
-    )
-    parts = (
-        np.concatenate([*q_parts, np.array(c_parts, dtype=np.int64)]).astype(np.int64)
-        if quads
-        else np.zeros(0, np.int64)
-    )
-    return FaceSet(quad_arr, tuple(caps), tuple(holes), normals, centers, labels, parts)
+                hole = np.concatenate([hole_loop[order], np.full((len(hole_loop), 1), z)], axis=1)
+                self.holes.append(hole @ R.T + t)
+            self.c_normals.append(sign * R[:, 2])
+            self.c_labels.append(label)
+            self.c_parts.append(part)
+
+    def build(self) -> FaceSet:
+        quads = np.concatenate(self.quads) if self.quads else np.zeros((0, 4, 3))
+        n_q, n_c, n_y = len(quads), len(self.caps), len(self.cyl)
+        normals = np.zeros((n_q + n_c + n_y, 3))
+        centers = np.zeros((n_q + n_c + n_y, 3))
+        if n_q:
+            normals[:n_q] = np.concatenate(self.q_normals)
+            centers[:n_q] = quads.mean(axis=1)
+        for j, cap in enumerate(self.caps):
+            normals[n_q + j] = self.c_normals[j]
+            centers[n_q + j] = cap.mean(axis=0)
+        smooth = np.zeros(n_q + n_c + n_y, np.int8)
+        axis_points = np.zeros((n_q + n_c + n_y, 3))
+        axis_dirs = np.zeros((n_q + n_c + n_y, 3))
+        y_labels, y_parts = [], []
+        for j, (a, d, _r, s0, s1, sign, label, part) in enumerate(self.cyl):
+            k = n_q + n_c + j
+            smooth[k] = sign
+            axis_points[k], axis_dirs[k] = a, d
+            centers[k] = a + d * (s0 + s1) / 2
+            y_labels.append(label)
+            y_parts.append(part)
+        return FaceSet(
+            quads=quads,
+            caps=tuple(self.caps),
+            cap_holes=tuple(self.holes),
+            hulls=tuple(self.hulls),
+            radii=np.array([c[2] for c in self.cyl], dtype=np.float64),
+            s0=np.array([c[3] for c in self.cyl], dtype=np.float64),
+            s1=np.array([c[4] for c in self.cyl], dtype=np.float64),
+            normals=normals,
+            centers=centers,
+            labels=np.array([*self.q_labels, *self.c_labels, *y_labels], dtype=np.int64),
+            parts=np.array([*self.q_parts, *self.c_parts, *y_parts], dtype=np.int64),
+            smooth=smooth,
+            axis_points=axis_points,
+            axis_dirs=axis_dirs,
+        )
+
+
+def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
+    """Surfaces of every ``(prism, T_world_from_part, label, part index)``."""
+    builder = _Builder()
+    for prism, T, label, part in items:
+        builder.side(prism, prism.outline, 1.0, T, label, part)
+        if prism.hole is not None:
+            builder.side(prism, prism.hole, -1.0, T, label, part)
+        builder.caps_of(prism, T, label, part)
+    return builder.build()
 
 
 def project_points(points_cam_m: FloatArray, K: FloatArray) -> FloatArray:
@@ -151,9 +266,7 @@ def project_points(points_cam_m: FloatArray, K: FloatArray) -> FloatArray:
     return np.asarray(uv * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]]), dtype=np.float64)
 
 
-def table_depth(
-    *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int
-) -> npt.NDArray[np.float32]:
+def table_depth(*, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int) -> npt.NDArray[np.float32]:
     """Depth (m, float32) of the table plane z = 0 at every pixel (+inf above the horizon)."""
     n_cam = T_camera_from_world[:3, 2]  # world +z in the camera frame
     d = float(n_cam @ T_camera_from_world[:3, 3])  # n·p for the world origin
@@ -178,10 +291,45 @@ def _plane_depth(
         return np.asarray(np.float32(d) / (v[:, None] + u[None, :]), dtype=np.float32)
 
 
-def rasterize(
-    faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int
-) -> Raster:
-    """Z-buffer the faces over the table on a ``width``×``height`` canvas with matrix ``K``."""
+def _cylinder_depth(
+    *,
+    a_cam: FloatArray,
+    d_cam: FloatArray,
+    radius: float,
+    s0: float,
+    s1: float,
+    far: bool,
+    K: FloatArray,
+    box: tuple[int, int, int, int],
+) -> npt.NDArray[np.float32]:
+    """Depth of the ray-cylinder hit at every pixel of ``box`` (u0, v0, w, h); +inf where none.
+
+    Ray p(t) = t·r with r = ((u - cx)/fx, (v - cy)/fy, 1), so t is the depth. With x⊥ the
+    part of x across the axis, |t·r⊥ - a⊥|² = R² gives A t² - 2 B t + C = 0.
+    """
+    f32 = np.float32
+    u0, v0, w, h = box
+    xn = ((np.arange(u0, u0 + w, dtype=np.float32) - f32(K[0, 2])) * f32(1.0 / K[0, 0]))[None, :]
+    yn = ((np.arange(v0, v0 + h, dtype=np.float32) - f32(K[1, 2])) * f32(1.0 / K[1, 1]))[:, None]
+    dx, dy, dz = (f32(v) for v in d_cam)
+    a_dot_d = float(a_cam @ d_cam)
+    ax, ay, az = (f32(v) for v in (a_cam - a_dot_d * d_cam))
+    rd = xn * dx + yn * dy + dz  # r·d
+    px, py, pz = xn - rd * dx, yn - rd * dy, f32(1.0) - rd * dz  # r⊥
+    A = px * px + py * py + pz * pz
+    B = px * ax + py * ay + pz * az
+    C = f32(float(ax * ax + ay * ay + az * az) - radius * radius)
+    disc = B * B - A * C
+    with np.errstate(invalid="ignore", divide="ignore"):
+        root = np.sqrt(disc)
+        t = (B + root) / A if far else (B - root) / A
+        s = t * rd - f32(a_dot_d)  # position along the axis
+    ok = (disc >= 0) & (s >= f32(s0)) & (s <= f32(s1)) & (t > 0)
+    return np.where(ok, t, f32(np.inf)).astype(np.float32)
+
+
+def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int) -> Raster:
+    """Z-buffer the surfaces over the table on a ``width``×``height`` canvas with matrix ``K``."""
     table = table_depth(K=K, T_camera_from_world=T_camera_from_world, width=width, height=height)
     depth = table.copy()
     labels = np.zeros((height, width), dtype=np.uint16)
@@ -194,35 +342,38 @@ def rasterize(
     c_cam = faces.centers @ R.T + t
     d_all = np.sum(n_cam * c_cam, axis=1)
     front = d_all < -1e-12
-    n_quads = len(faces.quads)
+    n_quads, n_planar = len(faces.quads), faces.n_planar
 
-    # Quads: project and box them all at once.
-    polys: list[tuple[int, npt.NDArray[np.float64], npt.NDArray[np.float64] | None]] = []
+    # Each job: (surface index, outline uv, hole uv, cylinder index or -1).
+    jobs: list[tuple[int, FloatArray, FloatArray | None, int]] = []
     if n_quads:
         q_cam = faces.quads @ R.T + t
         q_ok = front[:n_quads] & np.all(q_cam[:, :, 2] > 1e-3, axis=1)
         q_uv = project_points(q_cam, K)
-        polys.extend((i, q_uv[i], None) for i in np.flatnonzero(q_ok).tolist())
+        jobs.extend((i, q_uv[i], None, -1) for i in np.flatnonzero(q_ok).tolist())
     for j, (cap, hole) in enumerate(zip(faces.caps, faces.cap_holes, strict=True)):
         i = n_quads + j
-        if not front[i]:
-            continue
         cap_cam = cap @ R.T + t
-        if np.any(cap_cam[:, 2] <= 1e-3):
+        if not front[i] or np.any(cap_cam[:, 2] <= 1e-3):
             continue
         hole_uv = None if hole is None else project_points(hole @ R.T + t, K)
-        polys.append((i, project_points(cap_cam, K), hole_uv))
+        jobs.append((i, project_points(cap_cam, K), hole_uv, -1))
+    for j, hull in enumerate(faces.hulls):
+        hull_cam = hull @ R.T + t
+        if np.any(hull_cam[:, 2] <= 1e-3):
+            continue
+        uv = project_points(hull_cam, K)
+        jobs.append((n_planar + j, uv[cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()], None, j))
 
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    a_all = n_cam[:, 0] / fx
-    b_all = n_cam[:, 1] / fy
-    c_all = n_cam[:, 2] - a_all * cx - b_all * cy
+    a_all = n_cam[:, 0] / K[0, 0]
+    b_all = n_cam[:, 1] / K[1, 1]
+    c_all = n_cam[:, 2] - a_all * K[0, 2] - b_all * K[1, 2]
     face_labels = faces.labels.tolist()
-    for i, uv, hole_uv in polys:
-        lo = np.floor(uv.min(axis=0)).astype(np.int64)
-        hi = np.ceil(uv.max(axis=0)).astype(np.int64) + 1
+    for i, uv, hole_uv, cyl in jobs:
+        lo = np.floor(uv.min(axis=0))
+        hi = np.ceil(uv.max(axis=0))
         u_lo, v_lo = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        u_hi, v_hi = min(int(hi[0]), width), min(int(hi[1]), height)
+        u_hi, v_hi = min(int(hi[0]) + 1, width), min(int(hi[1]) + 1, height)
         if u_hi <= u_lo or v_hi <= v_lo:
             continue
         w, h = u_hi - u_lo, v_hi - v_lo
@@ -230,11 +381,22 @@ def rasterize(
         origin = np.array([u_lo, v_lo], dtype=np.float64)
         cv2.fillPoly(mask, [np.round((uv - origin) * _SUBPIXEL).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
         if hole_uv is not None:
-            cv2.fillPoly(
-                mask, [np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)], 0, cv2.LINE_8, _SHIFT
-            )
+            hole_px = np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)
+            cv2.fillPoly(mask, [hole_px], 0, cv2.LINE_8, _SHIFT)
         inside = mask.view(np.bool_)
-        z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
+        if cyl < 0:
+            z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
+        else:
+            z = _cylinder_depth(
+                a_cam=R @ faces.axis_points[i] + t,
+                d_cam=R @ faces.axis_dirs[i],
+                radius=float(faces.radii[cyl]),
+                s0=float(faces.s0[cyl]),
+                s1=float(faces.s1[cyl]),
+                far=faces.smooth[i] < 0,
+                K=K,
+                box=(u_lo, v_lo, w, h),
+            )
         zbuf = depth[v_lo:v_hi, u_lo:u_hi]
         # Fill-rule pixels just outside a face extrapolate its plane: below the table they are not the face.
         inside &= (z > 0) & (z < table[v_lo:v_hi, u_lo:u_hi])

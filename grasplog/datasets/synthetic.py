@@ -26,8 +26,8 @@ import numpy.typing as npt
 from grasplog.datasets import presets as _presets
 from grasplog.datasets.backgrounds import table_albedo
 from grasplog.datasets.camera import CAMERA_PRESETS, CameraPreset
-from grasplog.datasets.lighting import face_colors, random_light, shadow_mask, vignette
-from grasplog.datasets.render import build_faces, project_points, rasterize
+from grasplog.datasets.lighting import Light, face_colors, random_light, shadow_mask, smooth_colors, vignette
+from grasplog.datasets.render import FaceSet, build_faces, project_points, rasterize
 from grasplog.datasets.sensor import finish_color, simulate_depth
 from grasplog.datasets.shapes import KIND_CLASSES, MARKER_KINDS, GraspSpec, ObjectModel, build_object
 from grasplog.datasets.spec import ObjectSpec, SceneSpec, default_T_tool0_from_camera
@@ -330,6 +330,52 @@ def _yaw_matrix(yaw_rad: float, translation: tuple[float, float, float]) -> Matr
 _TABLE_DEPTH_LOSS = 0.005
 
 
+def _shade_cylinders(
+    img: npt.NDArray[np.float32],
+    *,
+    faces: FaceSet,
+    face_c: npt.NDArray[np.int32],
+    depth_c: npt.NDArray[np.float32],
+    K: FloatArray,
+    T_world_from_camera: Matrix4,
+    albedo: FloatArray,
+    shiny: FloatArray,
+    light: Light,
+    lit: npt.NDArray[np.float32],
+) -> None:
+    """Replace the flat shading of cylinder sides by per-pixel shading (in place)."""
+    if not faces.smooth.any():
+        return
+    lut = np.concatenate([[0], faces.smooth != 0]).astype(np.bool_)
+    flat_face = face_c.ravel()
+    sel = np.flatnonzero(lut[flat_face + 1])
+    if len(sel) == 0:
+        return
+    h, w = face_c.shape
+    v, u = np.divmod(sel, w)
+    f32 = np.float32
+    z = depth_c.ravel()[sel]
+    xc = (u.astype(f32) - f32(K[0, 2])) * f32(1.0 / K[0, 0]) * z
+    yc = (v.astype(f32) - f32(K[1, 2])) * f32(1.0 / K[1, 1]) * z
+    R = T_world_from_camera[:3, :3].astype(f32)
+    t = T_world_from_camera[:3, 3].astype(f32)
+    world = (
+        R[0, 0] * xc + R[0, 1] * yc + R[0, 2] * z + t[0],
+        R[1, 0] * xc + R[1, 1] * yc + R[1, 2] * z + t[1],
+        R[2, 0] * xc + R[2, 1] * yc + R[2, 2] * z + t[2],
+    )
+    colors = smooth_colors(
+        faces,
+        flat_face[sel].astype(np.int64),
+        world,
+        albedo=albedo,
+        shiny=shiny,
+        light=light,
+        camera_center_world_m=T_world_from_camera[:3, 3],
+    )
+    img.reshape(-1, 3)[sel] = colors * lit.ravel()[sel][:, None]
+
+
 def _loss_map(face: npt.NDArray[np.int32], loss_by_face: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """Depth-loss susceptibility of the surface at every pixel (the table's where no face)."""
     lut = np.concatenate([np.array([_TABLE_DEPTH_LOSS], dtype=np.float32), loss_by_face])
@@ -517,10 +563,12 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         spec.background, rng=tex_rng, K=K, T_camera_from_world=T_camera_from_world, width=W, height=H
     )
     camera_center = T_world_from_camera[:3, 3]
+    albedo_arr = np.array(albedo, dtype=np.float64).reshape(-1, 3)
+    shiny_arr = np.array(shiny, dtype=np.float64)
     lut = face_colors(
         faces,
-        albedo=np.array(albedo, dtype=np.float64).reshape(-1, 3),
-        shiny=np.array(shiny, dtype=np.float64),
+        albedo=albedo_arr,
+        shiny=shiny_arr,
         light=light,
         camera_center_world_m=camera_center,
     )
@@ -537,6 +585,18 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     hit = face_c >= 0
     if hit.any():
         img[hit] = lut[face_c[hit]] * lit[hit][:, None]
+    _shade_cylinders(
+        img,
+        faces=faces,
+        face_c=face_c,
+        depth_c=depth_c,
+        K=K,
+        T_world_from_camera=T_world_from_camera,
+        albedo=albedo_arr,
+        shiny=shiny_arr,
+        light=light,
+        lit=lit,
+    )
     img *= shade_map[:, :, None]
     color_rgb = finish_color(img, noise=spec.noise, rng=np.random.default_rng([spec.seed, _STREAM_COLOR]))
 

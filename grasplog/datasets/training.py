@@ -332,10 +332,19 @@ def augment_sample(
         M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, scale)
         if rng.random() < 0.5:  # horizontal flip folded into the affine
             M = np.array([[-1.0, 0.0, w - 1.0], [0.0, 1.0, 0.0]]) @ np.vstack([M, [0, 0, 1]])
-        flags_n = cv2.INTER_NEAREST
-        rgb = cv2.warpAffine(rgb, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        depth = cv2.warpAffine(depth, M, (w, h), flags=flags_n, borderMode=cv2.BORDER_REFLECT)
-        ids = cv2.warpAffine(ids, M, (w, h), flags=flags_n, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # Pixels that come from outside the frame become plain table (its median colour
+        # and depth): reflecting the border would mirror objects without their labels.
+        table = ids == 0
+        table_rgb = np.median(rgb[table], axis=0) if table.any() else np.zeros(3)
+        table_valid = table & (depth > 0)
+        table_mm = float(np.median(depth[table_valid])) if table_valid.any() else 0.0
+        const = cv2.BORDER_CONSTANT
+        inside = cv2.warpAffine(np.ones((h, w), np.uint8), M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const) > 0
+        rgb = cv2.warpAffine(rgb, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        rgb[~inside] = table_rgb.astype(np.uint8)
+        depth = cv2.warpAffine(depth, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0)
+        depth[~inside] = np.uint16(round(table_mm))
+        ids = cv2.warpAffine(ids, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0)
         img = rgb.astype(np.float32)
         img = img * rng.uniform(0.6, 1.4) + rng.uniform(-30, 30)  # brightness / contrast
         img *= rng.uniform(0.85, 1.15, size=3).astype(np.float32)  # white balance

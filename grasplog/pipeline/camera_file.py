@@ -69,7 +69,9 @@ def load_camera_json(path: str | Path) -> CameraCalibration:
         msg = f"camera file {p} is not valid JSON ({err.msg} at line {err.lineno}); fix its syntax"
         raise InputError(msg) from err
     if not isinstance(data, dict):
-        msg = f"camera file {p} must hold a JSON object with {', '.join(_REQUIRED)}, got {type(data).__name__}"
+        msg = (
+            f"camera file {p} must hold a JSON object with {', '.join(_REQUIRED)}, got {type(data).__name__}"
+        )
         raise InputError(msg)
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
@@ -121,7 +123,13 @@ def load_camera_json(path: str | Path) -> CameraCalibration:
             raise InputError(msg)
         T_base_from_world = np.eye(4)
     depth_intr = CameraIntrinsics(
-        width=int(width), height=int(height), fx=fx, fy=fy, cx=intr.cx, cy=intr.cy, frame_id="camera_depth_optical_frame"
+        width=int(width),
+        height=int(height),
+        fx=fx,
+        fy=fy,
+        cx=intr.cx,
+        cy=intr.cy,
+        frame_id="camera_depth_optical_frame",
     )
     return CameraCalibration(
         color=intr,
@@ -190,9 +198,11 @@ def load_depth(path: str | Path, *, depth_scale_m: float) -> DepthImage:
             msg = f"depth image {p} cannot be decoded; pass a 16-bit single-channel PNG or a .npy"
             raise InputError(msg)
         if img.dtype != np.uint16 or img.ndim != 2:
-            msg = f"depth image {p} is {img.dtype} with shape {img.shape}, expected a 16-bit single-channel PNG"
+            msg = (
+                f"depth image {p} is {img.dtype} with shape {img.shape}, expected a 16-bit single-channel PNG"
+            )
             raise InputError(msg)
-        raw = np.ascontiguousarray(img)
+        raw = np.ascontiguousarray(img, dtype=np.uint16)
     return DepthImage(stamp_ns=0, raw=raw, depth_scale_m=depth_scale_m)
 
 
@@ -232,4 +242,6 @@ def load_frame(*, rgb_path: str | Path, depth_path: str | Path, camera_path: str
             T_world_from_camera=calibration.T_world_from_camera,
             T_base_from_world=calibration.T_base_from_world,
         )
-    return Observation(color=ColorImage(stamp_ns=0, pixels=rgb, encoding="rgb8"), depth=depth, calibration=calibration)
+    return Observation(
+        color=ColorImage(stamp_ns=0, pixels=rgb, encoding="rgb8"), depth=depth, calibration=calibration
+    )

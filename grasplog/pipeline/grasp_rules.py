@@ -5,10 +5,12 @@ centre (colour pixels), the closing axis (DESIGN.md §3: from +u towards +v, in
 [-π/2, π/2); a rule that finds the object's long edge adds π/2) and the opening the
 jaws need along that axis (pixels).
 
-- ``long.lsd``: LSD line segments on the object's outline (cropped to the object), the
-  two longest; the grasp centre is their intersection, or the middle of their midpoints
-  when they are (nearly) parallel as a pen's two sides are; the closing axis is their
-  mean direction + π/2.
+- ``long.lsd``: LSD line segments on the object's outline (cropped to the object; pieces
+  of one slanted edge joined). The longest edge and its partner: the longest other edge
+  parallel to it (within 15°) on another line, a bottle's or pen's far side; the grasp
+  centre is the middle of their union, halfway between them. With no parallel partner
+  the seed's rule applies: the two longest edges, their intersection (or the middle of
+  their midpoints when nearly parallel). The closing axis is their mean direction + π/2.
 - ``circle.inner_contour``: the inner contour of a hollow circle (the boundary of the
   mask's hole, which is where Canny's inner edge lies on a binary mask) or the outer
   contour of a solid one; its circumscribed rectangle's centre is the grasp centre; the
@@ -16,7 +18,8 @@ jaws need along that axis (pixels).
 - ``columnar.lsd``: as ``long.lsd`` on a bottle's sides.
 - ``columnar.handle``: the handle is what an opening removes from the mug's body; the
   grasp centre is the handle's centre and the closing axis crosses the handle, at
-  π/2 from the body → handle direction.
+  π/2 from the body → handle direction; the opening is at most the largest disc inside
+  the handle (seen obliquely, the loop's side face widens its outline).
 - ``blade.quadrant``: the object's principal axis splits it into a grasp part and a
   blade (the grasp part lies in the wider half unless configured otherwise); the grasp
   centre is the grasp part's centre and the angle is that of the blade-centre →
@@ -340,7 +343,13 @@ def mug_handle(
     centred, width = opening_along(
         handle_points, center_px=handle_center, angle_rad=angle, jaw_px=view.jaw_px
     )
-    return RuleGrasp(center_px=view.to_image(centred), angle_rad=angle, width_px=width, rule=rule)
+    # Seen obliquely, the loop's side face widens the handle's outline; its thickness is
+    # at most the largest disc inside it.
+    handle_u8 = np.where(labels == best, 255, 0).astype(np.uint8)
+    inscribed = 2.0 * float(cv2.distanceTransform(handle_u8, cv2.DIST_L2, 5).max()) + 1.0
+    return RuleGrasp(
+        center_px=view.to_image(centred), angle_rad=angle, width_px=min(width, inscribed), rule=rule
+    )
 
 
 def _principal_axis(points: FloatArray, center: tuple[float, float]) -> float:

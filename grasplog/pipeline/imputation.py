@@ -94,8 +94,8 @@ class ImputationParams:
     """Share of the valid values cut from each end by trimmed_mean (0 ≤ t < 0.5)."""
     plane_inlier_m: float = 0.004
     """Smallest residual band of the plane fit's inliers (m); widened to 3 × the MAD."""
-    plane_max_points: int = 4000
-    """Most interior pixels the plane fit uses (a regular stride subsample)."""
+    plane_max_points: int = 2000
+    """Most pixels the plane and surface fits use (a regular stride subsample)."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is outside its range."""
@@ -166,6 +166,20 @@ def _erode(mask_u8: npt.NDArray[np.uint8], radius_px: int) -> npt.NDArray[np.uin
     return np.asarray(out, dtype=np.uint8)
 
 
+def _least_squares(design: FloatArray, target: FloatArray) -> FloatArray:
+    """Least squares by the normal equations, summed with einsum (no BLAS threads, no LAPACK SVD).
+
+    The designs here have ≤ 6 well-scaled columns, so the normal equations are accurate.
+    """
+    gram = np.einsum("ij,ik->jk", design, design)
+    rhs = np.einsum("ij,i->j", design, target)
+    try:
+        return np.asarray(np.linalg.solve(gram, rhs), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        solution, *_ = np.linalg.lstsq(design, target, rcond=None)
+        return np.asarray(solution, dtype=np.float64)
+
+
 def _plane_at(
     u: FloatArray, v: FloatArray, z: FloatArray, *, at_uv: tuple[float, float], params: ImputationParams
 ) -> float:
@@ -182,8 +196,7 @@ def _plane_at(
     for _ in range(3):
         if int(keep.sum()) < 3:
             break
-        solution, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
-        coeffs = solution
+        coeffs = _least_squares(design[keep], z[keep])
         residual = np.abs(design @ coeffs - z)
         mad = float(np.median(residual[keep]))
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * mad)
@@ -222,8 +235,7 @@ def _surface_fill(
     keep = np.ones(fz.size, dtype=bool)
     coeffs: FloatArray = np.zeros(6)
     for _ in range(3):
-        solution, *_ = np.linalg.lstsq(a[keep], fz[keep], rcond=None)
-        coeffs = np.asarray(solution, dtype=np.float64)
+        coeffs = _least_squares(a[keep], fz[keep])
         residual = np.abs(a @ coeffs - fz)
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(np.median(residual[keep])))
         new_keep = residual <= band
@@ -286,12 +298,14 @@ def object_depth_estimates(
         return nan_result, 0.0
     mask_crop = mask[y0:y1, x0:x1]
     depth_crop = depth_m[y0:y1, x0:x1]
-    values = depth_crop[mask_crop].astype(np.float64)
-    if values.size == 0:
+    rows, cols = np.nonzero(mask_crop)  # row-major, as every index below
+    if rows.size == 0:
         return nan_result, 0.0
+    values = depth_crop[rows, cols].astype(np.float64)
     valid_mask = values > 0
-    valid_fraction = float(valid_mask.sum()) / values.size
-    if not valid_mask.any():
+    n_valid = int(valid_mask.sum())
+    valid_fraction = n_valid / values.size
+    if n_valid == 0:
         return nan_result, valid_fraction
     estimates: dict[ImputationMethod, float] = seed_estimates(values, mode_bin_m=params.mode_bin_m)
     valid = values[valid_mask]
@@ -299,36 +313,26 @@ def object_depth_estimates(
     if params.trim_fraction > 0 and valid.size > 2:
         low, high = np.quantile(valid, [params.trim_fraction, 1.0 - params.trim_fraction])
         kept = valid[(valid >= low) & (valid <= high)]
-        estimates["trimmed_mean"] = float(kept.mean()) if kept.size else float(np.median(valid))
+        estimates["trimmed_mean"] = float(kept.mean()) if kept.size else estimates["valid_median"]
     else:
         estimates["trimmed_mean"] = float(valid.mean())
+    u_all, v_all = cols.astype(np.float64), rows.astype(np.float64)
+    centroid = (float(u_all.mean()), float(v_all.mean()))
 
     # The eroded interior; a mask thinner than the erosion falls back to the whole mask.
     pad = params.erode_px
     padded = np.pad(mask_crop, pad).astype(np.uint8)
     interior = _erode(padded, params.erode_px)[pad : pad + mask_crop.shape[0], pad : pad + mask_crop.shape[1]]
-    interior_valid = (interior > 0) & (depth_crop > 0)
-    if not interior_valid.any():
-        interior_valid = mask_crop & (depth_crop > 0)
-    rows, cols = np.nonzero(interior_valid)
-    z = depth_crop[rows, cols].astype(np.float64)
-    estimates["eroded_median"] = float(np.median(z))
-    mask_rows, mask_cols = np.nonzero(mask_crop)
-    centroid = (float(mask_cols.mean()), float(mask_rows.mean()))
-    estimates["plane_fit"] = _plane_at(
-        cols.astype(np.float64), rows.astype(np.float64), z, at_uv=centroid, params=params
-    )
+    inside = (interior[rows, cols] > 0) & valid_mask
+    if not inside.any():
+        inside = valid_mask
+    z_inside = values[inside]
+    estimates["eroded_median"] = float(np.median(z_inside))
+    estimates["plane_fit"] = _plane_at(u_all[inside], v_all[inside], z_inside, at_uv=centroid, params=params)
     estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop)
-    valid_full = mask_crop & (depth_crop > 0)
-    vr, vc = np.nonzero(valid_full)
-    hr, hc = np.nonzero(mask_crop & ~valid_full)
+    holes = ~valid_mask
     estimates["surface_fill"] = _surface_fill(
-        vc.astype(np.float64),
-        vr.astype(np.float64),
-        depth_crop[vr, vc].astype(np.float64),
-        hc.astype(np.float64),
-        hr.astype(np.float64),
-        params=params,
+        u_all[valid_mask], v_all[valid_mask], valid, u_all[holes], v_all[holes], params=params
     )
     return tuple((name, estimates[name]) for name in METHODS), valid_fraction
 

@@ -15,8 +15,8 @@ from grasplog.types import BoolMask, Detection, DetectionArray
 
 __all__ = [
     "bbox_of_mask",
-    "label_boxes",
     "crop_box",
+    "label_boxes",
     "ordered_detections",
     "replace_masks",
     "upsample_label_crop",
@@ -56,7 +56,12 @@ def crop_box(
 ) -> tuple[int, int, int, int]:
     """``box`` grown by ``margin_px`` on every side and clipped to the image."""
     x0, y0, x1, y1 = box
-    return (max(0, x0 - margin_px), max(0, y0 - margin_px), min(width, x1 + margin_px), min(height, y1 + margin_px))
+    return (
+        max(0, x0 - margin_px),
+        max(0, y0 - margin_px),
+        min(width, x1 + margin_px),
+        min(height, y1 + margin_px),
+    )
 
 
 def upsample_label_crop(

@@ -67,15 +67,17 @@ class ShapeFeatures:
     length_m: float
 
 
-def _largest_contour(mask_u8: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.int32] | None, list[npt.NDArray[np.int32]]]:
+def _largest_contour(
+    mask_u8: npt.NDArray[np.uint8],
+) -> tuple[npt.NDArray[np.int32] | None, list[npt.NDArray[np.int32]]]:
     contours, hierarchy = cv2.findContours(mask_u8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     if not contours or hierarchy is None:
         return None, []
     hier = hierarchy[0]
     outers = [i for i in range(len(contours)) if hier[i][3] < 0]
     best = max(outers, key=lambda i: cv2.contourArea(contours[i]))
-    holes = [contours[i] for i in range(len(contours)) if hier[i][3] == best]
-    return contours[best], holes
+    holes = [np.asarray(contours[i], dtype=np.int32) for i in range(len(contours)) if hier[i][3] == best]
+    return np.asarray(contours[best], dtype=np.int32), holes
 
 
 def _axis_profiles(
@@ -116,7 +118,9 @@ def _axis_profiles(
     tone_split = 0.0
     if lab is not None:
         colours = lab[ys, xs]
-        sums = np.stack([np.bincount(bins, weights=colours[:, c], minlength=n_bins) for c in range(3)], axis=1)
+        sums = np.stack(
+            [np.bincount(bins, weights=colours[:, c], minlength=n_bins) for c in range(3)], axis=1
+        )
         counts = widths
         for k in range(4, n_bins - 3):
             na, nb = counts[:k].sum(), counts[k:].sum()
@@ -212,7 +216,9 @@ def shape_features(
         m8 = (cv2.resize(m8 * np.uint8(255), size, interpolation=cv2.INTER_AREA) > 127).astype(np.uint8)
     heights_s = None
     if heights is not None:
-        heights_s = cv2.resize(heights, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_NEAREST)
+        heights_s = np.asarray(
+            cv2.resize(heights, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_NEAREST), dtype=np.float32
+        )
     outer, holes = _largest_contour(m8)
     if outer is None or len(outer) < 3:
         return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, math.nan, 1.0, math.nan)
@@ -253,12 +259,16 @@ def shape_features(
     if color_rgb is not None:
         crop_rgb = np.ascontiguousarray(color_rgb[y0:y1, x0:x1])
         if scale < 1.0:
-            crop_rgb = cv2.resize(crop_rgb, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_AREA)
-        lab = cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
+            crop_rgb = np.asarray(
+                cv2.resize(crop_rgb, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_AREA), dtype=np.uint8
+            )
+        lab = np.asarray(cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2LAB), dtype=np.float32)
         lab[:, :, 0] *= np.float32(100.0 / 255.0)
         lab[:, :, 1:] -= np.float32(128.0)
     # The colour profile uses the mask as it is (holes excluded); the width profile the outline.
-    width_ratio, height_ratio, _, end_ratio = _axis_profiles(filled.astype(np.bool_), heights_s, None, angle_rad)
+    width_ratio, height_ratio, _, end_ratio = _axis_profiles(
+        filled.astype(np.bool_), heights_s, None, angle_rad
+    )
     tone_split = 0.0
     if lab is not None:
         _, _, tone_split, _ = _axis_profiles(m8.astype(np.bool_), None, lab, angle_rad)

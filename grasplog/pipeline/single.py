@@ -116,7 +116,11 @@ def result_dict(observation: Observation, output: PipelineOutput) -> dict[str, A
 def _grasp_corners(grasp: Grasp, *, jaw_px: float) -> npt.NDArray[np.int32]:
     """The grasp rectangle: length = opening along the closing axis, height = jaw width (px)."""
     length = max(grasp.width_px, 4.0)
-    rect = ((grasp.center_px[0], grasp.center_px[1]), (length, max(jaw_px, 3.0)), math.degrees(grasp.angle_rad))
+    rect = (
+        (grasp.center_px[0], grasp.center_px[1]),
+        (length, max(jaw_px, 3.0)),
+        math.degrees(grasp.angle_rad),
+    )
     return np.asarray(np.round(cv2.boxPoints(rect)), dtype=np.int32)
 
 
@@ -139,11 +143,15 @@ def draw_overlay(observation: Observation, output: PipelineOutput) -> npt.NDArra
         x0, y0, x1, y1 = det.bbox_px
         cv2.rectangle(canvas, (x0, y0), (max(x0, x1 - 1), max(y0, y1 - 1)), colour_t, 1)
         label = f"{det.instance_id} {det.category}/{det.subcategory}"
-        cv2.putText(canvas, label, (x0, max(10, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour_t, 1, cv2.LINE_AA)
+        cv2.putText(
+            canvas, label, (x0, max(10, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour_t, 1, cv2.LINE_AA
+        )
     grasps = output.candidates.grasps if output.candidates is not None else ()
     for grasp in grasps:
         is_target = grasp.instance_id == target_id
-        jaw_px = grasp.jaw_m * fx / grasp.depth_m if math.isfinite(grasp.depth_m) and grasp.depth_m > 0 else 8.0
+        jaw_px = (
+            grasp.jaw_m * fx / grasp.depth_m if math.isfinite(grasp.depth_m) and grasp.depth_m > 0 else 8.0
+        )
         corners = _grasp_corners(grasp, jaw_px=jaw_px)
         colour_g = (255, 0, 0) if is_target else ((0, 255, 0) if grasp.feasible else (255, 160, 0))
         cv2.polylines(canvas, [corners], isClosed=True, color=colour_g, thickness=2 if is_target else 1)

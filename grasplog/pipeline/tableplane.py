@@ -13,7 +13,14 @@ import numpy.typing as npt
 
 from grasplog.types import CameraIntrinsics
 
-__all__ = ["TablePlane", "fit_plane_lsq", "fit_table_plane", "pixel_rays", "plane_heights_m", "signed_distances_m"]
+__all__ = [
+    "TablePlane",
+    "fit_plane_lsq",
+    "fit_table_plane",
+    "pixel_rays",
+    "plane_heights_m",
+    "signed_distances_m",
+]
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -33,9 +40,7 @@ class TablePlane:
     inlier_fraction: float
 
 
-def pixel_rays(
-    intrinsics: CameraIntrinsics, *, height: int, width: int, step: int
-) -> tuple[F32, F32]:
+def pixel_rays(intrinsics: CameraIntrinsics, *, height: int, width: int, step: int) -> tuple[F32, F32]:
     """Normalised ray coordinates ``((u - cx) / fx, (v - cy) / fy)`` of a pixel grid.
 
     The grid samples every ``step``-th pixel of the full ``width``×``height`` image
@@ -59,7 +64,8 @@ def signed_distances_m(points: F64, normal: F64, offset: float) -> F64:
     Written out per coordinate: a matrix product would call BLAS, whose thread pool is
     not pinned by the pipeline and costs more than it saves on a busy machine.
     """
-    return points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + offset
+    out: F64 = points[:, 0] * normal[0] + points[:, 1] * normal[1] + points[:, 2] * normal[2] + offset
+    return out
 
 
 def fit_plane_lsq(points: F64) -> tuple[F64, float]:
@@ -123,7 +129,9 @@ def fit_table_plane(
     while n_valid // (stride * stride) > max_refine_points and stride < 16:
         stride += 1
     sub_valid = valid[::stride, ::stride]
-    points_all = _points(depth_m[::stride, ::stride], ray_x[::stride, ::stride], ray_y[::stride, ::stride], sub_valid)
+    points_all = _points(
+        depth_m[::stride, ::stride], ray_x[::stride, ::stride], ray_y[::stride, ::stride], sub_valid
+    )
     if points_all.shape[0] < 3:
         return None
     if points_all.shape[0] > max_samples:

@@ -21,14 +21,19 @@ import os
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib import metadata as importlib_metadata
-from typing import Any, Final, Literal
+from typing import Any, Literal
 
 from grasplog import topics
 from grasplog.codecs_sensor import enc_color
 from grasplog.errors import ConfigError, InputError, SessionWriteError, TopicError
 from grasplog.recorder.clock import Clock
-from grasplog.recorder.mcap_file import Codec, McapFile
+from grasplog.recorder.compression import (
+    DEFAULT_TOPIC_COMPRESSION,
+    Compression,
+    default_compression_for,
+    library_id,
+)
+from grasplog.recorder.mcap_file import McapFile
 from grasplog.recorder.metadata import (
     META_CALIBRATION,
     META_HEALTH,
@@ -57,56 +62,6 @@ __all__ = [
     "SessionWriter",
     "WriteSummary",
 ]
-
-_LEVELS: Final = {"none": (0, 0), "lz4": (0, 16), "zstd": (-7, 22)}
-
-
-@dataclass(frozen=True, slots=True)
-class Compression:
-    """Chunk compression of a topic: ``none``, ``lz4`` or ``zstd`` at ``level``."""
-
-    codec: Codec = "zstd"
-    level: int = 1
-
-    def __post_init__(self) -> None:
-        if self.codec not in _LEVELS:
-            msg = f"compression must be none, lz4 or zstd, got {self.codec!r}"
-            raise ConfigError(msg)
-        low, high = _LEVELS[self.codec]
-        if self.codec == "none":
-            object.__setattr__(self, "level", 0)
-        elif not low <= self.level <= high:
-            msg = f"{self.codec} levels run from {low} to {high}, got {self.level}"
-            raise ConfigError(msg)
-
-    @classmethod
-    def parse(cls, text: str) -> Compression:
-        """``none``, ``lz4``, ``lz4-3``, ``zstd`` (level 1) or ``zstd-5``."""
-        name, _, level = text.strip().lower().partition("-")
-        try:
-            return cls(name, int(level) if level else (0 if name != "zstd" else 1))  # type: ignore[arg-type]
-        except ValueError as err:
-            msg = f"a compression is none, lz4[-LEVEL] or zstd[-LEVEL], got {text!r}"
-            raise ConfigError(msg) from err
-
-    @property
-    def key(self) -> str:
-        """``zstd-1``, ``lz4-0``, ``none``: the chunk group of topics sharing this setting."""
-        return "none" if self.codec == "none" else f"{self.codec}-{self.level}"
-
-
-#: Defaults picked from measurements (DESIGN.md §8 and benchmarks/record_throughput.py):
-#: lz4 gains nothing on sensor RGB, zstd-1 costs a fifth of zstd-3 for 2 % more bytes,
-#: depth compresses 3-4×, small topics are cheap at any level.
-DEFAULT_TOPIC_COMPRESSION: Final[Mapping[str, Compression]] = {
-    topics.COLOR_IMAGE: Compression("none"),
-    topics.BACKGROUND: Compression("none"),
-    topics.COLOR_COMPRESSED: Compression("none"),
-    topics.DEPTH_IMAGE: Compression("zstd", 1),
-    topics.INSTANCES: Compression("zstd", 1),
-    topics.REFINED: Compression("zstd", 1),
-}
-_SMALL_TOPICS: Final = Compression("zstd", 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,16 +133,6 @@ class _Flush:
 
 
 _Item = _Msg | _Meta | _Attach | _Flush
-
-
-def _library() -> str:
-    try:
-        mcap_version = importlib_metadata.version("mcap")
-    except importlib_metadata.PackageNotFoundError:  # pragma: no cover - mcap is a dependency
-        mcap_version = "unknown"
-    from grasplog import __version__
-
-    return f"grasplog/{__version__}; mcap-python/{mcap_version}"
 
 
 def _stamp_of(value: Any, default: int) -> int:
@@ -283,9 +228,14 @@ class SessionWriter:
         self._diag_sequence = 0
 
         try:
-            self._file = McapFile(self.path, profile=topics.PROFILE, library=_library())
+            self._file = McapFile(self.path, profile=topics.PROFILE, library=library_id())
+        except OSError as err:
+            msg = f"cannot create session {self.path}: {err.strerror or err}; choose a writable path with free space"
+            raise SessionWriteError(msg, path=self.path, kept_messages=0) from err
+        try:
             self._file.add_metadata(META_SESSION, session_info.to_metadata())
         except OSError as err:
+            self._file.close()
             msg = f"cannot create session {self.path}: {err.strerror or err}; choose a writable path with free space"
             raise SessionWriteError(msg, path=self.path, kept_messages=0) from err
         self._thread = threading.Thread(target=self._run, name=f"grasplog-writer:{self.path}", daemon=True)
@@ -307,12 +257,7 @@ class SessionWriter:
             return self._overrides[topic]
         if self._default is not None:
             return self._default
-        base = (
-            topic[len(topics.GROUND_TRUTH_PREFIX) :]
-            if topic.startswith(topics.GROUND_TRUTH_PREFIX + "/")
-            else topic
-        )
-        return DEFAULT_TOPIC_COMPRESSION.get(base, _SMALL_TOPICS)
+        return default_compression_for(topic)
 
     def _check_open(self) -> None:
         if self._error is not None:
@@ -398,6 +343,24 @@ class SessionWriter:
         else:
             data = topics.encode(topic, value)
         self._put_message(topic, data, log_ns, _stamp_of(value, log_ns))
+
+    def write_encoded(
+        self,
+        topic: str,
+        data: bytes | memoryview,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int,
+        droppable: bool = True,
+    ) -> None:
+        """Queue CDR bytes already encoded for ``topic`` (copying a recorded message).
+
+        ``droppable=False`` bypasses the queue limits (replay: nothing may be dropped;
+        the queue then grows without bound while the writer catches up).
+        """
+        self._check_open()
+        topics.spec_for(topic)
+        self._put_message(topic, data, log_time_ns, publish_time_ns, droppable=droppable)
 
     def write_output(self, output: PipelineOutput, *, log_time_ns: int | None = None) -> None:
         """Write every stage output that is not None, in stage order, at one log time."""

@@ -35,11 +35,10 @@ import numpy as np
 from grasplog import topics
 from grasplog.errors import CalibrationError, GrasplogError
 from grasplog.pipeline import geometry as g
-from grasplog.types import ArmState, CameraCalibration, ColorImage, Event, FloatArray, Matrix4
+from grasplog.replay.calibrate_fit import detect_square_corners, pixels_to_world, refine_jointly
+from grasplog.types import ArmState, CameraCalibration, ColorImage, Event, Matrix4
 
 __all__ = ["CalibrationReport", "PointError", "calibrate_session", "detect_square_corners"]
-
-_CORNER_SEARCH_PX = 4.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +91,7 @@ class CalibrationReport:
         observe_q: Arm joint positions at the placements (eye-in-hand), else ().
         corner_offset_px: Mean distance between the detected and the marked corners (px;
             NaN when not detected).
+        arm: Robot model name (for the eye-in-hand chain).
         refined_errors_mm: Per touched point, the 3-D error of the jointly refined
             solution (mm; empty without refinement), point order as ``points``.
     """
@@ -107,6 +107,7 @@ class CalibrationReport:
     observe_q: tuple[float, ...] = ()
     corner_offset_px: float = math.nan
     refined_errors_mm: tuple[float, ...] = ()
+    arm: str = ""
 
     @property
     def pnp_rms_px(self) -> float:
@@ -164,15 +165,24 @@ class CalibrationReport:
             lines.append(f"vs recorded {name}: {diff['translation_mm']:.2f} mm, {diff['rotation_deg']:.3f}°")
         return "\n".join(lines)
 
-    def to_dict(self) -> dict[str, Any]:
-        """CALIB.json: usable as ``grasplog plan --camera`` (it holds CAMERA.json's keys)."""
+    def T_base_from_camera(self) -> Matrix4:  # noqa: N802
+        """Camera → base of the solution (eye-in-hand: at the placements' observe pose)."""
+        c = self.calibration
+        assert c.T_base_from_world is not None
+        if c.mount == "hand":
+            from grasplog.pipeline.kinematics import load_robot
+
+            assert c.T_tool0_from_camera is not None
+            return np.asarray(load_robot(self.arm).fk(self.observe_q, frame="tool0")) @ c.T_tool0_from_camera
+        assert c.T_world_from_camera is not None
+        out: Matrix4 = c.T_base_from_world @ c.T_world_from_camera
+        return out
+
+    def camera_json(self) -> dict[str, Any]:
+        """A CAMERA.json (``grasplog plan --camera``) with the solved ``T_base_from_camera``."""
         c = self.calibration
         k = c.color
-
-        def mat(m: Matrix4 | None) -> list[list[float]] | None:
-            return None if m is None else np.asarray(m, dtype=np.float64).tolist()
-
-        out: dict[str, Any] = {
+        return {
             "width": k.width,
             "height": k.height,
             "fx": k.fx,
@@ -182,7 +192,23 @@ class CalibrationReport:
             "depth_scale_m": c.depth_scale_m,
             "distortion": list(k.distortion),
             "color_to_depth": np.asarray(c.color_to_depth).tolist(),
+            "T_base_from_camera": self.T_base_from_camera().tolist(),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """CALIB.json: the solved transforms, the fits, every point's errors, and under
+        ``camera`` a CAMERA.json that ``grasplog plan --camera`` reads."""
+        c = self.calibration
+
+        def mat(m: Matrix4 | None) -> list[list[float]] | None:
+            return None if m is None else np.asarray(m, dtype=np.float64).tolist()
+
+        return {
+            "session": self.session,
+            "camera": self.camera_json(),
             "mount": c.mount,
+            "arm": self.arm,
+            "observe_q_rad": list(self.observe_q) or None,
             "T_world_from_camera": mat(c.T_world_from_camera),
             "T_base_from_world": mat(c.T_base_from_world),
             "T_tool0_from_camera": mat(c.T_tool0_from_camera),
@@ -197,6 +223,11 @@ class CalibrationReport:
                 "errors_px": list(self.pnp_errors_px),
                 "rms_px": self.pnp_rms_px,
                 "corner_offset_px": None if math.isnan(self.corner_offset_px) else self.corner_offset_px,
+            },
+            "rms_mm": {
+                "planar": self.planar_rms_mm,
+                "se3": self.se3_rms_mm,
+                "refined": self.refined_rms_mm if self.refined_errors_mm else None,
             },
             "points": [
                 {
@@ -213,47 +244,9 @@ class CalibrationReport:
             ],
             "recorded": {name: dict(diff) for name, diff in self.recorded.items()},
         }
-        T_bc = c.T_base_from_camera()
-        if T_bc is not None:
-            out["T_base_from_camera"] = T_bc.tolist()
-        if self.observe_q:
-            out["observe_q_rad"] = list(self.observe_q)
-        return out
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n"
-
-
-# --------------------------------------------------------------------------- corner detection
-
-
-def detect_square_corners(
-    color: ColorImage, approx_px: FloatArray, *, search_px: float = _CORNER_SEARCH_PX
-) -> FloatArray | None:
-    """Sub-pixel corners of the square near ``approx_px`` (N×2), or None when one drifts away.
-
-    Uses OpenCV's ``cornerSubPix`` on the grey image; a corner that moves more than
-    ``search_px`` from its prior, or lands outside the image, fails the detection.
-    """
-    import cv2
-
-    grey = cv2.cvtColor(np.ascontiguousarray(color.rgb()), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    h, w = grey.shape
-    prior = np.asarray(approx_px, dtype=np.float32).reshape(-1, 1, 2)
-    if (
-        not np.isfinite(prior).all()
-        or (prior < 3).any()
-        or (prior[..., 0] > w - 4).any()
-        or (prior[..., 1] > h - 4).any()
-    ):
-        return None
-    half = max(2, round(search_px))
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
-    refined = cv2.cornerSubPix(grey, prior.copy(), (half, half), (-1, -1), criteria)
-    out: FloatArray = np.asarray(refined, dtype=np.float64).reshape(-1, 2)
-    if float(np.max(np.linalg.norm(out - prior.reshape(-1, 2), axis=1))) > search_px:
-        return None
-    return out
 
 
 # --------------------------------------------------------------------------- session reading
@@ -504,7 +497,7 @@ def _solve(
     seed_T_wc, seed_T_bw = T_wc, T_bw
     refined_errors: tuple[float, ...] = ()
     if refine:
-        T_cw_r, T_bw = _refine(
+        T_cw_r, T_bw = refine_jointly(
             T_cw,
             T_bw,
             marked_uv=uv,
@@ -517,7 +510,7 @@ def _solve(
             sigma_m=sigma_m,
         )
         T_wc = g.invert_transform(T_cw_r)
-        W_r = _pixels_to_world(np.asarray(pix, dtype=np.float64), np.asarray(heights), T_cw_r, intr)
+        W_r = pixels_to_world(np.asarray(pix, dtype=np.float64), np.asarray(heights), T_cw_r, intr)
         refined_errors = tuple(
             float(v) for v in 1000.0 * np.linalg.norm(g.transform_points(T_bw, W_r) - B, axis=1)
         )
@@ -552,88 +545,8 @@ def _solve(
         observe_q=observe_q,
         corner_offset_px=corner_offset_px,
         refined_errors_mm=refined_errors,
+        arm=arm,
     )
-
-
-def _pixels_to_world(uv: FloatArray, heights: FloatArray, T_cw: Matrix4, intr: Any) -> FloatArray:
-    """Pixels on the planes z_world = height (one per pixel), in the world frame."""
-    T_wc = g.invert_transform(T_cw)
-    normal_c = T_cw[:3, :3] @ np.array([0.0, 0.0, 1.0])
-    out = np.empty((len(uv), 3))
-    for i, (p, h) in enumerate(zip(uv, heights, strict=True)):
-        point_c = g.transform_points(T_cw, [[0.0, 0.0, float(h)]])[0]
-        hit = g.ray_plane_intersection([p], intr, plane_point_camera_m=point_c, plane_normal_camera=normal_c)
-        out[i] = g.transform_points(T_wc, hit)[0]
-    return out
-
-
-def _perturb(T: Matrix4, d: FloatArray) -> Matrix4:
-    angle = float(np.linalg.norm(d[:3]))
-    rot = g.rotation_about_axis(d[:3], angle) if angle > 0 else np.eye(3)
-    return g.make_transform(rot @ T[:3, :3], T[:3, 3] + d[3:])
-
-
-def _refine(
-    T_cw: Matrix4,
-    T_bw: Matrix4,
-    *,
-    marked_uv: FloatArray,
-    marked_world: FloatArray,
-    touched_uv: FloatArray,
-    touched_base: FloatArray,
-    heights: FloatArray,
-    intr: Any,
-    sigma_px: float,
-    sigma_m: float,
-    iterations: int = 40,
-) -> tuple[Matrix4, Matrix4]:
-    """Camera → world and world → base refined together (Levenberg-Marquardt).
-
-    Residuals, each over its expected noise: the marked points' reprojection (px), the
-    touched points' reprojection through base → world → camera (px, the measurement
-    error seen at the point's range added), and the touched points' height above the
-    square's face (m). The seed's PnP constrains range and tilt from a 6 cm square only;
-    the touched points spread over the table pin them down.
-    """
-
-    def residuals(x: FloatArray) -> FloatArray:
-        Tc, Tb = _perturb(T_cw, x[:6]), _perturb(T_bw, x[6:])
-        r1 = (g.project(g.transform_points(Tc, marked_world), intr) - marked_uv).ravel() / sigma_px
-        pw = g.transform_points(g.invert_transform(Tb), touched_base)
-        pc = g.transform_points(Tc, pw)
-        sigma = np.sqrt(sigma_px**2 + (intr.fx * sigma_m / np.maximum(pc[:, 2], 1e-3)) ** 2)
-        r2 = ((g.project(pc, intr) - touched_uv) / sigma[:, None]).ravel()
-        r3 = (pw[:, 2] - heights) / sigma_m
-        out: FloatArray = np.nan_to_num(np.concatenate([r1, r2, r3]), nan=1e6)
-        return out
-
-    x = np.zeros(12)
-    r = residuals(x)
-    cost = float(r @ r)
-    lam = 1e-3
-    eps = 1e-7
-    for _ in range(iterations):
-        J = np.empty((r.size, 12))
-        for k in range(12):
-            step = np.zeros(12)
-            step[k] = eps
-            J[:, k] = (residuals(x + step) - r) / eps
-        JtJ = J.T @ J
-        grad = J.T @ r
-        improved = False
-        for _ in range(10):
-            dx = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -grad)
-            r_new = residuals(x + dx)
-            cost_new = float(r_new @ r_new)
-            if cost_new < cost:
-                x, r, cost = x + dx, r_new, cost_new
-                lam = max(lam / 3, 1e-9)
-                improved = True
-                break
-            lam *= 5
-        if not improved or float(np.max(np.abs(dx))) < 1e-10:
-            break
-    return _perturb(T_cw, x[:6]), _perturb(T_bw, x[6:])
 
 
 def _t3(v: Any) -> tuple[float, float, float]:

@@ -15,18 +15,32 @@ its golden costs little more than reading both.
 
 from __future__ import annotations
 
-import json
+import bisect
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Final
 
 from grasplog.errors import InputError, TopicError
-from grasplog.pipeline.registry import SLOTS
 from grasplog.replay.compare import FieldResult, compare_values
+from grasplog.replay.diff_report import (
+    ConfigDifference,
+    DiffReport,
+    Divergence,
+    TopicCounts,
+    config_differences,
+    stage_of,
+    stage_rank,
+)
 from grasplog.replay.pairing import IndexedMessage, RawMessage, index_messages, pair_topic
 from grasplog.replay.tolerances import TolerancePolicy, load_policy
-from grasplog.topics import CATALOGUE, GROUND_TRUTH_PREFIX, decode
+from grasplog.topics import (
+    BACKGROUND,
+    COLOR_COMPRESSED,
+    COLOR_IMAGE,
+    DEPTH_IMAGE,
+    JOINT_STATES,
+    decode,
+)
 
 __all__ = [
     "ConfigDifference",
@@ -36,256 +50,14 @@ __all__ = [
     "config_differences",
     "diff_messages",
     "diff_sessions",
+    "golden_policy_path",
     "session_path",
     "stage_of",
 ]
 
-#: Stages in data-flow order: inputs first, then the pipeline's slots.
-STAGE_ORDER: Final = ("session", "calibration", "source", "arm", "operator", *SLOTS)
 _NOT_UPSTREAM: Final = frozenset({"recorder", "ground_truth", "unknown"})
-
-DivergenceKind = Literal["out", "missing", "extra"]
-
-
-def stage_of(topic: str) -> str:
-    """The stage that produces ``topic`` (``ground_truth`` for mirrors, ``unknown`` for foreign topics)."""
-    if topic.startswith(GROUND_TRUTH_PREFIX + "/"):
-        return "ground_truth"
-    spec = CATALOGUE.get(topic)
-    return spec.stage if spec is not None else "unknown"
-
-
-def _stage_rank(stage: str) -> int:
-    return STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
-
-
-@dataclass(frozen=True, slots=True)
-class TopicCounts:
-    """One topic's tally. ``identical`` pairs are byte-equal; ``drifted`` = within - identical."""
-
-    topic: str
-    stage: str
-    matched: int = 0
-    identical: int = 0
-    within: int = 0
-    out: int = 0
-    missing: int = 0
-    extra: int = 0
-    ignored: bool = False
-
-    @property
-    def drifted(self) -> int:
-        """Pairs that differ in bytes yet are within tolerance."""
-        return self.within - self.identical
-
-    @property
-    def ok(self) -> bool:
-        return self.ignored or (self.out == 0 and self.missing == 0 and self.extra == 0)
-
-
-@dataclass(frozen=True, slots=True)
-class Divergence:
-    """A message out of tolerance, missing or extra.
-
-    Attributes:
-        stamp_ns: The header stamp (ns) the pair shares: the frame it belongs to.
-        log_time_ns: The golden's log time (the candidate's for an extra message).
-        topic, stage: Where it happened.
-        kind: ``out``, ``missing`` or ``extra``.
-        field, metric, measure: The first field out of tolerance, its rule and the
-            measured difference in the rule's unit ('' / nan for missing and extra).
-        expected, actual: Both values, as short text.
-        upstream_stage, upstream_topic: The most upstream stage (and its topic) whose
-            message already differed on this frame; the divergent stage itself when
-            nothing upstream differed.
-        pixel_uv: An image point to mark (a detection's or grasp's centre), or None.
-        fields: Every field out of tolerance in this message.
-    """
-
-    stamp_ns: int
-    log_time_ns: int
-    topic: str
-    stage: str
-    kind: DivergenceKind
-    field: str = ""
-    metric: str = ""
-    measure: float = float("nan")
-    expected: str = ""
-    actual: str = ""
-    upstream_stage: str = ""
-    upstream_topic: str = ""
-    pixel_uv: tuple[float, float] | None = None
-    fields: tuple[str, ...] = ()
-
-    def describe(self) -> str:
-        """One line for people."""
-        head = f"t={self.stamp_ns} ns {self.topic} (stage {self.stage})"
-        if self.kind == "missing":
-            body = "missing from the candidate"
-        elif self.kind == "extra":
-            body = "extra in the candidate (not in the golden)"
-        else:
-            body = f"{self.field}: expected {self.expected}, got {self.actual} [{self.metric}, measured {self.measure:.4g}]"
-        return f"{head}: {body}; first differing stage on this frame: {self.upstream_stage} ({self.upstream_topic})"
-
-
-@dataclass(frozen=True, slots=True)
-class ConfigDifference:
-    """One key of the resolved pipeline config that differs: ``pipeline.threads``, ``refine.kernel_px``."""
-
-    key: str
-    golden: Any
-    candidate: Any
-
-    def describe(self) -> str:
-        note = (
-            " (outputs are bit-identical only at one thread count)" if self.key == "pipeline.threads" else ""
-        )
-        return f"{self.key}: golden {self.golden!r}, candidate {self.candidate!r}{note}"
-
-
-@dataclass(frozen=True)
-class DiffReport:
-    """The result of comparing a candidate with a golden.
-
-    ``golden_path`` and ``candidate_path`` name the sessions ('' for in-memory diffs);
-    a Rerun diff view opens both and marks ``first_divergence`` (its ``stamp_ns``).
-    """
-
-    golden_path: str
-    candidate_path: str
-    policy_source: str
-    topics: tuple[TopicCounts, ...]
-    divergences: tuple[Divergence, ...]
-    first_divergence: Divergence | None
-    config_differences: tuple[ConfigDifference, ...] = ()
-    drift: tuple[Divergence, ...] = field(default=())
-
-    @property
-    def ok(self) -> bool:
-        """True when every compared topic is within tolerance with nothing missing or extra."""
-        return all(t.ok for t in self.topics)
-
-    @property
-    def drifted(self) -> bool:
-        """True when some pair differs in bytes while staying within tolerance."""
-        return any(t.drifted for t in self.topics if not t.ignored)
-
-    @property
-    def identical(self) -> bool:
-        """True when every compared pair is byte-identical and nothing is missing or extra."""
-        return self.ok and not self.drifted
-
-    def table(self) -> str:
-        """The per-topic table, config differences and the first divergence, as text."""
-        rows = [("topic", "stage", "matched", "within", "out", "missing", "extra", "drifted")]
-        for t in self.topics:
-            if t.ignored:
-                rows.append((t.topic, t.stage, "-", "-", "-", "-", "-", "ignored"))
-                continue
-            rows.append(
-                (
-                    t.topic,
-                    t.stage,
-                    str(t.matched),
-                    str(t.within),
-                    str(t.out),
-                    str(t.missing),
-                    str(t.extra),
-                    str(t.drifted),
-                )
-            )
-        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-        lines = [
-            "  ".join(
-                cell.ljust(w) if i < 2 else cell.rjust(w)
-                for i, (cell, w) in enumerate(zip(r, widths, strict=True))
-            )
-            for r in rows
-        ]
-        lines.insert(1, "  ".join("-" * w for w in widths))
-        if self.config_differences:
-            lines.append("")
-            lines.append("config differences:")
-            lines.extend(f"  {d.describe()}" for d in self.config_differences)
-        lines.append("")
-        if self.first_divergence is None:
-            verdict = "identical" if self.identical else "within tolerance (drifted)"
-            lines.append(f"no divergence: {verdict} (policy: {self.policy_source})")
-        else:
-            lines.append(f"first divergence: {self.first_divergence.describe()}")
-            lines.append(f"{len(self.divergences)} message(s) diverge (policy: {self.policy_source})")
-        return "\n".join(lines)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Everything in the report as plain data (JSON-ready)."""
-
-        def topic_row(t: TopicCounts) -> dict[str, Any]:
-            return {**asdict(t), "drifted": t.drifted, "ok": t.ok}
-
-        return {
-            "golden": self.golden_path,
-            "candidate": self.candidate_path,
-            "policy": self.policy_source,
-            "ok": self.ok,
-            "identical": self.identical,
-            "topics": [topic_row(t) for t in self.topics],
-            "first_divergence": None if self.first_divergence is None else _div_dict(self.first_divergence),
-            "divergences": [_div_dict(d) for d in self.divergences],
-            "drift": [_div_dict(d) for d in self.drift],
-            "config_differences": [asdict(d) for d in self.config_differences],
-        }
-
-    def to_json(self) -> str:
-        """The report as JSON (sorted keys; NaN measures as null)."""
-        return json.dumps(self.to_dict(), sort_keys=True, indent=2)
-
-
-def _div_dict(d: Divergence) -> dict[str, Any]:
-    out = asdict(d)
-    if out["measure"] != out["measure"] or out["measure"] in (float("inf"), float("-inf")):
-        out["measure"] = None if out["measure"] != out["measure"] else str(out["measure"])
-    out["pixel_uv"] = None if d.pixel_uv is None else list(d.pixel_uv)
-    out["fields"] = list(d.fields)
-    return out
-
-
-# --------------------------------------------------------------------------- config
-
-
-def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
-    if isinstance(value, Mapping):
-        for k in sorted(value):
-            _flatten(f"{prefix}.{k}" if prefix else str(k), value[k], out)
-    else:
-        out[prefix] = value
-
-
-def config_differences(
-    golden: Mapping[str, Any] | None, candidate: Mapping[str, Any] | None
-) -> tuple[ConfigDifference, ...]:
-    """Every key where two resolved pipeline configs (``PipelineConfig.as_dict``) differ."""
-    if golden is None or candidate is None:
-        if golden is None and candidate is None:
-            return ()
-        return (
-            ConfigDifference(
-                "grasplog.pipeline",
-                "absent" if golden is None else "present",
-                "absent" if candidate is None else "present",
-            ),
-        )
-    flat_g: dict[str, Any] = {}
-    flat_c: dict[str, Any] = {}
-    _flatten("", golden, flat_g)
-    _flatten("", candidate, flat_c)
-    missing = object()
-    return tuple(
-        ConfigDifference(k, flat_g.get(k, "absent"), flat_c.get(k, "absent"))
-        for k in sorted(set(flat_g) | set(flat_c))
-        if flat_g.get(k, missing) != flat_c.get(k, missing)
-    )
-
+#: Inputs the replay pairs with colour frames of other stamps.
+_PAIRED_INPUTS: Final = frozenset({DEPTH_IMAGE, JOINT_STATES, BACKGROUND})
 
 # --------------------------------------------------------------------------- core
 
@@ -312,15 +84,21 @@ def _compare(
     fetch_golden: Fetch,
     fetch_candidate: Fetch,
 ) -> tuple[tuple[TopicCounts, ...], list[Divergence], list[Divergence], dict[int, list[tuple[int, str]]]]:
-    topics = sorted(set(index_g) | set(index_c), key=lambda t: (_stage_rank(stage_of(t)), t))
+    topics = sorted(set(index_g) | set(index_c), key=lambda t: (stage_rank(stage_of(t)), t))
     pairs = {t: pair_topic(t, index_g.get(t, ()), index_c.get(t, ())) for t in topics}
     # Pairs that differ by a byte, per frame stamp: the raw material of "upstream".
     differed: dict[int, list[tuple[int, str]]] = {}
+    frames = _color_frames(index_g) or _color_frames(index_c)
     for t, p in pairs.items():
-        rank = _stage_rank(stage_of(t))
-        changed = [g.key.stamp_ns for g, c in p.matched if g.digest != c.digest]
-        changed += [m.key.stamp_ns for m in (*p.missing, *p.extra)]
-        for stamp in changed:
+        rank = stage_rank(stage_of(t))
+        changed = [g for g, c in p.matched if g.digest != c.digest]
+        changed += [*p.missing, *p.extra]
+        if t in _PAIRED_INPUTS:
+            # a depth frame or arm state belongs to the colour frames the replay pairs it with
+            stamps = _frames_fed(t, changed, index_g.get(t) or index_c.get(t) or [], frames)
+        else:
+            stamps = [m.key.stamp_ns for m in changed]
+        for stamp in stamps:
             differed.setdefault(stamp, []).append((rank, t))
     need_g: list[IndexedMessage] = []
     need_c: list[IndexedMessage] = []
@@ -401,6 +179,48 @@ def _compare(
     return tuple(counts), outs, drift, differed
 
 
+def _color_frames(index: Mapping[str, list[IndexedMessage]]) -> list[tuple[int, int]]:
+    """(log time, stamp) of the colour frames, in log order."""
+    for topic in (COLOR_IMAGE, COLOR_COMPRESSED):
+        if topic in index:
+            return [(m.log_time_ns, m.key.stamp_ns) for m in index[topic]]
+    return []
+
+
+def _frames_fed(
+    topic: str,
+    changed: Sequence[IndexedMessage],
+    stream: Sequence[IndexedMessage],
+    frames: Sequence[tuple[int, int]],
+) -> list[int]:
+    """Stamps of the colour frames that the changed messages of an input topic were paired with.
+
+    Depth pairs by nearest stamp (ties to the earlier); arm states and background plates
+    by the latest log time not after the frame's (DESIGN.md §6).
+    """
+    if not changed:
+        return []
+    wanted = {(m.key, m.log_time_ns) for m in changed}
+    out = [m.key.stamp_ns for m in changed]  # a frame of the same stamp, if any
+    if topic == DEPTH_IMAGE:
+        stamps = sorted({m.key.stamp_ns for m in stream} | {m.key.stamp_ns for m in changed})
+        changed_stamps = {m.key.stamp_ns for m in changed}
+        for _, frame_stamp in frames:
+            i = bisect.bisect_left(stamps, frame_stamp)
+            near = stamps[max(0, i - 1) : i + 1]  # the last stamp before and the first at or after
+            best = near[-1] if len(near) == 2 and near[-1] - frame_stamp < frame_stamp - near[0] else near[0]
+            if best in changed_stamps:
+                out.append(frame_stamp)
+        return out
+    logs = sorted({m.log_time_ns for m in stream} | {m.log_time_ns for m in changed})
+    changed_logs = {log for _, log in wanted}
+    for frame_log, frame_stamp in frames:
+        i = bisect.bisect_right(logs, frame_log) - 1
+        if i >= 0 and logs[i] in changed_logs:
+            out.append(frame_stamp)
+    return out
+
+
 def _decode(topic: str, data: bytes, msgtype: str, *, side: str) -> Any:
     try:
         return decode(topic, data, msgtype=msgtype)
@@ -438,8 +258,8 @@ def _divergence(
 
 def _with_upstream(d: Divergence, differed: Mapping[int, list[tuple[int, str]]]) -> Divergence:
     candidates = [(rank, t) for rank, t in differed.get(d.stamp_ns, []) if stage_of(t) not in _NOT_UPSTREAM]
-    rank, topic = min(candidates, default=(_stage_rank(d.stage), d.topic))
-    if rank > _stage_rank(d.stage):
+    rank, topic = min(candidates, default=(stage_rank(d.stage), d.topic))
+    if rank > stage_rank(d.stage):
         topic = d.topic
     return Divergence(
         **{
@@ -451,7 +271,7 @@ def _with_upstream(d: Divergence, differed: Mapping[int, list[tuple[int, str]]])
 
 
 def _sort_key(d: Divergence) -> tuple[int, int, str, str]:
-    return (d.stamp_ns, _stage_rank(d.stage), d.topic, d.field)
+    return (d.stamp_ns, stage_rank(d.stage), d.topic, d.field)
 
 
 def _report(
@@ -557,10 +377,12 @@ def diff_sessions(
 ) -> DiffReport:
     """Diff a candidate session against a golden session (or golden folder) under a policy.
 
-    ``tolerances`` is a TOML policy file laid over the defaults (None = the defaults).
-    Raises InputError (exit 2) when a session is unusable.
+    ``tolerances`` is a TOML policy file laid over the defaults; None takes the golden's
+    own ``tolerances.toml`` (a golden folder's, or ``NAME.tolerances.toml`` beside
+    ``NAME.mcap``) when it has one, else the defaults. Raises InputError (exit 2) when a
+    session is unusable.
     """
-    policy = _policy(tolerances)
+    policy = _policy(tolerances if tolerances is not None else golden_policy_path(golden))
     reader_g = _open(golden, "golden")
     reader_c = _open(candidate, "candidate")
     try:
@@ -582,6 +404,13 @@ def diff_sessions(
             close = getattr(r, "close", None)
             if callable(close):
                 close()
+
+
+def golden_policy_path(golden: str | Path) -> Path | None:
+    """The tolerance policy stored with a golden, or None."""
+    p = Path(golden)
+    own = p / "tolerances.toml" if p.is_dir() else p.with_suffix(".tolerances.toml")
+    return own if own.is_file() else None
 
 
 def session_path(path: str | Path) -> Path:

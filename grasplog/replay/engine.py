@@ -75,6 +75,10 @@ __all__ = [
 META_REPLAY: Final = "grasplog.replay"
 _COLOR_TOPICS: Final = (topics.COLOR_IMAGE, topics.COLOR_COMPRESSED)
 _IMAGE_OUTPUTS: Final = frozenset({topics.INSTANCES, topics.REFINED})
+#: Depth messages kept for nearest-stamp pairing (a depth stream may lead colour by this many).
+_DEPTH_WINDOW: Final = 32
+#: Frames that may wait for a later depth frame before taking the nearest one read so far.
+_MAX_WAITING: Final = 16
 # Records a replay writes itself instead of copying.
 _OWN_METADATA: Final = frozenset(
     {
@@ -231,30 +235,49 @@ class _DepthTracker:
     """Nearest-stamp depth for each frame (ties go to the earlier depth frame).
 
     Depth stamps increase in log order, so once a depth stamp at or after a frame's has
-    been read, no later depth frame can be nearer: the frame is resolved then.
+    been read, no later depth frame can be nearer: the frame is resolved then. The
+    last :data:`_DEPTH_WINDOW` depth messages are kept undecoded (stamps come from their
+    bytes); only the depth frames chosen are decoded.
     """
 
-    __slots__ = ("recent",)
+    __slots__ = ("_decoded", "recent")
 
     def __init__(self) -> None:
-        self.recent: deque[DepthImage] = deque(maxlen=4)
+        self.recent: deque[tuple[int, Any]] = deque(maxlen=_DEPTH_WINDOW)
+        self._decoded: tuple[Any, DepthImage] | None = None
 
-    def nearest(self, stamp_ns: int, *extra: DepthImage) -> DepthImage | None:
-        return min(
-            (*self.recent, *extra), key=lambda d: (abs(d.stamp_ns - stamp_ns), d.stamp_ns), default=None
-        )
+    def _value(self, message: Any) -> DepthImage:
+        if self._decoded is None or self._decoded[0] is not message:
+            self._decoded = (message, _decode(topics.DEPTH_IMAGE, message))
+        return self._decoded[1]
+
+    def nearest(self, stamp_ns: int, *extra: tuple[int, Any]) -> DepthImage | None:
+        best = min((*self.recent, *extra), key=lambda d: (abs(d[0] - stamp_ns), d[0]), default=None)
+        return None if best is None else self._value(best[1])
 
     def offer(self, frame: _Frame) -> None:
         """Resolve a new frame at once when a depth at or after its stamp was already read."""
-        if any(d.stamp_ns >= frame.color.stamp_ns for d in self.recent):
+        if any(stamp >= frame.color.stamp_ns for stamp, _ in self.recent):
             frame.depth, frame.resolved = self.nearest(frame.color.stamp_ns), True
 
-    def add(self, depth: DepthImage, pending: deque[_Frame | _Copy]) -> None:
-        """A depth frame was read: resolve the waiting frames it closes."""
-        for item in pending:
-            if isinstance(item, _Frame) and not item.resolved and depth.stamp_ns >= item.color.stamp_ns:
-                item.depth, item.resolved = self.nearest(item.color.stamp_ns, depth), True
-        self.recent.append(depth)
+    def add(self, message: Any, pending: deque[_Frame | _Copy]) -> None:
+        """A depth message was read: resolve the waiting frames it closes."""
+        stamp = header_stamp_ns(message.msgtype, message.data)
+        if stamp is None:
+            msg = f"a {topics.DEPTH_IMAGE} message logged at {message.log_time_ns} ns has no header stamp"
+            raise ReplayError(msg)
+        entry = (stamp, message)
+        waiting = [f for f in pending if isinstance(f, _Frame) and not f.resolved]
+        for frame in waiting:
+            if stamp >= frame.color.stamp_ns:
+                frame.depth, frame.resolved = self.nearest(frame.color.stamp_ns, entry), True
+        self.recent.append(entry)
+
+    def bound(self, pending: deque[_Frame | _Copy]) -> None:
+        """A depth stream that stops (or lags far behind) must not hold frames forever."""
+        waiting = [f for f in pending if isinstance(f, _Frame) and not f.resolved]
+        for frame in waiting[: max(0, len(waiting) - _MAX_WAITING)]:
+            frame.depth, frame.resolved = self.nearest(frame.color.stamp_ns), True
 
 
 def _resolves_without_stored(
@@ -319,29 +342,35 @@ class ReplayEngine:
             msg = f"session {self.session} does not exist; pass the .mcap file written by `grasplog record`"
             raise ReplayError(msg)
         self._reader = SessionReader(self.session)
-        self._stored = _stored_config(self._reader)
-        if config is not None:
-            self.config = config
-        else:
-            try:
-                self.config = apply_overrides(
-                    self._stored, config_file=config_file, assignments=assignments, segmenter=segmenter
-                )
-            except ConfigError as err:
-                if self._stored is not None and _resolves_without_stored(config_file, assignments, segmenter):
-                    msg = (
-                        f"the pipeline config stored in {self.session} does not resolve with this grasplog "
-                        f"({err}); override the offending keys with --config/--set, or re-record the session "
-                        "(a golden: remake it with tests/golden/make_goldens.py --force)"
-                    )
-                    raise ReplayError(msg) from err
-                raise
+        try:
+            self._stored = _stored_config(self._reader)
+            self.config = config if config is not None else self._resolve(config_file, assignments, segmenter)
+        except BaseException:
+            self._reader.close()
+            raise
         resolved = json.loads(self.config.canonical_json())
         self.config_differences = config_differences(self._stored, resolved) if self._stored else ()
         self.all_frames = all_frames
         self.show_progress = show_progress
         self._timer = timer
         self._compression = compression
+
+    def _resolve(
+        self, config_file: str | Path | None, assignments: Sequence[str], segmenter: str | None
+    ) -> PipelineConfig:
+        try:
+            return apply_overrides(
+                self._stored, config_file=config_file, assignments=assignments, segmenter=segmenter
+            )
+        except ConfigError as err:
+            if self._stored is not None and _resolves_without_stored(config_file, assignments, segmenter):
+                msg = (
+                    f"the pipeline config stored in {self.session} does not resolve with this grasplog "
+                    f"({err}); override the offending keys with --config/--set, or re-record the session "
+                    "(a golden: remake it with tests/golden/make_goldens.py --force)"
+                )
+                raise ReplayError(msg) from err
+            raise
 
     def close(self) -> None:
         """Release the session file."""
@@ -407,7 +436,7 @@ class ReplayEngine:
             info = SessionInfo()
         pipeline = Pipeline(self.config)
         output.parent.mkdir(parents=True, exist_ok=True)
-        writer = _ReplayWriter(
+        writer = SessionWriter(
             output,
             clock=VirtualClock(),
             session_info=info,
@@ -454,7 +483,7 @@ class ReplayEngine:
             outputs=tuple(state.outputs),
         )
 
-    def _stream(self, pipeline: Pipeline, writer: _ReplayWriter, state: _RunState) -> None:
+    def _stream(self, pipeline: Pipeline, writer: SessionWriter, state: _RunState) -> None:
         from grasplog.progress import progress
 
         present = set(self._reader.topics())
@@ -478,9 +507,9 @@ class ReplayEngine:
                     head.depth, head.resolved = tracker.nearest(head.color.stamp_ns), True
                 pending.popleft()
                 if isinstance(head, _Copy):
-                    writer.copy(head.message, state)
+                    _copy(writer, head.message, state)
                     continue
-                writer.copy(head.message, state)
+                _copy(writer, head.message, state)
                 frame_calib = calib or _calibration_from_infos(color_info, depth_info)
                 if frame_calib is None:
                     msg = f"{self.session} has no grasplog.calibration metadata and no camera_info before the frame stamped {head.color.stamp_ns} ns; a replay needs the intrinsics"
@@ -504,10 +533,11 @@ class ReplayEngine:
                     frame.resolved = not has_depth
                     tracker.offer(frame)
                     pending.append(frame)
+                    tracker.bound(pending)
                     flush(final=False)
                     continue
             elif topic == topics.DEPTH_IMAGE:
-                tracker.add(_decode(topic, m), pending)
+                tracker.add(m, pending)
             elif topic == topics.JOINT_STATES:
                 arm = _decode(topic, m)
                 for item in pending:  # equal log times count as "not after the frame's"
@@ -526,7 +556,7 @@ class ReplayEngine:
     def _run_frame(
         self,
         pipeline: Pipeline,
-        writer: _ReplayWriter,
+        writer: SessionWriter,
         state: _RunState,
         frame: _Frame,
         calib: CameraCalibration,
@@ -552,7 +582,9 @@ class ReplayEngine:
         log_ns = frame.message.log_time_ns
         for topic, value in output_messages(out):
             data = topics.encode(topic, value)
-            writer.write_encoded(topic, data, log_time_ns=log_ns, publish_time_ns=frame.color.stamp_ns)
+            writer.write_encoded(
+                topic, data, log_time_ns=log_ns, publish_time_ns=frame.color.stamp_ns, droppable=False
+            )
             if state.keep_messages:
                 state.kept.append(
                     ReplayedMessage(topic, topics.spec_for(topic).msgtype, log_ns, bytes(data), value)
@@ -607,28 +639,20 @@ def _timing_record(state: _RunState) -> dict[str, str]:
     return record
 
 
-class _ReplayWriter(SessionWriter):
-    """The session writer with two replay needs: inputs copied byte for byte, nothing dropped."""
-
-    def copy(self, message: Any, state: _RunState) -> None:
-        """Copy a recorded message unchanged (its bytes, log and publish times)."""
-        state.hasher.update(message.topic, message.log_time_ns, message.data)
-        self.write_encoded(
-            message.topic,
-            message.data,
-            log_time_ns=message.log_time_ns,
-            publish_time_ns=message.publish_time_ns,
+def _copy(writer: SessionWriter, message: Any, state: _RunState) -> None:
+    """Copy a recorded message unchanged (bytes, log and publish times); a replay never drops."""
+    state.hasher.update(message.topic, message.log_time_ns, message.data)
+    writer.write_encoded(
+        message.topic,
+        message.data,
+        log_time_ns=message.log_time_ns,
+        publish_time_ns=message.publish_time_ns,
+        droppable=False,
+    )
+    if state.keep_messages:
+        state.kept.append(
+            ReplayedMessage(message.topic, message.msgtype, message.log_time_ns, bytes(message.data))
         )
-        if state.keep_messages:
-            state.kept.append(
-                ReplayedMessage(message.topic, message.msgtype, message.log_time_ns, bytes(message.data))
-            )
-
-    def write_encoded(
-        self, topic: str, data: bytes | memoryview, *, log_time_ns: int, publish_time_ns: int
-    ) -> None:
-        """Queue CDR bytes on ``topic``; a replay never drops (the queue waits for nobody)."""
-        self._put_message(topic, data, log_time_ns, publish_time_ns, droppable=False)
 
 
 # --------------------------------------------------------------------------- the CLI's entry

@@ -30,6 +30,10 @@ def session_facts(path: str | os.PathLike[str]) -> dict[str, Any]:
             "problems": list(reader.problems),
             "messages": reader.message_count,
             "chunks": reader.chunk_count,
+            "compression": {
+                (codec or "none"): {"chunks": n, "compressed_bytes": c, "uncompressed_bytes": u}
+                for codec, (n, c, u) in reader.compression_stats().items()
+            },
             "start_ns": reader.start_ns,
             "end_ns": reader.end_ns,
             "duration_s": (reader.end_ns - reader.start_ns) / 1e9,
@@ -77,6 +81,12 @@ def describe_session(path: str | os.PathLike[str], *, as_json: bool = False) -> 
     if facts["truncated"] or facts["problems"]:
         lines.append(
             f"damaged:    {'; '.join(facts['problems'])}: run `grasplog recover SESSION -o OUT.mcap`"
+        )
+    for codec, c in facts["compression"].items():
+        ratio = c["uncompressed_bytes"] / c["compressed_bytes"] if c["compressed_bytes"] else 1.0
+        lines.append(
+            f"chunks:     {codec:5s} {c['chunks']:6d} chunks, {c['compressed_bytes'] / 1e6:.2f} MB "
+            f"({c['uncompressed_bytes'] / 1e6:.2f} MB raw, ×{ratio:.2f})"
         )
     lines.append("")
     rows = [("topic", "type", "count", "rate Hz", "dropped", "gaps")]

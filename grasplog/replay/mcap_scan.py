@@ -14,7 +14,7 @@ import os
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import BinaryIO, Final
+from typing import Any, BinaryIO, Final
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -67,6 +67,9 @@ class ChunkRef:
     start_ns: int
     end_ns: int
     channels: frozenset[int] | None
+    compression: str = ""
+    compressed_size: int = 0
+    uncompressed_size: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,6 +183,15 @@ def parse_chunk(path: str, record: memoryview, layout: FileLayout | None = None)
     return out
 
 
+def _chunk_sizes(content: bytes) -> dict[str, Any]:
+    """Compression and sizes from an (already validated) chunk record's content."""
+    (size,) = struct.unpack_from("<Q", content, 16)
+    (clen,) = struct.unpack_from("<I", content, 28)
+    (dlen,) = struct.unpack_from("<Q", content, 32 + clen)
+    compression = content[32 : 32 + clen].decode()
+    return {"compression": compression, "compressed_size": dlen, "uncompressed_size": size}
+
+
 def read_chunk(f: BinaryIO, path: str, ref: ChunkRef) -> list[RawMessage]:
     """Read and parse the chunk at ``ref`` (CRC checked)."""
     raw = _read_at(f, ref.offset, ref.length)
@@ -266,6 +278,9 @@ def _read_summary(f: BinaryIO, path: str, size: int, layout: FileLayout) -> bool
                 start_ns=index.message_start_time,
                 end_ns=index.message_end_time,
                 channels=frozenset(index.message_index_offsets) or None,
+                compression=index.compression,
+                compressed_size=index.compressed_size,
+                uncompressed_size=index.uncompressed_size,
             )
         )
     for mi in meta_indexes:
@@ -348,6 +363,7 @@ def _scan(f: BinaryIO, path: str, size: int, layout: FileLayout, *, strict: bool
                         start_ns=min(m.log_time_ns for m in messages),
                         end_ns=max(m.log_time_ns for m in messages),
                         channels=frozenset(m.channel_id for m in messages),
+                        **_chunk_sizes(content),
                     )
                 )
             for m in messages:

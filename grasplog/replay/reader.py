@@ -213,6 +213,14 @@ class SessionReader:
     def chunk_count(self) -> int:
         return len(self._layout.chunks)
 
+    def compression_stats(self) -> dict[str, tuple[int, int, int]]:
+        """Per codec ('' = none): (chunks, compressed bytes, uncompressed bytes)."""
+        out: dict[str, tuple[int, int, int]] = {}
+        for ref in self._layout.chunks:
+            n, c, u = out.get(ref.compression, (0, 0, 0))
+            out[ref.compression] = (n + 1, c + ref.compressed_size, u + ref.uncompressed_size)
+        return dict(sorted(out.items()))
+
     @property
     def message_count(self) -> int:
         return self._layout.message_count

@@ -17,8 +17,8 @@ from typing import Final
 from grasplog import topics
 from grasplog.errors import InputError, SessionReadError, SessionWriteError
 from grasplog.progress import progress
+from grasplog.recorder.compression import default_compression_for, library_id
 from grasplog.recorder.mcap_file import McapFile
-from grasplog.recorder.writer import DEFAULT_TOPIC_COMPRESSION, Compression, _library
 from grasplog.replay.reader import SessionReader
 
 __all__ = ["META_RECOVERY", "RecoverReport", "recover_session"]
@@ -26,7 +26,6 @@ __all__ = ["META_RECOVERY", "RecoverReport", "recover_session"]
 META_RECOVERY: Final = "grasplog.recovery"
 _CHUNK_INTERVAL_NS: Final = 250_000_000
 _CHUNK_SIZE: Final = 4 * 1024 * 1024
-_SMALL: Final = Compression("zstd", 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,15 +61,6 @@ class RecoverReport:
         return f"recovered {self.kept} messages of {self.source} into {self.output}; lost {lost}{why}"
 
 
-def _compression(topic: str) -> Compression:
-    base = (
-        topic[len(topics.GROUND_TRUTH_PREFIX) :]
-        if topic.startswith(topics.GROUND_TRUTH_PREFIX + "/")
-        else topic
-    )
-    return DEFAULT_TOPIC_COMPRESSION.get(base, _SMALL)
-
-
 def recover_session(
     src: str | os.PathLike[str], dst: str | os.PathLike[str], *, show_progress: bool | None = None
 ) -> RecoverReport:
@@ -92,7 +82,7 @@ def recover_session(
             raise SessionReadError(msg)
         expected = reader.summary_message_count
         try:
-            out = McapFile(output, profile=topics.PROFILE, library=_library())
+            out = McapFile(output, profile=topics.PROFILE, library=library_id())
         except OSError as err:
             msg = f"cannot create {output}: {err.strerror or err}"
             raise SessionWriteError(msg, path=output) from err
@@ -125,7 +115,7 @@ def recover_session(
                             topic=message.topic, message_encoding=encoding, schema_id=schema
                         )
                         channel_map[message.channel_id] = channel
-                    comp = _compression(message.topic)
+                    comp = default_compression_for(message.topic)
                     size = out.add_message(
                         comp.key,
                         codec=comp.codec,

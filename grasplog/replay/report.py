@@ -1,8 +1,8 @@
 """``grasplog report``: the papers' tables, plots, CSV and a self-contained HTML page.
 
 The first session is the recording; the others (replays, or sessions of another
-segmenter or config) add one column each to the recognition table, as Mask R-CNN
-against YOLOv7 in seed 002.
+segmenter or config) add one column group each to the recognition table, as Mask R-CNN
+against YOLOv7 in seed 002, and their latency to the timing table.
 """
 
 from __future__ import annotations
@@ -19,10 +19,19 @@ from pathlib import Path
 from typing import Any
 
 from grasplog.errors import InputError
-from grasplog.replay import analysis
+from grasplog.replay import analysis, analysis_perception
 from grasplog.replay.analysis import SessionData, Table
 
-__all__ = ["ReportResult", "build_tables", "write_report"]
+__all__ = ["ReportResult", "Section", "build_sections", "write_report"]
+
+
+@dataclass(frozen=True, slots=True)
+class Section:
+    """A report section: a heading, what it reproduces, its tables."""
+
+    heading: str
+    source: str
+    tables: tuple[Table, ...]
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,28 +39,56 @@ class ReportResult:
     """Where the report went and what it holds."""
 
     out_dir: Path
-    tables: tuple[Table, ...]
+    sections: tuple[Section, ...]
     files: tuple[Path, ...]
+
+    @property
+    def tables(self) -> tuple[Table, ...]:
+        return tuple(t for s in self.sections for t in s.tables)
+
+    def table(self, title_prefix: str) -> Table:
+        """The first table whose title starts with ``title_prefix``."""
+        for t in self.tables:
+            if t.title.startswith(title_prefix):
+                return t
+        msg = f"the report has no table titled {title_prefix!r}...; tables: {', '.join(t.title for t in self.tables)}"
+        raise KeyError(msg)
 
     def summary(self) -> str:
         filled = sum(1 for t in self.tables if t.rows)
         lines = [f"{filled}/{len(self.tables)} tables with data; report at {self.out_dir / 'report.html'}"]
-        lines += [f"  {t.title}: {t.note}" for t in self.tables if not t.rows]
+        lines += [f"  no data for {t.title}: {t.note}" for t in self.tables if not t.rows]
         return "\n".join(lines)
 
 
-def build_tables(sessions: Sequence[SessionData]) -> tuple[Table, ...]:
-    """Every table of the report, in order."""
+def build_sections(sessions: Sequence[SessionData]) -> tuple[Section, ...]:
+    """Every section of the report, in order (the first session is the recording)."""
     first = sessions[0]
     return (
-        analysis.positioning_table(first),
-        analysis.positioning_summary(first),
-        analysis.grasp_table(first),
-        analysis.depth_imputation_table(first),
-        analysis.imputation_method_summary(first),
-        analysis.recognition_table(sessions),
-        analysis.timing_table(first),
-        analysis.health_table(first),
+        Section(
+            "Positioning",
+            "seed 000 §III.A, Tables 2-4",
+            (analysis.positioning_table(first), analysis.positioning_summary(first)),
+        ),
+        Section(
+            "Touch points and grasps",
+            "seed 000 §III.B-C, Tables 5-15",
+            (analysis.grasp_table(first), analysis.grasp_summary(first)),
+        ),
+        Section(
+            "Depth imputation",
+            "seed 002 §3.2, Table 5",
+            (
+                analysis_perception.depth_imputation_table(first),
+                analysis_perception.imputation_method_summary(first),
+            ),
+        ),
+        Section("Recognition", "seed 002 Tables 2 and 4", (analysis_perception.recognition_table(sessions),)),
+        Section(
+            "Timing and health",
+            "grasplog.timing, grasplog.health",
+            (analysis_perception.timing_table(sessions), analysis_perception.health_table(first)),
+        ),
     )
 
 
@@ -66,66 +103,108 @@ def _fmt(value: Any) -> str:
 
 
 def _markdown(table: Table) -> str:
-    lines = [f"## {table.title}", ""]
+    lines = [f"### {table.title}", ""]
     if not table.rows:
         return "\n".join([*lines, f"_No data: {table.note}._", ""])
     lines.append("| " + " | ".join(table.columns) + " |")
     lines.append("|" + "---|" * len(table.columns))
     for r, row in enumerate(table.rows):
-        cells = [f"**{_fmt(v)}**" if (r, c) in table.bold else _fmt(v) for c, v in enumerate(row)]
+        cells = [f"**{_fmt(v)}**" if (r, c) in table.bold and _fmt(v) else _fmt(v) for c, v in enumerate(row)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join([*lines, ""])
 
 
 def _html_table(table: Table) -> str:
+    title = f"<h3>{html.escape(table.title)}</h3>"
     if not table.rows:
-        return f"<h2>{html.escape(table.title)}</h2><p class='empty'>No data: {html.escape(table.note)}.</p>"
+        return f"{title}<p class='empty'>No data: {html.escape(table.note)}.</p>"
     head = "".join(f"<th>{html.escape(c)}</th>" for c in table.columns)
     body = []
     for r, row in enumerate(table.rows):
         cells = "".join(
-            f"<td><b>{html.escape(_fmt(v))}</b></td>"
-            if (r, c) in table.bold
-            else f"<td>{html.escape(_fmt(v))}</td>"
+            f"<td><b>{html.escape(_fmt(v))}</b></td>" if (r, c) in table.bold else f"<td>{html.escape(_fmt(v))}</td>"
             for c, v in enumerate(row)
         )
         body.append(f"<tr>{cells}</tr>")
-    return f"<h2>{html.escape(table.title)}</h2><table><tr>{head}</tr>{''.join(body)}</table>"
+    return f"{title}<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-def _plots(tables: Sequence[Table]) -> list[tuple[str, bytes]]:
-    """PNG plots of the positioning and imputation errors (matplotlib, Agg)."""
+# --------------------------------------------------------------------------- plots
+
+
+def _column(table: Table, name: str) -> list[Any]:
+    i = table.columns.index(name)
+    return [row[i] for row in table.rows]
+
+
+def _finite(values: Sequence[Any]) -> bool:
+    return any(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def _plots(sections: Sequence[Section]) -> dict[str, list[tuple[str, bytes]]]:
+    """PNG plots per section heading (matplotlib, Agg backend)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out: list[tuple[str, bytes]] = []
-    by_title = {t.title: t for t in tables}
+    out: dict[str, list[tuple[str, bytes]]] = {}
+    by_title = {t.title: t for s in sections for t in s.tables}
+
     pos = by_title.get("Positioning per placement (mm, base_link)")
     if pos is not None and pos.rows:
-        fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
-        labels = [f"P{r[0]}.{r[1]}" for r in pos.rows]
+        fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
+        labels = [f"P{p}.{q}" for p, q in zip(_column(pos, "placement"), _column(pos, "point"), strict=True)]
         for i, axis in enumerate("xyz"):
-            ax.bar(
-                [j + 0.25 * (i - 1) for j in range(len(labels))],
-                [r[8 + i] for r in pos.rows],
-                width=0.25,
-                label=f"err {axis}",
-            )
+            values = [float(v) for v in _column(pos, f"err {axis}")]
+            ax.bar([j + 0.25 * (i - 1) for j in range(len(labels))], values, width=0.25, label=f"err {axis}")
+        ax.plot(range(len(labels)), [float(v) for v in _column(pos, "err")], "k.", label="|err|")
         ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
         ax.set_ylabel("measured − computed (mm)")
         ax.set_title("Positioning error per touch point")
         ax.legend(fontsize=7)
-        out.append(("positioning_error.png", _png(fig)))
-    imp = by_title.get("Imputation methods: average error")
-    if imp is not None and imp.rows:
-        fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
-        ax.bar([r[0] for r in imp.rows], [r[2] for r in imp.rows])
-        ax.set_ylabel("mean depth error (%)")
-        ax.set_title("Depth imputation methods")
+        out.setdefault("Positioning", []).append(("positioning_error.png", _png(fig)))
+
+    grasps = by_title.get("Grasps per object (mm)")
+    if grasps is not None and grasps.rows and _finite(_column(grasps, "mean err")):
+        fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
+        names = [str(v) for v in _column(grasps, "object")]
+        ax.bar(names, [float(v) if _finite([v]) else 0.0 for v in _column(grasps, "mean err")], label="mean")
+        ax.plot(names, [float(v) if _finite([v]) else 0.0 for v in _column(grasps, "max err")], "kv", label="max")
+        ax.set_ylabel("grasp point vs truth (mm)")
+        ax.set_title("Grasp point error per object")
         ax.tick_params(axis="x", labelrotation=30, labelsize=8)
-        out.append(("imputation_error.png", _png(fig)))
+        ax.legend(fontsize=7)
+        out.setdefault("Touch points and grasps", []).append(("grasp_error.png", _png(fig)))
+
+    imp = by_title.get("Imputation methods ranked by mean depth error")
+    if imp is not None and imp.rows:
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2), dpi=100)
+        names = [str(v) for v in _column(imp, "method")]
+        a1.bar(names, [float(v) for v in _column(imp, "mean err %")])
+        a1.set_ylabel("mean depth error (%)")
+        a1.set_yscale("log")
+        a2.bar(names, [float(v) if _finite([v]) else 0.0 for v in _column(imp, "grasp point err mm")])
+        a2.set_ylabel("grasp point error (mm)")
+        a2.set_yscale("log")
+        for a in (a1, a2):
+            a.tick_params(axis="x", labelrotation=60, labelsize=7)
+        fig.suptitle("Depth imputation methods")
+        out.setdefault("Depth imputation", []).append(("imputation_error.png", _png(fig)))
+
+    timing = by_title.get("Stage latency (ms)")
+    if timing is not None and timing.rows:
+        fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
+        labels = [f"{s}\n{st}" for s, st in zip(_column(timing, "session"), _column(timing, "stage"), strict=True)]
+        values = [
+            float(m) if _finite([m]) else float(md) if _finite([md]) else 0.0
+            for m, md in zip(_column(timing, "mean"), _column(timing, "median"), strict=True)
+        ]
+        ax.bar(range(len(labels)), values)
+        ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=6)
+        ax.set_ylabel("latency (ms)")
+        ax.set_title("Stage latency")
+        out.setdefault("Timing and health", []).append(("stage_latency.png", _png(fig)))
     return out
 
 
@@ -134,34 +213,55 @@ def _png(fig: Any) -> bytes:
 
     buf = io.BytesIO()
     fig.tight_layout()
-    # No timestamps or software versions in the file: the same data gives the same bytes.
+    # No software version in the file: the same data gives the same bytes.
     fig.savefig(buf, format="png", metadata={"Software": None})
     plt.close(fig)
     return buf.getvalue()
 
 
+# --------------------------------------------------------------------------- writing
+
+_STYLE = (
+    "body{font-family:sans-serif;margin:2em;max-width:1400px}"
+    "table{border-collapse:collapse;margin-bottom:1.5em}"
+    "td,th{border:1px solid #bbb;padding:2px 6px;font-size:12px;text-align:right}"
+    "th{background:#eee}td:first-child{text-align:left}.empty{color:#a33}.src{color:#666;font-size:13px}"
+)
+
+
 def write_report(
-    session: str, replays: Sequence[str] = (), *, out_dir: str | Path, show_progress: bool = False
+    session: str | Path,
+    replays: Sequence[str | Path] = (),
+    *,
+    out_dir: str | Path,
+    show_progress: bool = False,
 ) -> ReportResult:
-    """Write ``report.md``, ``report.html`` (plots embedded) and one CSV per table."""
-    paths = [Path(session), *(Path(r) for r in replays)]
-    for p in paths:
-        if not p.exists():
-            msg = f"session {p} does not exist; pass recorded sessions (grasplog record) or replays (grasplog replay)"
-            raise InputError(msg)
+    """Write ``report.md``, ``report.html`` (plots embedded) and one CSV per table into ``out_dir``.
+
+    Raises InputError when a session does not exist or cannot be read.
+    """
+    from grasplog.errors import GrasplogError
     from grasplog.progress import progress
 
-    sessions = [
-        analysis.load_session(p)
-        for p in progress(
-            paths, total=len(paths), desc="loading", unit="session", enabled=None if show_progress else False
-        )
-    ]
-    tables = build_tables(sessions)
+    paths = [Path(session), *(Path(r) for r in replays)]
+    for p in paths:
+        if not p.is_file():
+            msg = f"session {p} does not exist; pass recorded sessions (grasplog record) or replays (grasplog replay)"
+            raise InputError(msg)
+    sessions = []
+    for p in progress(paths, total=len(paths), desc="report", unit="session", enabled=None if show_progress else False):
+        try:
+            sessions.append(analysis.load_session(p))
+        except GrasplogError:
+            raise
+        except (OSError, ValueError) as err:
+            msg = f"cannot read session {p} for the report: {err}; check it with `grasplog info {p}`"
+            raise InputError(msg) from err
+    sections = build_sections(sessions)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
-    for t in tables:
+    for t in (t for s in sections for t in s.tables):
         if not t.rows:
             continue
         path = out / f"{_slug(t.title)}.csv"
@@ -170,20 +270,28 @@ def write_report(
             writer.writerow(t.columns)
             writer.writerows([[_fmt(v) for v in row] for row in t.rows])
         files.append(path)
-    plots = _plots(tables)
-    for name, data in plots:
+    plots = _plots(sections)
+    for name, data in (item for items in plots.values() for item in items):
         (out / name).write_bytes(data)
         files.append(out / name)
     names = ", ".join(s.name for s in sessions)
     md = [f"# grasplog report: {names}", ""]
-    md += [_markdown(t) for t in tables]
-    md += [f"![{name}]({name})" for name, _ in plots]
+    page = [f"<h1>grasplog report: {html.escape(names)}</h1>"]
+    for s in sections:
+        md += [f"## {s.heading}", "", f"_{s.source}_", ""]
+        md += [_markdown(t) for t in s.tables]
+        md += [f"![{name}]({name})\n" for name, _ in plots.get(s.heading, [])]
+        page.append(f"<h2>{html.escape(s.heading)}</h2><p class='src'>{html.escape(s.source)}</p>")
+        page += [_html_table(t) for t in s.tables]
+        page += [
+            f"<p><img alt='{name}' src='data:image/png;base64,{base64.b64encode(data).decode()}'/></p>"
+            for name, data in plots.get(s.heading, [])
+        ]
     (out / "report.md").write_text("\n".join(md) + "\n", encoding="utf-8")
-    style = "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;margin-bottom:1.5em}td,th{border:1px solid #bbb;padding:2px 6px;font-size:13px}th{background:#eee}.empty{color:#a33}"
-    imgs = "".join(
-        f"<img alt='{n}' src='data:image/png;base64,{base64.b64encode(d).decode()}'/>" for n, d in plots
+    doc = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>grasplog report</title>"
+        f"<style>{_STYLE}</style></head><body>{''.join(page)}</body></html>\n"
     )
-    page = f"<!doctype html><html><head><meta charset='utf-8'><title>grasplog report</title><style>{style}</style></head><body><h1>grasplog report: {html.escape(names)}</h1>{''.join(_html_table(t) for t in tables)}{imgs}</body></html>"
-    (out / "report.html").write_text(page, encoding="utf-8")
+    (out / "report.html").write_text(doc, encoding="utf-8")
     files += [out / "report.md", out / "report.html"]
-    return ReportResult(out_dir=out, tables=tables, files=tuple(files))
+    return ReportResult(out_dir=out, sections=sections, files=tuple(files))

@@ -24,6 +24,8 @@ __all__ = [
     "ENTITY_LATENCY",
     "ENTITY_MARKER",
     "ENTITY_SEGMENTATION",
+    "ENTITY_TOUCH_POINTS",
+    "ENTITY_TRUTH_BOXES",
     "TIMELINE",
     "build_blueprint",
     "prefixed",
@@ -37,12 +39,14 @@ ENTITY_CAMERA: Final = "world/camera"
 ENTITY_COLOR: Final = "world/camera/image"
 ENTITY_SEGMENTATION: Final = "world/camera/image/segmentation"
 ENTITY_BOXES: Final = "world/camera/image/boxes"
+ENTITY_TRUTH_BOXES: Final = "world/camera/image/truth_boxes"
 ENTITY_GRASPS: Final = "world/camera/image/grasps"
 ENTITY_MARKER: Final = "world/camera/image/divergence"
 ENTITY_DEPTH: Final = "world/camera/depth"
 ENTITY_CLOUD: Final = "world/camera/points"
 ENTITY_GRASP_POSES: Final = "world/grasps"
 ENTITY_ARM: Final = "world/arm"
+ENTITY_TOUCH_POINTS: Final = "world/touch_points"
 ENTITY_JOINTS: Final = "plots/joints"
 ENTITY_LATENCY: Final = "plots/latency_ms"
 ENTITY_DEPTH_ERROR: Final = "plots/depth_error_mm"

@@ -1,11 +1,12 @@
 """A session (or a replay) as a Rerun recording with grasplog's blueprint.
 
 Colour with instance segmentation (a ``SegmentationImage`` of class ids with an
-``AnnotationContext`` of class names), boxes with class ids, grasp rectangles as closed
-line strips with the target highlighted; depth as ``DepthImage`` with its scale; a 3-D
-view in ``base_link`` with the pinhole camera, the point cloud from depth, the arm from
-its URDF driven by the joint states and grasp poses as transforms; time series of joint
-angles, stage latency and depth errors; events as text logs.
+``AnnotationContext`` of class names), boxes with class ids (the ground truth's too, when
+recorded), grasp rectangles as closed line strips with the target highlighted; depth as
+``DepthImage`` with its scale; a 3-D view in ``base_link`` with the pinhole camera, the
+point cloud from depth, the arm's URDF meshes driven by the joint states, grasp poses
+as transforms and the touched points; time series of joint angles, stage latency and
+depth errors; events as text logs. Every message sits on the ``log_time`` timeline.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import tempfile
 import threading
 import uuid
 from pathlib import Path
@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 
 from grasplog import topics
-from grasplog.errors import InputError
+from grasplog.errors import GrasplogError, InputError
 from grasplog.types import (
     SUBCATEGORIES,
     ArmState,
@@ -37,7 +37,7 @@ from grasplog.types import (
 )
 from grasplog.view import blueprint as bp
 
-__all__ = ["CLASS_IDS", "SessionLogger", "grasp_corners_px", "view_session"]
+__all__ = ["CLASS_IDS", "SessionLogger", "grasp_corners_px", "log_session", "view_session"]
 
 #: Class id of each subcategory in segmentation images and boxes (0 = background).
 CLASS_IDS: dict[str, int] = {name: i + 1 for i, name in enumerate(SUBCATEGORIES)}
@@ -45,13 +45,27 @@ CLASS_IDS: dict[str, int] = {name: i + 1 for i, name in enumerate(SUBCATEGORIES)
 _TARGET_RGBA = (255, 40, 40, 255)
 _GRASP_RGBA = (40, 200, 255, 255)
 _INFEASIBLE_RGBA = (160, 160, 160, 255)
+_TRUTH_RGBA = (60, 230, 60, 255)
+#: Every n-th depth pixel (both axes) goes into the point cloud.
 _CLOUD_STRIDE = 4
+_VIEWED = (
+    topics.COLOR_IMAGE,
+    topics.COLOR_COMPRESSED,
+    topics.DEPTH_IMAGE,
+    topics.DETECTIONS,
+    topics.ground_truth(topics.DETECTIONS),
+    topics.GRASP_CANDIDATES,
+    topics.OBJECT_DEPTHS,
+    topics.JOINT_STATES,
+    topics.EVENTS,
+)
 
 
 def grasp_corners_px(grasp: Grasp, *, fx: float) -> np.ndarray[Any, np.dtype[np.float64]]:
     """The grasp rectangle's 4 corners (+ the first again) in pixels, for a closed strip.
 
-    Length = opening width along the closing axis; height = the jaw width.
+    Length = opening width along the closing axis; height = the jaw width; both from
+    metres at the grasp depth when the pixel sizes are not recorded.
     """
     u, v = grasp.center_px
     depth = grasp.depth_m if math.isfinite(grasp.depth_m) and grasp.depth_m > 0 else 0.0
@@ -65,7 +79,13 @@ def grasp_corners_px(grasp: Grasp, *, fx: float) -> np.ndarray[Any, np.dtype[np.
 
 
 class SessionLogger:
-    """Logs decoded session messages to a rerun RecordingStream under ``prefix``."""
+    """Logs decoded session messages to a rerun RecordingStream under ``prefix``.
+
+    Args:
+        rec: The RecordingStream.
+        prefix: Entity path prefix ('' for one session; ``golden`` / ``candidate`` in a diff).
+        calibration: The session's calibration (camera pinholes and pose), or None.
+    """
 
     def __init__(self, rec: Any, *, prefix: str = "", calibration: CameraCalibration | None = None) -> None:
         import rerun as rr
@@ -74,10 +94,10 @@ class SessionLogger:
         self.rec = rec
         self.prefix = prefix
         self.calibration = calibration
-        self._urdf_tree: Any = None
-        self._robot: Any = None
-        self._last_detections: DetectionArray | None = None
-        self._latest_state: ArmState | None = None
+        self.arm: Any = None
+        self._joint_t: list[int] = []
+        self._joint_q: dict[str, list[float]] = {}
+        self._last_cam_q: np.ndarray[Any, Any] | None = None
         labels = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
         labels += [rr.AnnotationInfo(id=i, label=name) for name, i in CLASS_IDS.items()]
         rec.log(self.p(bp.ENTITY_COLOR), rr.AnnotationContext(labels), static=True)
@@ -86,32 +106,21 @@ class SessionLogger:
             self._log_camera(calibration)
 
     def p(self, path: str) -> str:
+        """``path`` under this logger's prefix."""
         return bp.prefixed(self.prefix, path)
 
     # ------------------------------------------------------------------ static parts
 
     def _log_camera(self, calib: CameraCalibration) -> None:
         rr = self._rr
-        color = calib.color
-        self.rec.log(
-            self.p(bp.ENTITY_COLOR),
-            rr.Pinhole(
-                image_from_camera=color.K(),
-                resolution=[color.width, color.height],
-                camera_xyz=rr.ViewCoordinates.RDF,
-            ),
-            static=True,
-        )
-        depth = calib.depth
-        self.rec.log(
-            self.p(bp.ENTITY_DEPTH),
-            rr.Pinhole(
-                image_from_camera=depth.K(),
-                resolution=[depth.width, depth.height],
-                camera_xyz=rr.ViewCoordinates.RDF,
-            ),
-            static=True,
-        )
+        for entity, k in ((bp.ENTITY_COLOR, calib.color), (bp.ENTITY_DEPTH, calib.depth)):
+            self.rec.log(
+                self.p(entity),
+                rr.Pinhole(
+                    image_from_camera=k.K(), resolution=[k.width, k.height], camera_xyz=rr.ViewCoordinates.RDF
+                ),
+                static=True,
+            )
         T = calib.T_base_from_camera()
         if T is not None:
             self._log_camera_pose(T, static=True)
@@ -123,23 +132,24 @@ class SessionLogger:
             static=static,
         )
 
-    def log_urdf(self, urdf_text: str) -> None:
-        """The arm from its URDF (links as frames; meshes when they resolve)."""
-        from rerun.urdf import UrdfTree
+    def log_robot(self, urdf_text: str, *, robot_name: str) -> None:
+        """The arm from its URDF: packaged meshes under ``world/arm/<link>``, posed by FK."""
+        from grasplog.pipeline.kinematics import load_robot
+        from grasplog.view.arm import ArmLogger
 
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "robot.urdf"
-            path.write_text(urdf_text, encoding="utf-8")
-            try:
-                self._urdf_tree = UrdfTree.from_file_path(path, entity_path_prefix=self.p(bp.ENTITY_ARM))
-                self._urdf_tree.log_urdf_to_recording(self.rec)
-            except Exception:  # noqa: BLE001 - a URDF the viewer cannot parse still leaves the rest viewable
-                self._urdf_tree = None
+        try:
+            robot = load_robot(robot_name)
+        except GrasplogError:
+            return
+        self.arm = ArmLogger(self.rec, robot=robot, urdf_text=urdf_text, entity=self.p(bp.ENTITY_ARM))
 
     # ------------------------------------------------------------------ messages
 
     def log(self, topic: str, log_time_ns: int, value: Any) -> None:
         """Log one decoded message at its log time."""
+        if topic == topics.JOINT_STATES and isinstance(value, ArmState):
+            self._log_joints(log_time_ns, value)
+            return
         self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(log_time_ns, "ns"))
         if topic in (topics.COLOR_IMAGE, topics.COLOR_COMPRESSED) and isinstance(value, ColorImage):
             self.rec.log(self.p(bp.ENTITY_COLOR), self._rr.Image(value.rgb()))
@@ -147,6 +157,8 @@ class SessionLogger:
             self._log_depth(value)
         elif topic == topics.DETECTIONS and isinstance(value, DetectionArray):
             self._log_detections(value)
+        elif topic == topics.ground_truth(topics.DETECTIONS) and isinstance(value, DetectionArray):
+            self._log_boxes(bp.ENTITY_TRUTH_BOXES, value, truth=True)
         elif topic == topics.GRASP_CANDIDATES and isinstance(value, GraspArray):
             self._log_grasps(value)
         elif topic == topics.OBJECT_DEPTHS and isinstance(value, ObjectDepthArray):
@@ -156,8 +168,6 @@ class SessionLogger:
                     self.rec.log(
                         self.p(f"{bp.ENTITY_DEPTH_ERROR}/object_{obj.instance_id}"), self._rr.Scalars(err_mm)
                     )
-        elif topic == topics.JOINT_STATES and isinstance(value, ArmState):
-            self._log_joints(value)
         elif topic == topics.EVENTS and isinstance(value, Event):
             self._log_event(value)
 
@@ -172,37 +182,47 @@ class SessionLogger:
             return
         k = calib.depth
         z = depth.depth_m()[::_CLOUD_STRIDE, ::_CLOUD_STRIDE]
-        vs, us = np.nonzero(z > 0)
+        vs, us = np.nonzero(np.isfinite(z) & (z > 0))
         zz = z[vs, us].astype(np.float64)
         x = (us * _CLOUD_STRIDE - k.cx) / k.fx * zz
         y = (vs * _CLOUD_STRIDE - k.cy) / k.fy * zz
         self.rec.log(self.p(bp.ENTITY_CLOUD), rr.Points3D(np.column_stack([x, y, zz]), radii=0.002))
 
     def _log_detections(self, dets: DetectionArray) -> None:
-        rr = self._rr
-        self._last_detections = dets
         classes = np.zeros((dets.height, dets.width), dtype=np.uint16)
         for det in dets.detections:
             classes[det.mask] = CLASS_IDS.get(det.subcategory, 0)
-        self.rec.log(self.p(bp.ENTITY_SEGMENTATION), rr.SegmentationImage(classes, opacity=0.5))
-        if dets.detections:
-            boxes = np.array([d.bbox_px for d in dets.detections], dtype=np.float64)
-            self.rec.log(
-                self.p(bp.ENTITY_BOXES),
-                rr.Boxes2D(
-                    mins=boxes[:, :2],
-                    sizes=boxes[:, 2:] - boxes[:, :2],
-                    class_ids=[CLASS_IDS.get(d.subcategory, 0) for d in dets.detections],
-                    labels=[f"{d.instance_id}: {d.subcategory} {d.score:.2f}" for d in dets.detections],
-                ),
-            )
-        else:
-            self.rec.log(self.p(bp.ENTITY_BOXES), rr.Clear(recursive=False))
+        self.rec.log(self.p(bp.ENTITY_SEGMENTATION), self._rr.SegmentationImage(classes, opacity=0.5))
+        self._log_boxes(bp.ENTITY_BOXES, dets, truth=False)
+
+    def _log_boxes(self, entity: str, dets: DetectionArray, *, truth: bool) -> None:
+        rr = self._rr
+        if not dets.detections:
+            self.rec.log(self.p(entity), rr.Clear(recursive=False))
+            return
+        boxes = np.array([d.bbox_px for d in dets.detections], dtype=np.float64)
+        labels = [
+            f"truth {d.instance_id}: {d.class_name or d.subcategory}"
+            if truth
+            else f"{d.instance_id}: {d.subcategory} {d.score:.2f}"
+            for d in dets.detections
+        ]
+        self.rec.log(
+            self.p(entity),
+            rr.Boxes2D(
+                mins=boxes[:, :2],
+                sizes=boxes[:, 2:] - boxes[:, :2],
+                class_ids=[CLASS_IDS.get(d.subcategory, 0) for d in dets.detections],
+                labels=labels,
+                colors=[_TRUTH_RGBA] * len(labels) if truth else None,
+            ),
+        )
 
     def _log_grasps(self, grasps: GraspArray) -> None:
         rr = self._rr
         fx = self.calibration.color.fx if self.calibration is not None else 600.0
         strips, colors, labels, radii = [], [], [], []
+        self.rec.log(self.p(bp.ENTITY_GRASP_POSES), rr.Clear(recursive=True))
         for g in grasps.grasps:
             strips.append(grasp_corners_px(g, fx=fx))
             is_target = g.instance_id == grasps.target_id
@@ -210,11 +230,11 @@ class SessionLogger:
             labels.append(f"{'TARGET ' if is_target else ''}{g.instance_id} {math.degrees(g.angle_rad):.0f}°")
             radii.append(2.5 if is_target else 1.0)
             if g.pose_base is not None:
-                x, y, z = g.pose_base.position_m
+                name = "target" if is_target else f"object_{g.instance_id}"
                 self.rec.log(
-                    self.p(f"{bp.ENTITY_GRASP_POSES}/object_{g.instance_id}"),
-                    rr.Transform3D(translation=[x, y, z], quaternion=g.pose_base.orientation_xyzw),
-                    rr.TransformAxes3D(0.05),
+                    self.p(f"{bp.ENTITY_GRASP_POSES}/{name}"),
+                    rr.Transform3D(translation=g.pose_base.position_m, quaternion=g.pose_base.orientation_xyzw),
+                    rr.TransformAxes3D(0.08 if is_target else 0.04),
                 )
         if strips:
             self.rec.log(
@@ -223,32 +243,35 @@ class SessionLogger:
         else:
             self.rec.log(self.p(bp.ENTITY_GRASPS), rr.Clear(recursive=False))
 
-    def _log_joints(self, state: ArmState) -> None:
-        rr = self._rr
-        self._latest_state = state
+    def _log_joints(self, log_time_ns: int, state: ArmState) -> None:
+        self._joint_t.append(log_time_ns)
         for name, q in zip(state.joint_names, state.position_rad, strict=True):
-            self.rec.log(self.p(f"{bp.ENTITY_JOINTS}/{name}"), rr.Scalars(q))
-        if self._urdf_tree is not None:
-            values = dict(zip(state.joint_names, state.position_rad, strict=True))
-            for joint in self._urdf_tree.joints():
-                if joint.name in values and joint.joint_type in ("revolute", "continuous", "prismatic"):
-                    self.rec.log(
-                        self.p(f"{bp.ENTITY_ARM}/transforms"),
-                        joint.compute_transform(values[joint.name], clamp=False),
-                    )
+            self._joint_q.setdefault(name, []).append(float(q))
+        arm = self.arm
+        if arm is None:
+            return
+        self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(log_time_ns, "ns"))
+        moved = arm.log_state(state)
         calib = self.calibration
-        if (
-            calib is not None
-            and calib.mount == "hand"
-            and calib.T_tool0_from_camera is not None
-            and self._robot
-        ):
-            T = self._robot.fk(np.asarray(state.position_rad), frame="tool0") @ calib.T_tool0_from_camera
-            self._log_camera_pose(T)
+        if moved and calib is not None and calib.mount == "hand" and calib.T_tool0_from_camera is not None:
+            q = arm.joint_vector(state)
+            if q is not None:
+                self._log_camera_pose(arm.fk(q, "tool0") @ calib.T_tool0_from_camera)
 
-    def set_robot(self, robot: Any) -> None:
-        """A kinematics model for eye-in-hand camera poses (``fk(q, frame)``)."""
-        self._robot = robot
+    def finish(self) -> None:
+        """Send the buffered joint-angle series (one column per joint)."""
+        rr = self._rr
+        if not self._joint_t:
+            return
+        times = np.asarray(self._joint_t, dtype="datetime64[ns]")
+        for name, values in sorted(self._joint_q.items()):
+            if len(values) != len(times):
+                continue
+            self.rec.send_columns(
+                self.p(f"{bp.ENTITY_JOINTS}/{name}"),
+                indexes=[rr.TimeColumn(bp.TIMELINE, timestamp=times)],
+                columns=rr.Scalars.columns(scalars=np.asarray(values)),
+            )
 
     def _log_event(self, event: Event) -> None:
         parts: list[str] = [event.kind]
@@ -256,32 +279,46 @@ class SessionLogger:
             parts.append(f"placement {event.placement_id}")
         if event.point_id >= 0:
             parts.append(f"point {event.point_id}")
+        if all(math.isfinite(v) for v in event.pixel_uv):
+            parts.append("pixel ({:.1f}, {:.1f})".format(*event.pixel_uv))
         if all(math.isfinite(v) for v in event.position_base_m):
             parts.append("at (" + ", ".join(f"{v * 1000:.1f}" for v in event.position_base_m) + ") mm")
+            self.rec.log(
+                self.p(f"{bp.ENTITY_TOUCH_POINTS}/p{event.placement_id}_{event.point_id}"),
+                self._rr.Points3D([event.position_base_m], radii=0.003, colors=[(255, 200, 0)]),
+            )
         if event.text:
             parts.append(event.text)
-        level = "WARN" if event.kind == "grasp_result" and "fail" in event.text.lower() else "INFO"
+        failed = event.kind == "grasp_result" and '"success": false' in event.text
+        level = "WARN" if failed or event.text.startswith("pipeline error") else "INFO"
         self.rec.log(self.p(bp.ENTITY_EVENTS), self._rr.TextLog(" · ".join(parts), level=level))
 
-    def log_timing(self, timing: dict[str, str]) -> None:
-        """Per-stage latency series from ``grasplog.timing`` (``[[stamp_ns, latency_ns], ...]`` values)."""
+    def log_timing(self, timing: dict[str, str], *, at_ns: int) -> int:
+        """Per-stage latency from ``grasplog.timing`` as one point per stage at ``at_ns``; returns how many.
+
+        A replay stores each stage's mean (``{"mean_ns": ...}``), a live recording its
+        median in ms; neither keeps per-frame values, so each stage gets one point.
+        """
+        self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(at_ns, "ns"))
+        logged = 0
         for stage, raw in sorted(timing.items()):
             try:
-                series = json.loads(raw)
+                value = json.loads(raw)
             except (TypeError, ValueError):
                 continue
-            if not isinstance(series, list):
+            if isinstance(value, dict) and isinstance(value.get("mean_ns"), (int, float)):
+                ms = float(value["mean_ns"]) / 1e6
+            elif isinstance(value, (int, float)) and stage not in ("frames", "pipeline_total_ns"):
+                ms = float(value)
+            else:
                 continue
-            for item in series:
-                if isinstance(item, list) and len(item) == 2:
-                    self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(int(item[0]), "ns"))
-                    self.rec.log(
-                        self.p(f"{bp.ENTITY_LATENCY}/{stage}"), self._rr.Scalars(float(item[1]) / 1e6)
-                    )
+            self.rec.log(self.p(f"{bp.ENTITY_LATENCY}/{stage}"), self._rr.Scalars(ms))
+            logged += 1
+        return logged
 
 
-def log_session(rec: Any, path: str | Path, *, prefix: str = "") -> SessionLogger:
-    """Log every viewable message of the session at ``path`` to ``rec``."""
+def log_session(rec: Any, path: str | Path, *, prefix: str = "", show_progress: bool = False) -> SessionLogger:
+    """Log every viewable message of the session at ``path`` to ``rec`` under ``prefix``."""
     from grasplog.progress import progress
     from grasplog.replay.reader import SessionReader
 
@@ -289,34 +326,20 @@ def log_session(rec: Any, path: str | Path, *, prefix: str = "") -> SessionLogge
         calib = reader.calibration()
         logger = SessionLogger(rec, prefix=prefix, calibration=calib)
         summaries = reader.topics()
+        robot_name = str((reader.pipeline_config() or {}).get("pipeline", {}).get("robot", "tm5_900"))
         if topics.ROBOT_DESCRIPTION in summaries:
             for msg in reader.messages([topics.ROBOT_DESCRIPTION]):
-                logger.log_urdf(str(msg.value))
+                logger.log_robot(str(msg.value), robot_name=robot_name)
                 break
-        if calib is not None and calib.mount == "hand":
-            config = reader.pipeline_config() or {}
-            robot_name = str(config.get("pipeline", {}).get("robot", "tm5_900"))
-            from grasplog.pipeline.kinematics import load_robot
-
-            logger.set_robot(load_robot(robot_name))
-        wanted = [
-            t
-            for t in (
-                topics.COLOR_IMAGE,
-                topics.COLOR_COMPRESSED,
-                topics.DEPTH_IMAGE,
-                topics.DETECTIONS,
-                topics.GRASP_CANDIDATES,
-                topics.OBJECT_DEPTHS,
-                topics.JOINT_STATES,
-                topics.EVENTS,
-            )
-            if t in summaries
-        ]
+        wanted = [t for t in _VIEWED if t in summaries]
         total = sum(summaries[t].count for t in wanted)
-        for msg in progress(reader.messages(wanted), total=total, desc="rerun", unit="msg"):
+        bar = progress(
+            reader.messages(wanted), total=total, desc="rerun", unit="msg", enabled=None if show_progress else False
+        )
+        for msg in bar:
             logger.log(msg.topic, msg.log_time_ns, msg.value)
-        logger.log_timing(reader.metadata().get("grasplog.timing", {}))
+        logger.finish()
+        logger.log_timing(reader.metadata().get("grasplog.timing", {}), at_ns=reader.end_ns)
     return logger
 
 
@@ -333,36 +356,53 @@ def view_session(
     *,
     mode: Literal["save", "spawn", "serve"] = "save",
     save_path: str | Path | None = None,
+    port: int | None = None,
+    show_progress: bool = False,
 ) -> str:
-    """Open ``session`` in Rerun: save an .rrd, spawn a viewer, or serve it (Ctrl-C stops).
+    """Open ``session`` in Rerun: save an .rrd, spawn a viewer, or serve it over gRPC until SIGINT/SIGTERM.
 
-    Returns one line saying where the recording is.
+    ``port`` is the gRPC port of ``serve`` (None = rerun's 9876). Returns one line
+    saying where the recording is (``serve`` prints its ``serving ...`` line first).
     """
-    if not Path(session).exists():
+    if not Path(session).is_file():
         msg = f"session {session} does not exist; record one with `grasplog record --demo -o {session}`"
         raise InputError(msg)
     rec = _recording(session)
     blueprint = bp.build_blueprint()
-    if mode == "save":
-        out = Path(save_path) if save_path else Path(session).with_suffix(".rrd")
-        rec.save(out, default_blueprint=blueprint)
-        log_session(rec, session)
-        rec.flush()
-        rec.disconnect()
-        return f"wrote {out} (open it with `rerun {out}`)"
-    if mode == "spawn":
-        rec.spawn(default_blueprint=blueprint)
-        log_session(rec, session)
-        rec.flush()
-        return "sent to a Rerun viewer"
-    url = rec.serve_grpc(default_blueprint=blueprint)
-    log_session(rec, session)
-    rec.flush()
-    print(f"serving {session} at {url} (connect with `rerun --connect {url}`; Ctrl-C stops)", flush=True)
+    try:
+        if mode == "save":
+            out = Path(save_path) if save_path else Path(session).with_suffix(".rrd")
+            rec.save(out, default_blueprint=blueprint)
+            log_session(rec, session, show_progress=show_progress)
+            rec.flush()
+            rec.disconnect()
+            return f"wrote {out} (open it with `rerun {out}`)"
+        if mode == "spawn":
+            rec.spawn(default_blueprint=blueprint)
+            log_session(rec, session, show_progress=show_progress)
+            rec.flush()
+            return "sent to a Rerun viewer"
+    except GrasplogError:
+        raise
+    except (OSError, RuntimeError, ValueError) as err:
+        msg = f"rerun could not {mode} the recording of {session}: {err}"
+        raise InputError(msg) from err
+    return _serve(rec, session, blueprint=blueprint, port=port, show_progress=show_progress)
+
+
+def _serve(rec: Any, session: str | Path, *, blueprint: Any, port: int | None, show_progress: bool) -> str:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not stop.wait(0.2):
+        try:
+            url = rec.serve_grpc(grpc_port=port, default_blueprint=blueprint)
+        except (OSError, RuntimeError) as err:
+            msg = f"cannot serve on port {port or 9876}: {err}; pass another port with --port"
+            raise InputError(msg) from err
+        log_session(rec, session, show_progress=show_progress)
+        rec.flush()
+        print(f"serving {session} at {url} (connect with `rerun {url}`; Ctrl-C stops)", flush=True)
+        while not stop.wait(0.1):
             pass
     finally:
         for s, handler in previous.items():

@@ -48,7 +48,9 @@ class GoldenScenario:
         )
         if self.placements is None:
             return scenario
-        return dataclasses.replace(scenario, placements=tuple(scenario.placements[i] for i in self.placements))
+        return dataclasses.replace(
+            scenario, placements=tuple(scenario.placements[i] for i in self.placements)
+        )
 
 
 SCENARIOS = (
@@ -137,7 +139,9 @@ def make(s: GoldenScenario, *, force: bool, echo: Callable[[str], None] = print)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("names", nargs="*", help="scenarios to make (default: all)")
     parser.add_argument("--force", action="store_true", help="replace goldens whose input changed")
     args = parser.parse_args(argv)

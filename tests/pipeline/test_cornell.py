@@ -28,11 +28,11 @@ rects = st.builds(
     center_px=st.tuples(st.floats(100, 200), st.floats(100, 200)),
     angle_rad=st.floats(-math.pi, math.pi),
     length_px=st.floats(5, 80),
-    height_px=st.floats(3, 40),
+    height_px=st.floats(6, 40),
 )
 
 
-def _raster_iou(a: GraspRectangle, b: GraspRectangle, scale: int = 4) -> float:
+def _raster_iou(a: GraspRectangle, b: GraspRectangle, scale: int = 6) -> float:
     size = 300 * scale
     masks = []
     for r in (a, b):
@@ -51,7 +51,8 @@ def test_iou_is_symmetric_bounded_and_matches_a_raster(a: GraspRectangle, b: Gra
     iou = rect_iou(a, b)
     assert 0.0 <= iou <= 1.0
     assert iou == pytest.approx(rect_iou(b, a), abs=1e-9)
-    assert iou == pytest.approx(_raster_iou(a, b), abs=0.03)
+    # fillPoly also paints the pixels an edge grazes: the raster is a little fat.
+    assert iou == pytest.approx(_raster_iou(a, b), abs=0.04)
 
 
 @given(rects, st.integers(-3, 3))

@@ -151,3 +151,22 @@ def test_outputs_are_deterministic() -> None:
 def test_config_is_validated(params: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         ImputationDepthConfig(**params).validate()  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_synthetic_scene_depths_and_target(seed: int) -> None:
+    from grasplog.datasets.synthetic import make_scene
+
+    scene = make_scene(seed=seed, preset="stacked")
+    detections = scene.ground_truth_detections()
+    out = _stage(method="nearest_fill")(scene.observation, detections)
+    truth = {t.instance_id: t for t in scene.truth}
+    errors = {}
+    for obj in out.objects:
+        true_m = truth[obj.instance_id].true_depth_m
+        errors[obj.instance_id] = {name: abs(value - true_m) / true_m for name, value in obj.methods}
+    # Seed 002's skip is pulled far off by the holes; the hole-free fill stays within 1 %.
+    assert all(e["nearest_fill"] < 0.01 for e in errors.values())
+    assert sum(e["skip"] for e in errors.values()) > sum(e["nearest_fill"] for e in errors.values())
+    nearest = min(scene.truth, key=lambda t: t.true_depth_m if t.mask.any() else math.inf)
+    assert out.target_id == nearest.instance_id

@@ -206,3 +206,25 @@ def test_angle_for_resolves_global() -> None:
     config = RulesGraspConfig(angle_method="rotation_search", blade_angle="rules")
     assert config.angle_for("long") == "rotation_search"
     assert config.angle_for("blade") == "rules"
+
+
+@pytest.mark.parametrize("seed", [1, 2, 4])
+def test_synthetic_isolated_scene_grasps_match_the_truth(seed: int) -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.pipeline.cornell import cornell_match
+    from grasplog.pipeline.stages.depth import ImputationDepthConfig, ImputationDepthStage
+
+    scene = make_scene(seed=seed, preset="isolated")
+    detections = scene.ground_truth_detections()
+    depths = ImputationDepthStage(ImputationDepthConfig(), StageContext())(scene.observation, detections)
+    grasps = _stage()(scene.observation, detections, depths)
+    assert grasps.target_id == depths.target_id
+    truth = {t.instance_id: t for t in scene.truth}
+    symmetric = {"tape_roll", "puck", "washer", "nut"}
+    for grasp in grasps.grasps:
+        t = truth[grasp.instance_id]
+        rects = list(t.grasps)
+        if t.kind in symmetric:  # any closing axis grips a round object
+            rects = [type(r)(r.center_px, grasp.angle_rad, r.width_px, r.jaw_px, r.width_m) for r in rects]
+        assert any(cornell_match(grasp, r) for r in rects), (t.kind, grasp)
+        assert grasp.feasible == (grasp.width_m <= 0.08)

@@ -93,14 +93,24 @@ def test_lsd_needs_a_long_edge() -> None:
 
 
 def test_crossing_edges_meet_at_their_intersection() -> None:
-    # An L of two bars: the two longest edges cross near the corner.
+    # A right triangle: the hypotenuse has no parallel partner, so the seed's rule meets
+    # it with the next longest edge (a leg) at their common corner.
     img = np.zeros(SHAPE, np.uint8)
-    cv2.rectangle(img, (100, 200), (300, 215), 1, -1)
-    cv2.rectangle(img, (100, 10), (115, 215), 1, -1)
-    found = long_lsd(_view(img), lsd=LSD)  # the outer edges, 206 and 201 px, meet at (100, 215)
+    cv2.fillPoly(img, [np.array([[100, 300], [300, 300], [100, 100]], np.int32)], 1)
+    found = long_lsd(_view(img), lsd=LSD)
     assert found is not None
-    assert found.center_px[0] < 160
-    assert found.center_px[1] > 150
+    assert min(math.dist(found.center_px, corner) for corner in ((300.0, 300.0), (100.0, 100.0))) <= 40.0
+
+
+def test_parallel_sides_give_the_middle_of_their_union() -> None:
+    # A bar whose upper side is partly hidden: the middle comes from both sides' union.
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.rectangle(img, (100, 150), (340, 189), 1, -1)
+    img[150:158, 100:220] = 0  # a notch cut into the upper side
+    found = long_lsd(_view(img), lsd=LSD)
+    assert found is not None
+    assert abs(found.center_px[0] - 220.0) <= 3.0
+    assert _axis_error_deg(found.angle_rad, math.pi / 2) <= 1.0
 
 
 @pytest.mark.parametrize("hollow", [True, False])

@@ -31,7 +31,9 @@ from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, Dept
 SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8)
 
 
-def _logits_from_targets(spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]]) -> torch.Tensor:
+def _logits_from_targets(
+    spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]]
+) -> torch.Tensor:
     """A perfect network output for an instance image (what training aims at)."""
     t = encode_targets(spec, ids, classes)
     h, w = ids.shape

@@ -212,8 +212,29 @@ def test_sigterm_closes_the_file_cleanly(tmp_path: Path) -> None:
     assert "stopped by SIGTERM" in out
     with SessionReader(path) as reader:
         assert not reader.truncated
-        assert reader.topics()[topics.COLOR_IMAGE].count >= 1
+        found = reader.topics()
+        assert found[topics.COLOR_IMAGE].count >= 1
         assert reader.summary_message_count == reader.message_count
+        info = reader.session_info
+    # The demo's first placement is the calibration square: sources, arm, perception.
+    first = {
+        topics.COLOR_IMAGE,
+        topics.DEPTH_IMAGE,
+        topics.COLOR_INFO,
+        topics.DEPTH_INFO,
+        topics.JOINT_STATES,
+        topics.TF,
+        topics.TF_STATIC,
+        topics.ROBOT_DESCRIPTION,
+        topics.EVENTS,
+        topics.INSTANCES,
+        topics.DETECTIONS,
+        topics.ground_truth(topics.DETECTIONS),
+    }
+    assert first <= set(found), first - set(found)
+    assert info is not None
+    assert info.host == ""
+    assert 1_000_000_000 <= found[topics.COLOR_IMAGE].first_ns < 10**12  # virtual time, not the wall clock
 
 
 def test_record_from_an_image_folder(tmp_path: Path) -> None:
@@ -255,3 +276,13 @@ def test_colour_image_type_is_what_the_reader_returns(fixed_session: tuple[Path,
         first = next(iter(reader.messages([topics.COLOR_IMAGE])))
     assert isinstance(first.value, ColorImage)
     assert first.value.stamp_ns == first.log_time_ns
+
+
+def test_duration_limit_stops_on_virtual_time(tmp_path: Path) -> None:
+    path = tmp_path / "short.mcap"
+    report = record_scenario(small(), path, duration_s=1.0)
+    assert report.stopped_by == "duration"
+    assert 1 <= report.frames < 5
+    with SessionReader(path) as reader:
+        assert not reader.truncated
+        assert reader.end_ns - reader.start_ns < 3 * 1_000_000_000

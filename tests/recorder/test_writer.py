@@ -342,3 +342,20 @@ def test_depth_frames_survive_the_file(tmp_path: Path) -> None:
     for e, g in zip(expected, got, strict=True):
         np.testing.assert_array_equal(e.raw, g.raw)
         assert e.stamp_ns == g.stamp_ns
+
+
+def test_write_encoded_copies_bytes_unchanged(tiny_session: Path, tmp_path: Path) -> None:
+    out = tmp_path / "copy.mcap"
+    with (
+        SessionReader(tiny_session) as reader,
+        SessionWriter(out, clock=VirtualClock(), session_info=INFO) as w,
+    ):
+        original = [(m.topic, m.log_time_ns, m.publish_time_ns, bytes(m.data)) for m in reader.messages()]
+        for topic, log_ns, pub_ns, data in original:
+            if topic != topics.DIAGNOSTICS:
+                w.write_encoded(topic, data, log_time_ns=log_ns, publish_time_ns=pub_ns, droppable=False)
+    with SessionReader(out) as copy:
+        copied = [(m.topic, m.log_time_ns, m.publish_time_ns, bytes(m.data)) for m in copy.messages()]
+    assert [c for c in copied if c[0] != topics.DIAGNOSTICS] == [
+        o for o in original if o[0] != topics.DIAGNOSTICS
+    ]

@@ -279,6 +279,8 @@ class SessionPlan:
     joint_period_ns: int = 35_000_000
     output_delay_ns: int = 20_000_000
     outputs_on: Sequence[int] | None = None  # frame indexes with recorded outputs (None = all)
+    color_encoding: Literal["raw", "jpeg"] = "raw"
+    depth_frames: int | None = None  # depth frames written (None = one per colour frame)
 
 
 def write_session(path: Path, config: PipelineConfig, plan: SessionPlan = SessionPlan()) -> Path:
@@ -293,7 +295,8 @@ def write_session(path: Path, config: PipelineConfig, plan: SessionPlan = Sessio
     calib = calibration()
     pipeline = Pipeline(config)
     colors = [color_frame(i, (i + 1) * FRAME_NS) for i in range(plan.frames)]
-    depths = [depth_frame(i, (i + 1) * FRAME_NS + plan.depth_stamp_offset_ns) for i in range(plan.frames)]
+    n_depth = plan.frames if plan.depth_frames is None else plan.depth_frames
+    depths = [depth_frame(i, (i + 1) * FRAME_NS + plan.depth_stamp_offset_ns) for i in range(n_depth)]
     end_ns = (plan.frames + 1) * FRAME_NS
     joints = [
         ArmState(stamp_ns=t, joint_names=("j1", "j2"), position_rad=(t * 1e-9, -t * 1e-9))
@@ -302,19 +305,21 @@ def write_session(path: Path, config: PipelineConfig, plan: SessionPlan = Sessio
     events: list[tuple[int, str, Any]] = []
     for i, c in enumerate(colors):
         events.append((c.stamp_ns, topics.COLOR_IMAGE, c))
-        events.append((c.stamp_ns + plan.depth_log_delay_ns, topics.DEPTH_IMAGE, depths[i]))
+        if i < n_depth:
+            events.append((c.stamp_ns + plan.depth_log_delay_ns, topics.DEPTH_IMAGE, depths[i]))
     events.extend((j.stamp_ns, topics.JOINT_STATES, j) for j in joints)
-    outputs = []
-    for i, c in enumerate(colors):
-        if plan.outputs_on is not None and i not in plan.outputs_on:
-            continue
-        depth = min(depths, key=lambda d: (abs(d.stamp_ns - c.stamp_ns), d.stamp_ns))
-        arm = max((j for j in joints if j.stamp_ns <= c.stamp_ns), key=lambda j: j.stamp_ns, default=None)
-        out = pipeline.run(Observation(color=c, depth=depth, calibration=calib, arm_state=arm))
-        outputs.append((c.stamp_ns + plan.output_delay_ns, out))
     events.sort(key=lambda e: e[0])
     info = SessionInfo(start_time_ns=0, scenario="replay-test")
-    with SessionWriter(path, clock=clock, session_info=info) as writer:
+    with SessionWriter(path, clock=clock, session_info=info, color_encoding=plan.color_encoding) as writer:
+        outputs = []
+        for i, c in enumerate(colors):
+            if plan.outputs_on is not None and i not in plan.outputs_on:
+                continue
+            depth = min(depths, key=lambda d: (abs(d.stamp_ns - c.stamp_ns), d.stamp_ns))
+            arm = max((j for j in joints if j.stamp_ns <= c.stamp_ns), key=lambda j: j.stamp_ns, default=None)
+            seen = writer.encode_decode_color(c)  # what a live loop feeds the pipeline (DESIGN.md §6)
+            out = pipeline.run(Observation(color=seen, depth=depth, calibration=calib, arm_state=arm))
+            outputs.append((c.stamp_ns + plan.output_delay_ns, out))
         writer.set_calibration(calib)
         writer.set_pipeline(config.canonical_json(), config.sha256(), pipeline.model_info())
         pending = list(outputs)

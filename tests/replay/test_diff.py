@@ -113,7 +113,12 @@ def test_the_first_divergence_names_stage_field_values_and_metric() -> None:
     assert not report.ok
     first = report.first_divergence
     assert first is not None
-    assert (first.stamp_ns, first.topic, first.stage, first.kind) == (200, topics.OBJECT_DEPTHS, "depth", "out")
+    assert (first.stamp_ns, first.topic, first.stage, first.kind) == (
+        200,
+        topics.OBJECT_DEPTHS,
+        "depth",
+        "out",
+    )
     assert first.field == "objects[1].depth_m"
     assert first.metric == "abs_mm <= 1"
     assert first.measure == pytest.approx(10.0, abs=1e-6)
@@ -153,7 +158,9 @@ def _policy(tables: dict[str, str]) -> Any:
 
 
 def test_a_dropped_message_is_missing_and_an_added_one_extra() -> None:
-    dropped = [m for m in GOLDEN if not (m.topic == topics.DETECTIONS and header_stamp_ns(m.msgtype, m.data) == 200)]
+    dropped = [
+        m for m in GOLDEN if not (m.topic == topics.DETECTIONS and header_stamp_ns(m.msgtype, m.data) == 200)
+    ]
     report = diff_messages(GOLDEN, dropped)
     counts = {t.topic: t for t in report.topics}
     assert counts[topics.DETECTIONS].missing == 1
@@ -161,10 +168,16 @@ def test_a_dropped_message_is_missing_and_an_added_one_extra() -> None:
     assert not report.ok
     first = report.first_divergence
     assert first is not None
-    assert (first.kind, first.stamp_ns, first.topic, first.stage) == ("missing", 200, topics.DETECTIONS, "classify")
+    assert (first.kind, first.stamp_ns, first.topic, first.stage) == (
+        "missing",
+        200,
+        topics.DETECTIONS,
+        "classify",
+    )
     reverse = diff_messages(dropped, GOLDEN)
     assert {t.topic: t.extra for t in reverse.topics}[topics.DETECTIONS] == 1
-    assert reverse.first_divergence is not None and reverse.first_divergence.kind == "extra"
+    assert reverse.first_divergence is not None
+    assert reverse.first_divergence.kind == "extra"
 
 
 def test_different_input_bytes_are_out_and_upstream_of_everything() -> None:
@@ -187,7 +200,9 @@ def test_several_messages_per_stamp_pair_in_order() -> None:
     def commands(second_target: float) -> list[Msg]:
         cmds = [
             ArmCommand(stamp_ns=100, sequence=0, kind="move_joints", joint_names=("j1",), target_rad=(0.1,)),
-            ArmCommand(stamp_ns=100, sequence=1, kind="move_joints", joint_names=("j1",), target_rad=(second_target,)),
+            ArmCommand(
+                stamp_ns=100, sequence=1, kind="move_joints", joint_names=("j1",), target_rad=(second_target,)
+            ),
         ]
         return [msg(topics.ARM_COMMAND, c, 105) for c in cmds]
 
@@ -277,3 +292,40 @@ def session_pair(tmp_path: Path, replaytest_stages: None) -> tuple[Path, Path]:
     golden = write_session(tmp_path / "golden.mcap", replaytest_config())
     changed = write_session(tmp_path / "changed.mcap", replaytest_config(depth={"method": "mean"}))
     return golden, changed
+
+
+def test_a_changed_depth_frame_is_upstream_of_the_colour_frame_it_pairs_with() -> None:
+    from grasplog.types import ArmState, DepthImage
+
+    def with_inputs(
+        frames: list[list[Msg]], *, bad_depth: int | None = None, bad_arm: int | None = None
+    ) -> list[Msg]:
+        out: list[Msg] = []
+        for f in frames:
+            stamp = header_stamp_ns(f[0].msgtype, f[0].data)
+            assert stamp is not None
+            raw = np.full((20, 30), 500 + (1 if stamp == bad_depth else 0), np.uint16)
+            arm = ArmState(
+                stamp_ns=stamp - 3, joint_names=("a",), position_rad=(0.1 if stamp != bad_arm else 0.2,)
+            )
+            out.append(msg(topics.JOINT_STATES, arm, stamp - 3))
+            out.extend(f[:1])
+            out.append(msg(topics.DEPTH_IMAGE, DepthImage(stamp_ns=stamp + 30, raw=raw), stamp + 31))
+            out.extend(f[1:])
+        return out
+
+    golden = with_inputs([frame(100), frame(200), frame(300)])
+    depth_changed = with_inputs([frame(100), frame(200, depth_m=0.6), frame(300)], bad_depth=200)
+    first = diff_messages(golden, depth_changed).first_divergence
+    assert first is not None  # the frame stamped 200 diverges before the depth frame stamped 230
+    assert (first.stamp_ns, first.topic, first.upstream_stage, first.upstream_topic) == (
+        200,
+        topics.OBJECT_DEPTHS,
+        "source",
+        topics.DEPTH_IMAGE,
+    )
+    arm_changed = with_inputs([frame(100), frame(200, u=30.0), frame(300)], bad_arm=200)
+    grasp_div = next(
+        d for d in diff_messages(golden, arm_changed).divergences if d.topic == topics.GRASP_TARGET
+    )
+    assert (grasp_div.upstream_stage, grasp_div.upstream_topic) == ("arm", topics.JOINT_STATES)

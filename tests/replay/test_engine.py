@@ -164,7 +164,8 @@ def test_check_without_output_uses_a_temporary_file(session: Path) -> None:
     before = sorted(p.name for p in session.parent.iterdir())
     report = replay_session(ReplayOptions(session=session, check=True))
     assert report.ok
-    assert report.diff is not None and report.diff.identical
+    assert report.diff is not None
+    assert report.diff.identical
     assert sorted(p.name for p in session.parent.iterdir()) == before
     assert "temporary" in report.summary()
 
@@ -191,3 +192,34 @@ def test_input_hash_is_the_digest_of_the_input_messages(session: Path, tmp_path:
                 topic.encode() + b"\0" + log_ns.to_bytes(8, "little") + len(data).to_bytes(8, "little") + data
             )
     assert result.input_sha256 == sha.hexdigest()
+
+
+def test_a_jpeg_session_replays_bit_identically(tmp_path: Path, replaytest_stages: None) -> None:
+    session = write_session(tmp_path / "s.mcap", replaytest_config(), SessionPlan(color_encoding="jpeg"))
+    with SessionReader(session) as reader:
+        assert topics.COLOR_COMPRESSED in reader.topics()
+        assert topics.COLOR_IMAGE not in reader.topics()
+    result = _replay(session, tmp_path / "r.mcap")
+    assert result.frames_run == 6
+    assert diff_sessions(session, tmp_path / "r.mcap").identical
+    # the JPEG bytes are copied, never re-encoded
+    assert message_tuples(session, [topics.COLOR_COMPRESSED]) == message_tuples(
+        tmp_path / "r.mcap", [topics.COLOR_COMPRESSED]
+    )
+
+
+@pytest.mark.parametrize("frames", [6, 20], ids=["short", "beyond-the-waiting-bound"])
+def test_frames_after_the_depth_stream_stops_take_the_last_depth(
+    tmp_path: Path, replaytest_stages: None, frames: int
+) -> None:
+    session = write_session(
+        tmp_path / "s.mcap", replaytest_config(), SessionPlan(frames=frames, depth_frames=2)
+    )
+    result = _replay(session, tmp_path / "r.mcap")
+    assert result.frames_run == frames
+    last_depth = 2 * FRAME_NS + SessionPlan().depth_stamp_offset_ns
+    seen = {
+        int(o.detections.detections[0].class_name.split(";")[0].split("=")[1]) for o in result.outputs[2:]
+    }
+    assert seen == {last_depth}
+    assert diff_sessions(session, tmp_path / "r.mcap").identical

@@ -52,7 +52,8 @@ def test_accept_shows_the_diff_against_the_old_golden(session: Path, tmp_path: P
     changed = _replay(session, tmp_path / "b.mcap", "depth.method=mean")
     result = accept_golden(changed, golden)
     assert result.replaced
-    assert result.diff is not None and not result.diff.ok
+    assert result.diff is not None
+    assert not result.diff.ok
     text = result.summary()
     assert "first divergence" in text
     assert "depth.method" in text  # the config change is shown too
@@ -87,11 +88,17 @@ def test_check_and_update_replay_the_golden_itself(session: Path, tmp_path: Path
     assert check_golden(golden).identical
     record_before = (golden / "golden.json").read_text()
     result = update_golden(golden)
-    assert result.diff is not None and result.diff.identical
-    assert json.loads((golden / "golden.json").read_text())["input_sha256"] == json.loads(record_before)["input_sha256"]
+    assert result.diff is not None
+    assert result.diff.identical
+    assert (
+        json.loads((golden / "golden.json").read_text())["input_sha256"]
+        == json.loads(record_before)["input_sha256"]
+    )
 
 
-def test_a_hand_replaced_golden_session_is_detected(session: Path, tmp_path: Path, replaytest_stages: None) -> None:
+def test_a_hand_replaced_golden_session_is_detected(
+    session: Path, tmp_path: Path, replaytest_stages: None
+) -> None:
     golden = tmp_path / "g"
     accept_golden(_replay(session, tmp_path / "a.mcap"), golden)
     other = write_session(tmp_path / "other.mcap", replaytest_config(), SessionPlan(frames=3))
@@ -127,7 +134,8 @@ def test_assert_replay_matches_fails_warns_and_updates(session: Path, tmp_path: 
     )
     with pytest.warns(GoldenDriftWarning, match="drifted"):
         report = assert_replay_matches(session, golden=golden, tolerances=loose)
-    assert report is not None and report.ok
+    assert report is not None
+    assert report.ok
     # update rewrites the golden from the session's input with the session's config
     assert_replay_matches(session, golden=golden, update=True)
     with warnings.catch_warnings():
@@ -135,7 +143,9 @@ def test_assert_replay_matches_fails_warns_and_updates(session: Path, tmp_path: 
         assert assert_replay_matches(session, golden=golden) is not None
 
 
-def test_the_cli_accepts_and_refuses(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_cli_accepts_and_refuses(
+    session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     replay = _replay(session, tmp_path / "a.mcap")
     assert main(["golden", "accept", str(replay), "--as", str(tmp_path / "g")]) == 0
     assert "accepted a.mcap" in capsys.readouterr().out
@@ -147,7 +157,9 @@ def test_the_cli_accepts_and_refuses(session: Path, tmp_path: Path, capsys: pyte
 pytest_plugins = ["pytester"]
 
 
-def test_the_pytest_plugin_fixture_and_options(pytester: pytest.Pytester, session: Path, tmp_path: Path) -> None:
+def test_the_pytest_plugin_fixture_and_options(
+    pytester: pytest.Pytester, session: Path, tmp_path: Path
+) -> None:
     golden = tmp_path / "g"
     accept_golden(_replay(session, tmp_path / "a.mcap", "depth.method=mean"), golden)
     pytester.makepyfile(
@@ -172,3 +184,19 @@ def test_the_pytest_plugin_fixture_and_options(pytester: pytest.Pytester, sessio
     pytester.runpytest_inprocess("-p", "no:cacheprovider").assert_outcomes(failed=1)
     pytester.runpytest_inprocess("-p", "no:cacheprovider", "--update-goldens").assert_outcomes(passed=1)
     pytester.runpytest_inprocess("-p", "no:cacheprovider").assert_outcomes(passed=1)
+
+
+def test_diff_takes_the_golden_folder_policy(session: Path, tmp_path: Path) -> None:
+    from grasplog.replay.diff import diff_sessions
+
+    golden = tmp_path / "g"
+    accept_golden(_replay(session, tmp_path / "a.mcap"), golden)
+    changed = _replay(session, tmp_path / "b.mcap", "depth.method=mean")
+    assert not diff_sessions(golden, changed).ok
+    (golden / "tolerances.toml").write_text(
+        '[topic."/perception/object_depths"]\nchosen_method = {ignore = true}\ndepth_m = {abs_mm = 100}\n'
+        'methods = {abs_mm = 100}\n[topic."/grasp/candidates"]\ndepth_m = {abs_mm = 100}\n'
+    )
+    report = diff_sessions(golden, changed)
+    assert report.ok, report.table()
+    assert "tolerances.toml" in report.policy_source

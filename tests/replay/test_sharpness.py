@@ -7,6 +7,7 @@ and the imputation method of depth, as the issue asks).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -94,38 +95,48 @@ def test_byte_identical_replays_have_zero_differences(session: Path, tmp_path: P
 GOLDENS = sorted(p for p in GOLDEN_DIR.glob("*/golden.mcap"))
 
 
-@pytest.mark.parametrize("golden", GOLDENS, ids=[p.parent.name for p in GOLDENS])
-@pytest.mark.parametrize(
-    ("assignment", "stage", "topic", "untouched"),
-    [
-        ("refine.kernel_px=11", "refine", topics.REFINED, UPSTREAM_OF_REFINE),
-        ('depth.method="skip"', "depth", topics.OBJECT_DEPTHS, UPSTREAM_OF_DEPTH),
-    ],
-    ids=["refine-kernel", "depth-imputation"],
+@dataclass(frozen=True)
+class Change:
+    assignment: str
+    stage: str
+    topic: str
+    untouched: tuple[str, ...]
+    strict_rule: str  # holds the stage's own topic exact
+
+
+REAL_CHANGES = (
+    Change("refine.kernel_px=11", "refine", topics.REFINED, UPSTREAM_OF_REFINE, "ids = {exact = true}"),
+    Change(
+        'depth.method="skip"',
+        "depth",
+        topics.OBJECT_DEPTHS,
+        UPSTREAM_OF_DEPTH,
+        "depth_m = {abs_mm = 0.0}\nmethods = {abs_mm = 0.0}",
+    ),
 )
-def test_real_stages_diverge_where_they_changed(
-    golden: Path, tmp_path: Path, assignment: str, stage: str, topic: str, untouched: tuple[str, ...]
-) -> None:
-    _run(golden, tmp_path / "r.mcap", assignment)
+
+
+@pytest.mark.parametrize("golden", GOLDENS, ids=[p.parent.name for p in GOLDENS])
+@pytest.mark.parametrize("change", REAL_CHANGES, ids=["refine-kernel", "depth-imputation"])
+def test_real_stages_diverge_where_they_changed(golden: Path, tmp_path: Path, change: Change) -> None:
+    # Diff against a fresh replay of the golden's input, so that the test is about the
+    # change alone (test_goldens.py is the one that compares with the accepted outputs).
+    _run(golden, tmp_path / "base.mcap")
+    _run(golden, tmp_path / "r.mcap", change.assignment)
     # Under the defaults the change may stay within tolerance at its own stage (a wider
     # kernel barely moves a bottle's mask) and surface downstream: the divergence then
     # still names the changed stage as the first that differed, and nothing upstream moved.
-    report = diff_sessions(golden, tmp_path / "r.mcap")
+    report = diff_sessions(tmp_path / "base.mcap", tmp_path / "r.mcap")
     assert report.first_divergence is not None, report.table()
-    assert report.first_divergence.upstream_stage == stage, report.table()
+    assert report.first_divergence.upstream_stage == change.stage, report.table()
     counts = {t.topic: t for t in report.topics}
-    for name in untouched:
+    for name in change.untouched:
         assert counts[name].identical == counts[name].matched > 0, name
     # With the changed stage's own topic held exact, the first divergence is that stage.
     strict = tmp_path / "strict.toml"
-    field = "ids" if topic == topics.REFINED else "depth_m"
-    rule = "{exact = true}" if topic == topics.REFINED else "{abs_mm = 0.0}"
-    strict.write_text(
-        f'[topic."{topic}"]\n{field} = {rule}\nmethods = {{abs_mm = 0.0}}\n'
-        if topic == topics.OBJECT_DEPTHS
-        else f'[topic."{topic}"]\n{field} = {rule}\n'
-    )
-    _assert_only_from(diff_sessions(golden, tmp_path / "r.mcap", tolerances=strict), stage, untouched)
+    strict.write_text(f'[topic."{change.topic}"]\n{change.strict_rule}\n')
+    strict_report = diff_sessions(tmp_path / "base.mcap", tmp_path / "r.mcap", tolerances=strict)
+    _assert_only_from(strict_report, change.stage, change.untouched)
 
 
 def test_goldens_exist_for_the_real_pipeline() -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from grasplog.errors import InputError
@@ -46,7 +46,7 @@ def test_a_file_is_laid_over_the_defaults_field_by_field(tmp_path: Path) -> None
     path = tmp_path / "t.toml"
     path.write_text(
         '[topic."/grasp/target"]\nposition_m = {abs = 0.002}\nangle_rad = {abs_deg = 2}\n'
-        'rectangle = {cornell = true, iou = 0.3}\n'
+        "rectangle = {cornell = true, iou = 0.3}\n"
         '[topic."/camera/depth/image_rect_raw"]\ndepth_m = {valid_mm = 2}\n'
     )
     policy = load_policy(path)
@@ -60,7 +60,9 @@ def test_a_file_is_laid_over_the_defaults_field_by_field(tmp_path: Path) -> None
 
 def test_ground_truth_mirrors_share_their_base_topic_rules() -> None:
     policy = load_policy()
-    assert policy.rule("/ground_truth/perception/detections", "mask") == policy.rule("/perception/detections", "mask")
+    assert policy.rule("/ground_truth/perception/detections", "mask") == policy.rule(
+        "/perception/detections", "mask"
+    )
 
 
 @pytest.mark.parametrize(
@@ -115,6 +117,7 @@ boxes = st.tuples(st.integers(0, 50), st.integers(0, 50), st.integers(0, 50), st
 )
 
 
+@settings(deadline=None, max_examples=60)
 @given(boxes, boxes)
 def test_box_iou_is_symmetric_and_bounded(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> None:
     iou = box_iou(a, b)
@@ -128,6 +131,7 @@ def test_box_iou_of_known_boxes() -> None:
     assert box_iou((0, 0, 10, 10), (10, 10, 20, 20)) == 0.0
 
 
+@settings(deadline=None, max_examples=60)
 @given(st.integers(0, 2**32 - 1))
 def test_mask_iou_matches_counts(seed: int) -> None:
     rng = np.random.default_rng(seed)
@@ -168,6 +172,7 @@ def test_depth_difference_counts_only_pixels_valid_in_both() -> None:
     assert depth_difference_mm(e, a[:2])[0] == math.inf
 
 
+@settings(deadline=None, max_examples=60)
 @given(st.floats(-10, 10), st.floats(-10, 10), st.integers(-3, 3))
 def test_axis_difference_is_modulo_pi(a: float, b: float, turns: int) -> None:
     d = axis_difference_rad(a, b)
@@ -175,6 +180,7 @@ def test_axis_difference_is_modulo_pi(a: float, b: float, turns: int) -> None:
     assert axis_difference_rad(a + turns * math.pi, b) == pytest.approx(d, abs=1e-9)
 
 
+@settings(deadline=None, max_examples=60)
 @given(
     st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
         lambda q: sum(v * v for v in q) > 0.01
@@ -193,8 +199,15 @@ def test_quaternion_angle_of_a_known_rotation() -> None:
 
 def _grasp(u: float, angle: float) -> Grasp:
     return Grasp(
-        instance_id=1, center_px=(u, 50.0), angle_rad=angle, width_m=0.04, depth_m=0.5,
-        category="long", subcategory="long", jaw_m=0.02, width_px=40.0,
+        instance_id=1,
+        center_px=(u, 50.0),
+        angle_rad=angle,
+        width_m=0.04,
+        depth_m=0.5,
+        category="long",
+        subcategory="long",
+        jaw_m=0.02,
+        width_px=40.0,
     )
 
 

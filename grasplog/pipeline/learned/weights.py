@@ -14,6 +14,7 @@ their sha256 and the exact command line that produced them (also in
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from dataclasses import dataclass
 from importlib import resources
@@ -121,9 +122,13 @@ def save_checkpoint(
         "state_dict": {k: v.detach().contiguous().clone() for k, v in state_dict.items()},
         "meta": meta,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
+    # Through a buffer: torch.save names the archive's folder after the file, so writing
+    # to the path directly would make the bytes (and the sha256) depend on the file name.
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
     try:
-        torch.save(payload, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(buffer.getvalue())
     except OSError as err:
         msg = f"cannot write the weights file {path}: {err}; check the folder is writable"
         raise ModelError(msg) from err

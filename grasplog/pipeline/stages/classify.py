@@ -29,7 +29,13 @@ from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
 from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
 
-__all__ = ["ClassifyConfig", "SegmenterClassesConfig", "SegmenterClassifier", "ShapeClassifier", "classify_features"]
+__all__ = [
+    "ClassifyConfig",
+    "SegmenterClassesConfig",
+    "SegmenterClassifier",
+    "ShapeClassifier",
+    "classify_features",
+]
 
 
 @dataclass(frozen=True)
@@ -106,7 +112,8 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
     tall = math.isfinite(features.height_m) and features.height_m * 1000.0 >= config.columnar_min_height_mm
     if tall:
         handle = (has_hole and not centred_hole) or (
-            features.defect_depth >= config.handle_min_defect and features.elongation < config.long_min_elongation
+            features.defect_depth >= config.handle_min_defect
+            and features.elongation < config.long_min_elongation
         )
         return ("columnar", "with_handle") if handle else ("columnar", "plain")
     if round_outline:
@@ -114,7 +121,10 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
     thin = features.elongation >= config.long_min_elongation or features.thinness <= config.long_max_thinness
     if not thin:
         return "blade", "blade_with_grasp"
-    if features.tone_split >= config.blade_min_tone_split or features.width_ratio >= config.blade_min_width_ratio:
+    if (
+        features.tone_split >= config.blade_min_tone_split
+        or features.width_ratio >= config.blade_min_width_ratio
+    ):
         return "blade", "blade_with_grasp"
     if size_mm <= config.short_max_mm or has_hole or features.end_ratio >= config.round_min_end_ratio:
         return "blade", "round_grasp"
@@ -149,7 +159,9 @@ class ShapeClassifier:
         intr = observation.calibration.color
         rgb = np.ascontiguousarray(observation.color.rgb())
         return tuple(
-            shape_features(det.mask, depth_m=depth_m, intrinsics=intr, color_rgb=rgb, ring_px=self.config.ring_px)
+            shape_features(
+                det.mask, depth_m=depth_m, intrinsics=intr, color_rgb=rgb, ring_px=self.config.ring_px
+            )
             for det in detections.detections
         )
 

@@ -45,7 +45,7 @@ class ImputationDepthConfig:
     """Share of valid depths cut from each end by trimmed_mean."""
     plane_inlier_m: float = 0.004
     """Smallest inlier band of the robust fits of plane_fit and surface_fill (m)."""
-    plane_max_points: int = 4000
+    plane_max_points: int = 2000
     """Most pixels plane_fit and surface_fill fit to (a regular subsample)."""
 
     def params(self) -> ImputationParams:

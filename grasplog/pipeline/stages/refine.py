@@ -84,8 +84,8 @@ def background_alpha(
 ) -> npt.NDArray[np.float32]:
     """Seed 000 eq. 1 solved for α: ``min(1, ‖I − B‖ / full_difference)`` per pixel, float32."""
     diff = image_rgb.astype(np.float32) - background_rgb.astype(np.float32)
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    return np.minimum(dist / np.float32(full_difference), np.float32(1.0)).astype(np.float32)
+    dist = np.sqrt((diff * diff).sum(axis=2))
+    return np.asarray(np.minimum(dist / np.float32(full_difference), np.float32(1.0)), dtype=np.float32)
 
 
 def _kernel(size: int, shape: KernelShape) -> npt.NDArray[np.uint8]:
@@ -94,17 +94,17 @@ def _kernel(size: int, shape: KernelShape) -> npt.NDArray[np.uint8]:
 
 def refine_mask(mask_u8: npt.NDArray[np.uint8], config: MorphologyRefineConfig) -> npt.NDArray[np.uint8]:
     """Erosion, dilation, opening, closing (eqs. 4-7) and the largest part, on a 0/1 mask."""
-    out = mask_u8
+    out: npt.NDArray[np.uint8] = mask_u8
     if config.erode_px > 0:
-        out = cv2.erode(out, _kernel(config.erode_px, config.kernel_shape))
+        out = np.asarray(cv2.erode(out, _kernel(config.erode_px, config.kernel_shape)), dtype=np.uint8)
     if config.dilate_px > 0:
-        out = cv2.dilate(out, _kernel(config.dilate_px, config.kernel_shape))
+        out = np.asarray(cv2.dilate(out, _kernel(config.dilate_px, config.kernel_shape)), dtype=np.uint8)
     if config.kernel_px > 0:
         k = _kernel(config.kernel_px, config.kernel_shape)
         if config.open:
-            out = cv2.morphologyEx(out, cv2.MORPH_OPEN, k)
+            out = np.asarray(cv2.morphologyEx(out, cv2.MORPH_OPEN, k), dtype=np.uint8)
         if config.close:
-            out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, k)
+            out = np.asarray(cv2.morphologyEx(out, cv2.MORPH_CLOSE, k), dtype=np.uint8)
     if config.keep_largest and np.any(out):
         n, labels, stats, _ = cv2.connectedComponentsWithStats(out, connectivity=8)
         if n > 2:
@@ -128,6 +128,7 @@ class MorphologyRefiner:
         claimed = np.zeros((height, width), dtype=np.int32)
         for det in detections.detections:
             claimed[det.mask] = det.instance_id
+        taken = np.zeros((height, width), dtype=np.bool_)
         image = observation.color.rgb()
         plate = observation.background
         use_matte = (
@@ -142,9 +143,11 @@ class MorphologyRefiner:
             if not np.any(det.mask):
                 masks.append(det.mask)
                 continue
+            taken |= det.mask
             x0, y0, x1, y1 = crop_box(bbox_of_mask(det.mask), margin_px=grow, width=width, height=height)
             sub = det.mask[y0:y1, x0:x1].astype(np.uint8)
             free = (claimed[y0:y1, x0:x1] == 0) | (claimed[y0:y1, x0:x1] == det.instance_id)
+            free &= ~taken[y0:y1, x0:x1] | det.mask[y0:y1, x0:x1]
             if use_matte and plate is not None:
                 alpha = background_alpha(
                     np.ascontiguousarray(image[y0:y1, x0:x1]),
@@ -161,5 +164,7 @@ class MorphologyRefiner:
                 continue
             full = np.zeros((height, width), dtype=np.bool_)
             full[y0:y1, x0:x1] = refined
+            # What this instance took is no longer free for the next ones.
+            taken |= full
             masks.append(full)
         return replace_masks(detections, masks)

@@ -94,8 +94,10 @@ class ClassicalSegmentConfig:
     """A split part must hold at least this share of the piece it was cut from."""
     merge_enclosed_fraction: float = 0.7
     """A piece whose rim is at least this share of one other piece joins it."""
-    merge_fragment_fraction: float = 0.25
+    merge_fragment_fraction: float = 0.35
     """A piece at most this share of its neighbour's size may join it (see merge_gap_px)."""
+    merge_color_delta: float = 8.0
+    """Neighbouring pieces whose mean colours differ by less than this join (CIELAB ΔE; 0 = never)."""
     merge_gap_px: int = 6
     """Pieces this close whose heights agree at the contact join (full-res px)."""
     max_instances: int = 64
@@ -124,6 +126,7 @@ class ClassicalSegmentConfig:
             ("split_min_part", 0 < self.split_min_part < 0.5),
             ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
             ("merge_gap_px", self.merge_gap_px >= 1),
+            ("merge_color_delta", self.merge_color_delta >= 0),
             ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
             ("max_instances", self.max_instances >= 1),
         ]
@@ -145,8 +148,10 @@ class TableSegmentation:
 
 def _table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> Mask:
     """Pixels whose (L, a, b) bin holds less than ``share`` of the table pixels (smoothed)."""
-    idx = (lab[:, :, 0].astype(np.int32) >> 5) * 256 + (lab[:, :, 1].astype(np.int32) >> 4) * 16 + (
-        lab[:, :, 2].astype(np.int32) >> 4
+    idx = (
+        (lab[:, :, 0].astype(np.int32) >> 5) * 256
+        + (lab[:, :, 1].astype(np.int32) >> 4) * 16
+        + (lab[:, :, 2].astype(np.int32) >> 4)
     )
     counts = np.bincount(idx[table], minlength=2048).astype(np.float64).reshape(8, 16, 16)
     total = counts.sum()
@@ -209,6 +214,21 @@ def _depth_cuts(depth_m: F32, *, jump_m: float, jump_rel: float) -> Mask:
     return cuts
 
 
+def _gap_cuts(depth_m: F32, *, jump_m: float, jump_rel: float, window: int) -> Mask:
+    """Missing pixels lying between a near and a far surface (the sensor drops depth at a jump).
+
+    Without this, a band of missing depth along a step would join the objects on either
+    side of it whenever the colour marks both as foreground.
+    """
+    valid = depth_m > 0
+    kernel = np.ones((window, window), dtype=np.uint8)
+    near = cv2.erode(np.where(valid, depth_m, np.float32(1e6)).astype(np.float32), kernel)
+    far = cv2.dilate(np.where(valid, depth_m, np.float32(0.0)).astype(np.float32), kernel)
+    seen = far > 0
+    limit = np.maximum(np.float32(jump_m), np.float32(jump_rel) * near)
+    return np.asarray(~valid & seen & (far - near > limit), dtype=np.bool_)
+
+
 def _propagate(labels: I32, allowed: Mask, iterations: int) -> I32:
     """Grow labels into ``allowed`` unlabelled pixels, one pixel per iteration (max label wins)."""
     if iterations <= 0:
@@ -224,6 +244,14 @@ def _propagate(labels: I32, allowed: Mask, iterations: int) -> I32:
     return lab16.astype(np.int32)
 
 
+def _lab_float(lab: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+    """OpenCV's 8-bit CIELAB as L in [0, 100] and signed a, b."""
+    out = lab.astype(np.float32)
+    out[:, :, 0] *= np.float32(100.0 / 255.0)
+    out[:, :, 1:] -= np.float32(128.0)
+    return out
+
+
 def _find(parent: list[int], i: int) -> int:
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -234,11 +262,14 @@ def _find(parent: list[int], i: int) -> int:
 def _merge_pieces(
     labels: I32,
     heights_m: F32,
+    fg: Mask,
     *,
     step_m: float,
     gap_px: int,
     enclosed_fraction: float,
     fragment_fraction: float,
+    lab: npt.NDArray[np.uint8],
+    color_delta: float,
 ) -> I32:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
@@ -247,22 +278,31 @@ def _merge_pieces(
     off by missing depth: a screwdriver's ferrule, a bit of a bottle's label); a piece whose rim is at least
     ``enclosed_fraction`` one other piece joins it (the inside of a mug, a bottle's cap
     ringed by its shoulder). A stacked object stands far above the one below it at
-    their contact, so the two stay apart.
+    their contact, so the two stay apart. Neighbours whose mean colours differ by
+    less than ``color_delta`` (CIELAB ΔE) join whatever their heights: a mug's inside seen
+    over its rim, in the mug's own colour.
     """
     n = int(labels.max())
     if n < 2:
         return labels
+    lab_f = _lab_float(lab)
+    flat = labels.reshape(-1)
+    counts = np.maximum(np.bincount(flat, minlength=n + 1), 1).astype(np.float64)
+    means = np.stack(
+        [np.bincount(flat, weights=lab_f[:, :, c].reshape(-1), minlength=n + 1) / counts for c in range(3)],
+        axis=1,
+    )
     parent = list(range(n + 1))
     k = 2 * gap_px + 1
     kernel = np.ones((k, k), dtype=np.uint8)
     ring_kernel = np.ones((3, 3), dtype=np.uint8)
     height, width = labels.shape
-    h0 = np.nan_to_num(heights_m, nan=np.nan)
+    h0 = heights_m
     boxes = label_boxes(labels)
     areas = np.bincount(labels.reshape(-1), minlength=n + 1)
-    for label, (x0, y0, x1, y1) in sorted(boxes.items()):
-        x0, y0 = max(0, x0 - gap_px - 2), max(0, y0 - gap_px - 2)
-        x1, y1 = min(width, x1 + gap_px + 2), min(height, y1 + gap_px + 2)
+    for label, (bx0, by0, bx1, by1) in sorted(boxes.items()):
+        x0, y0 = max(0, bx0 - gap_px - 2), max(0, by0 - gap_px - 2)
+        x1, y1 = min(width, bx1 + gap_px + 2), min(height, by1 + gap_px + 2)
         sub = labels[y0:y1, x0:x1] == label
         sub_u8 = sub.astype(np.uint8)
         lab_sub = labels[y0:y1, x0:x1]
@@ -271,6 +311,8 @@ def _merge_pieces(
         neighbours = np.unique(lab_sub[near])
         neighbours = neighbours[(neighbours > label)]
         ring = (cv2.dilate(sub_u8, ring_kernel, iterations=2) > 0) & ~sub
+        # Unlabelled foreground on the rim (a band of missing depth) is neither side.
+        ring &= (lab_sub > 0) | ~fg[y0:y1, x0:x1]
         ring_labels = lab_sub[ring]
         for other in neighbours.tolist():
             if _find(parent, other) == _find(parent, label):
@@ -285,11 +327,17 @@ def _merge_pieces(
             small = min(areas[label], areas[other]) <= fragment_fraction * max(areas[label], areas[other])
             if small and ha.size >= 2 and hb.size >= 2:
                 joined = abs(float(np.median(ha)) - float(np.median(hb))) <= step_m
+            if not joined and color_delta > 0 and np.any(other_near) and np.any(mine_near):
+                delta = means[label] - means[other]
+                joined = float(np.sqrt((delta * delta).sum())) < color_delta
             if not joined and ring_labels.size:
                 share_mine = float(np.count_nonzero(ring_labels == other)) / ring_labels.size
                 joined = share_mine >= enclosed_fraction
             if not joined:
-                other_ring = (cv2.dilate(other_mask.astype(np.uint8), ring_kernel, iterations=2) > 0) & ~other_mask
+                other_ring = (
+                    cv2.dilate(other_mask.astype(np.uint8), ring_kernel, iterations=2) > 0
+                ) & ~other_mask
+                other_ring &= (lab_sub > 0) | ~fg[y0:y1, x0:x1]
                 o_labels = lab_sub[other_ring]
                 # The other piece's ring may leave the crop: only judge it when it does not.
                 ox0, oy0, ox1, oy1 = bbox_of_mask(other_mask)
@@ -312,9 +360,9 @@ def _split_by_cores(
     """
     out = labels.copy()
     next_label = int(labels.max()) + 1
-    for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
-        x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
-        x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
+    for label, (bx0, by0, bx1, by1) in sorted(label_boxes(labels).items()):
+        x0, y0 = max(0, bx0 - 1), max(0, by0 - 1)
+        x1, y1 = min(labels.shape[1], bx1 + 1), min(labels.shape[0], by1 + 1)
         sub = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
         dist = cv2.distanceTransform(sub, cv2.DIST_L2, 3)
         peak = float(dist.max())
@@ -384,7 +432,9 @@ def segment_table_scene(
     )
     empty = np.zeros(z.shape, dtype=np.int32)
     if plane is None:
-        return TableSegmentation(labels=empty, heights_m=np.full(z.shape, np.nan, np.float32), plane=None, step=step)
+        return TableSegmentation(
+            labels=empty, heights_m=np.full(z.shape, np.nan, np.float32), plane=None, step=step
+        )
     h = plane_heights_m(z, ray_x, ray_y, plane)
     valid = np.isfinite(h)
     h0 = np.where(valid, h, np.float32(0.0))
@@ -398,7 +448,7 @@ def segment_table_scene(
     mean_h = cv2.blur(h0 * flat_f, (win, win)) / np.maximum(cv2.blur(flat_f, (win, win)), np.float32(1e-3))
     low = flat & (mean_h > config.flat_height_mm / 1000.0)
     table = valid & (np.abs(h0) <= config.plane_inlier_mm / 1000.0) & ~low
-    lab = cv2.cvtColor(color, cv2.COLOR_RGB2LAB)
+    lab = np.asarray(cv2.cvtColor(color, cv2.COLOR_RGB2LAB), dtype=np.uint8)
     rare = _table_color_rare(lab, table, config.table_color_share)
     open2 = np.ones((2, 2), np.uint8)
     high_raw = high
@@ -414,18 +464,22 @@ def segment_table_scene(
         thin = cv2.morphologyEx((low & (rare | ~near_high)).astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
     fg = high | thin
     cuts = _depth_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
-    _, labels = cv2.connectedComponents((fg & ~cuts).astype(np.uint8), connectivity=4)
-    labels = labels.astype(np.int32)
+    cuts |= _gap_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel, window=5)
+    _, cc = cv2.connectedComponents((fg & ~cuts).astype(np.uint8), connectivity=4)
+    labels: I32 = np.asarray(cc, dtype=np.int32)
     min_area_work = max(1, config.min_area_px // (step * step))
     labels = _drop_small(labels, max(2, min_area_work // 8))
     labels = _propagate(labels, fg, 2)
     labels = _merge_pieces(
         labels,
         h,
+        fg,
         step_m=config.depth_jump_mm / 1000.0,
         gap_px=max(1, round(config.merge_gap_px / step)),
         enclosed_fraction=config.merge_enclosed_fraction,
         fragment_fraction=config.merge_fragment_fraction,
+        lab=lab,
+        color_delta=config.merge_color_delta,
     )
     labels = _split_by_cores(
         labels,
@@ -458,9 +512,7 @@ def _keep_objects(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min_co
     boxes = label_boxes(labels)
     out = labels.copy()
     kernel = np.ones((3, 3), dtype=np.uint8)
-    lab_f = lab.astype(np.float32)
-    lab_f[:, :, 0] *= np.float32(100.0 / 255.0)
-    lab_f[:, :, 1:] -= np.float32(128.0)
+    lab_f = _lab_float(lab)
     for label in range(1, n + 1):
         if counts[label] == 0 or high_counts[label] >= 0.3 * counts[label]:
             continue
@@ -468,7 +520,9 @@ def _keep_objects(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min_co
         x0, y0 = max(0, x0 - 4), max(0, y0 - 4)
         x1, y1 = min(labels.shape[1], x1 + 4), min(labels.shape[0], y1 + 4)
         sub = labels[y0:y1, x0:x1] == label
-        ring = (cv2.dilate(sub.astype(np.uint8), kernel, iterations=3) > 0) & ~sub & (labels[y0:y1, x0:x1] == 0)
+        ring = (
+            (cv2.dilate(sub.astype(np.uint8), kernel, iterations=3) > 0) & ~sub & (labels[y0:y1, x0:x1] == 0)
+        )
         if not np.any(ring):
             continue
         region = lab_f[y0:y1, x0:x1]
@@ -525,14 +579,24 @@ class ClassicalSegmenter:
             cy=intr.cy * height / intr.height,
             config=self.config,
             seed=self.context.seed,
-            background_rgb=None if observation.background is None else np.ascontiguousarray(observation.background.rgb()),
+            background_rgb=None
+            if observation.background is None
+            else np.ascontiguousarray(observation.background.rgb()),
         )
         plate = observation.background
         plate_rgb = None
-        if plate is not None and self.config.use_background and plate.pixels.shape == observation.color.pixels.shape:
+        if (
+            plate is not None
+            and self.config.use_background
+            and plate.pixels.shape == observation.color.pixels.shape
+        ):
             plate_rgb = np.ascontiguousarray(plate.rgb())
         detections = self._detections(
-            result, width=width, height=height, color_rgb=np.ascontiguousarray(observation.color.rgb()), plate_rgb=plate_rgb
+            result,
+            width=width,
+            height=height,
+            color_rgb=np.ascontiguousarray(observation.color.rgb()),
+            plate_rgb=plate_rgb,
         )
         return DetectionArray(
             stamp_ns=observation.stamp_ns,
@@ -582,8 +646,12 @@ class ClassicalSegmenter:
         dets: list[Detection] = []
         for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
             piece = labels[y0:y1, x0:x1] == label
-            support = float(np.count_nonzero(piece & (h0[y0:y1, x0:x1] > thr))) / float(np.count_nonzero(piece))
-            mask = upsample_label_crop(labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height)
+            support = float(np.count_nonzero(piece & (h0[y0:y1, x0:x1] > thr))) / float(
+                np.count_nonzero(piece)
+            )
+            mask = upsample_label_crop(
+                labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height
+            )
             if plate_rgb is not None:
                 mask = self._plate_refine(mask, color_rgb=color_rgb, plate_rgb=plate_rgb, step=step)
             area = int(np.count_nonzero(mask))

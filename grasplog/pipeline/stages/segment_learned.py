@@ -22,6 +22,7 @@ from grasplog.pipeline.registry import StageContext, register
 from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
 
 if TYPE_CHECKING:
+    from grasplog.pipeline.learned.inference import DecodeParams
     from grasplog.pipeline.learned.model import SegmenterNet
 
 __all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
@@ -105,7 +106,7 @@ class LearnedSegmenter:
             raise ModelError(msg) from err
         model.eval()
         self._model: SegmenterNet = model.to(memory_format=torch.channels_last)
-        self._params = DecodeParams(
+        self._params: DecodeParams = DecodeParams(
             fg_threshold=config.fg_threshold,
             center_threshold=config.center_threshold,
             min_area_px=config.min_area_px,
@@ -115,6 +116,16 @@ class LearnedSegmenter:
             if sub not in SUBCATEGORY_TO_CATEGORY:
                 msg = f"the weights in {path} predict an unknown subcategory {sub!r}; expected names from grasplog.types.SUBCATEGORIES"
                 raise ModelError(msg)
+
+    @property
+    def network(self) -> SegmenterNet:
+        """The torch module (eval mode, channels-last)."""
+        return self._model
+
+    @property
+    def decode_params(self) -> DecodeParams:
+        """The decoding thresholds built from the config."""
+        return self._params
 
     def model_info(self) -> tuple[tuple[str, str], ...]:
         """(model name, sha256) of the weights in use."""

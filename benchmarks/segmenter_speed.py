@@ -1,0 +1,119 @@
+"""Learned segmenter latency per 640×480 frame on one CPU core (target ≤ 60 ms).
+
+Runs ``segment.learned`` with ``pipeline.threads = 1`` (torch pinned to one intra-op
+thread, deterministic algorithms on) on rendered bench-v1 frames, so decoding sees
+real instance counts, and reports the median and the minimum over the frames, split
+into network input, forward pass and decoding. The classical segmenter runs on the same
+frames in the same process as the baseline. Figures swing 1.5-2.5× with the machine's
+load (DESIGN.md §8): the minimum is the figure of an idle core, the median the one the
+run saw; the load average is printed beside them.
+
+Usage::
+
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v1]
+
+The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from grasplog.datasets.presets import scene_spec
+from grasplog.datasets.synthetic import render_scene
+from grasplog.pipeline.config import apply_overrides
+from grasplog.pipeline.registry import get_stage
+
+TARGET_MS = 60.0
+
+
+def _ms(values: Sequence[float]) -> tuple[float, float]:
+    return float(np.median(values)) * 1000, float(np.min(values)) * 1000
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--weights", default="segmenter-v1")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
+    from grasplog.pipeline.depthmap import depth_in_color_frame
+
+    config = apply_overrides(
+        segmenter="learned", assignments=["pipeline.threads=1", f'segment.weights="{args.weights}"']
+    )
+    stage = config.stage("segment")
+    learned = get_stage("segment", "learned").factory(stage.params, config.context)
+    classical_cfg = apply_overrides(assignments=["pipeline.threads=1"]).stage("segment")
+    classical = get_stage("segment", "classical").factory(classical_cfg.params, config.context)
+    scenes = [render_scene(scene_spec("bench-v1", seed=(1 << 41) + i)) for i in range(args.frames)]
+    params = sum(p.numel() for p in learned.network.parameters())
+    print(f"model {learned.model_info()[0][0]}: {params} parameters, input width {learned.spec.input_width} px")
+    print(f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()[0]:.2f}")
+
+    for scene in scenes[:3]:  # warm-up
+        learned.segment(scene.observation)
+    total, prep, fwd, dec, base = [], [], [], [], []
+    counts = []
+    for scene in scenes:
+        obs = scene.observation
+        t0 = time.perf_counter()
+        dets = learned.segment(obs)
+        t1 = time.perf_counter()
+        total.append(t1 - t0)
+        counts.append(len(dets))
+        # the same work split into its parts
+        t0 = time.perf_counter()
+        x = torch.from_numpy(prepare_input(learned.spec, obs.color.rgb(), depth_in_color_frame(obs)))[None]
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            raw = learned.network(x.contiguous(memory_format=torch.channels_last))
+        t2 = time.perf_counter()
+        decode_outputs(
+            learned.spec, raw, frame_width=obs.color.width, frame_height=obs.color.height, params=learned.decode_params
+        )
+        t3 = time.perf_counter()
+        prep.append(t1 - t0)
+        fwd.append(t2 - t1)
+        dec.append(t3 - t2)
+        t0 = time.perf_counter()
+        classical.segment(obs)
+        base.append(time.perf_counter() - t0)
+    print(f"{len(scenes)} frames of 640×480, {np.mean(counts):.1f} detections per frame")
+    print(f"{'part':<22} {'median ms':>10} {'min ms':>8}")
+    for name, values in (
+        ("learned, whole stage", total),
+        ("  input (resize, depth)", prep),
+        ("  forward", fwd),
+        ("  decode", dec),
+        ("classical (baseline)", base),
+    ):
+        med, low = _ms(values)
+        print(f"{name:<22} {med:>10.1f} {low:>8.1f}")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    med, low = _ms(total)
+    base_med, _ = _ms(base)
+    result = {
+        "benchmark": "segmenter_speed",
+        "value": round(med, 2),
+        "min": round(low, 2),
+        "unit": "ms_per_frame_1_thread",
+        "baseline": round(base_med, 2),
+        "ratio": round(med / base_med, 3),
+        "target": TARGET_MS,
+    }
+    print(json.dumps(result, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,122 @@
+"""Training the learned segmenter: loss goes down, runs are bit-reproducible, options are checked."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from grasplog.datasets.training import (
+    EVAL_SEED_BASE,
+    TrainingSample,
+    TrainOptions,
+    augment_sample,
+    toy_scene_factory,
+    train_scene_seed,
+    train_segmenter,
+)
+from grasplog.errors import InputError
+from grasplog.pipeline.learned.model import ModelSpec
+from grasplog.pipeline.learned.weights import load_checkpoint, sha256_file
+
+SPEC = ModelSpec(input_width=96, widths=(8, 12, 16, 24, 32), decoder_channels=16, head_channels=12)
+
+
+def _options(output: Path, **kw: object) -> TrainOptions:
+    base: dict[str, object] = {
+        "output": output,
+        "scenes": 24,
+        "epochs": 6,
+        "seed": 3,
+        "threads": 1,
+        "batch_size": 6,
+        "crop_px": (96, 72),
+        "spec": SPEC,
+        "scene_factory": toy_scene_factory,
+        "log_every": 2,
+    }
+    base.update(kw)
+    return TrainOptions(**base)  # type: ignore[arg-type]
+
+
+def test_training_reduces_the_loss_and_is_bit_reproducible(tmp_path: Path) -> None:
+    rng_before = torch.get_rng_state()
+    a = train_segmenter(_options(tmp_path / "a.pt"))
+    b = train_segmenter(_options(tmp_path / "b.pt"))
+    assert torch.equal(torch.get_rng_state(), rng_before), "training must not touch the global generator"
+    assert a.epoch_losses[-1] < 0.9 * a.epoch_losses[0]
+    assert a.epoch_losses == b.epoch_losses
+    ca, cb = load_checkpoint(a.output), load_checkpoint(b.output)
+    assert ca.state_dict.keys() == cb.state_dict.keys()
+    for key, value in ca.state_dict.items():
+        assert torch.equal(value, cb.state_dict[key]), key
+    assert a.sha256 == sha256_file(a.output) == b.sha256
+    assert ca.spec == SPEC
+    assert ca.meta["options"]["seed"] == 3
+    assert not (tmp_path / "a.partial.pt").exists()
+    assert "sha256" in a.summary()
+
+
+def test_another_seed_gives_other_weights(tmp_path: Path) -> None:
+    a = train_segmenter(_options(tmp_path / "a.pt", epochs=1))
+    b = train_segmenter(_options(tmp_path / "b.pt", epochs=1, seed=4))
+    assert a.sha256 != b.sha256
+
+
+def test_metrics_log_is_json_lines(tmp_path: Path) -> None:
+    report = train_segmenter(_options(tmp_path / "w.pt", epochs=2))
+    lines = [json.loads(line) for line in report.metrics_path.read_text().splitlines()]
+    assert report.metrics_path == tmp_path / "w.metrics.jsonl"
+    assert lines[0]["event"] == "start"
+    assert lines[-1] == {**lines[-1], "event": "done", "sha256": report.sha256, "steps": report.steps}
+    steps = [line for line in lines if line["event"] == "step"]
+    assert steps[0]["step"] == 0
+    assert {"total", "fg", "center", "offset", "subcategory", "kind", "lr"} <= set(steps[0])
+    assert [line["epoch"] for line in lines if line["event"] == "epoch"] == [0, 1]
+
+
+def test_options_are_validated(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"\.pt"):
+        train_segmenter(_options(tmp_path / "w.bin"))
+    with pytest.raises(InputError, match="scenes"):
+        train_segmenter(_options(tmp_path / "w.pt", scenes=0))
+
+
+def test_training_seeds_never_reach_the_evaluation_seeds() -> None:
+    assert train_scene_seed(0, 0) == 0
+    assert train_scene_seed(1000, 999_999) < EVAL_SEED_BASE
+
+
+def _sample() -> TrainingSample:
+    return toy_scene_factory(5, "isolated", ModelSpec(input_width=160))
+
+
+def test_background_replacement_keeps_the_objects() -> None:
+    sample = _sample()
+    out = augment_sample(
+        sample, np.random.default_rng(1), augment=False, replace_background=True, crop_px=(160, 120)
+    )
+    assert np.array_equal(out.ids, sample.ids)
+    assert np.array_equal(out.depth_mm, sample.depth_mm)
+    import cv2
+
+    inner = cv2.erode((sample.ids > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert np.array_equal(out.rgb[inner], sample.rgb[inner])
+    assert not np.array_equal(out.rgb[~(sample.ids > 0)], sample.rgb[~(sample.ids > 0)])
+
+
+def test_augmentation_moves_labels_with_pixels() -> None:
+    sample = _sample()
+    out = augment_sample(sample, np.random.default_rng(2), augment=True, replace_background=False, crop_px=(96, 64))
+    assert out.rgb.shape == (64, 96, 3)
+    assert out.ids.shape == out.depth_mm.shape == (64, 96)
+    assert set(np.unique(out.ids).tolist()) <= set(np.unique(sample.ids).tolist())
+    # objects stand above the table in the toy scenes: depth and labels moved together
+    on = out.ids > 0
+    valid = out.depth_mm > 0
+    if (on & valid).any():
+        assert out.depth_mm[on & valid].max() < 600
+    assert np.all(out.depth_mm[~on & valid] == 600)

@@ -1,0 +1,113 @@
+"""classify.shape on drawn shapes and synthetic-cell scenes; classify.segmenter passes through."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scene_drawing import Prism, disc, draw_scene, rect, union
+
+from grasplog.pipeline.config import resolve_config
+from grasplog.pipeline.masks import bbox_of_mask
+from grasplog.pipeline.registry import StageContext, get_stage
+from grasplog.pipeline.stages.classify import ClassifyConfig, SegmenterClassifier, ShapeClassifier
+from grasplog.types import Detection, DetectionArray, Observation
+
+
+def _detections(obs: Observation, masks: list[np.ndarray]) -> DetectionArray:
+    dets = tuple(
+        Detection(
+            instance_id=i,
+            bbox_px=bbox_of_mask(m),
+            category="long",
+            subcategory="long",
+            score=0.9,
+            mask=m,
+        )
+        for i, m in enumerate(masks, start=1)
+    )
+    return DetectionArray(stamp_ns=obs.stamp_ns, width=640, height=480, detections=dets)
+
+
+def _classify(prisms: list[Prism]) -> list[tuple[str, str]]:
+    obs, truth = draw_scene(prisms)
+    out = ShapeClassifier(ClassifyConfig(), StageContext())(obs, _detections(obs, truth))
+    return [(d.category, d.subcategory) for d in out]
+
+
+BLUE, STEEL, BLACK = (40, 80, 170), (175, 178, 182), (30, 30, 32)
+
+
+@pytest.mark.parametrize(
+    ("prism", "expected"),
+    [
+        (Prism(disc(320, 240, 38, hole=25), 0.020, (200, 170, 110)), ("circle", "hollow")),  # tape roll
+        (Prism(disc(320, 240, 12, hole=5), 0.003, STEEL), ("circle", "hollow")),  # washer
+        (Prism(disc(320, 240, 38), 0.025, BLACK), ("circle", "solid")),  # puck
+        (Prism(disc(320, 240, 33), 0.205, (40, 150, 70)), ("columnar", "plain")),  # standing bottle
+        (Prism(rect(320, 240, 200, 66, 20), 0.066, (40, 150, 70)), ("columnar", "plain")),  # lying bottle
+        (
+            Prism(union(disc(300, 240, 41), rect(356, 240, 34, 12, 0)), 0.095, (190, 40, 40)),
+            ("columnar", "with_handle"),
+        ),  # mug from above
+        (Prism(rect(320, 240, 140, 11, 35), 0.012, BLUE), ("long", "long")),  # pen
+        (Prism(rect(320, 240, 300, 32, -10), 0.0025, (230, 232, 220)), ("long", "long")),  # ruler
+        (Prism(rect(320, 240, 44, 7, 0), 0.010, STEEL), ("blade", "round_grasp")),  # screw
+        (
+            Prism(
+                union(rect(260, 240, 150, 13, 0), disc(180, 240, 18), disc(340, 240, 19, hole=8)),
+                0.006,
+                STEEL,
+            ),
+            ("blade", "round_grasp"),
+        ),  # spanner
+    ],
+)
+def test_single_colour_shapes(prism: Prism, expected: tuple[str, str]) -> None:
+    assert _classify([prism]) == [expected]
+
+
+def test_two_tone_knife_is_a_blade_with_grasp_part() -> None:
+    handle = Prism(rect(250, 240, 105, 24, 0), 0.017, (100, 60, 30))
+    blade = Prism(rect(365, 240, 125, 20, 0), 0.008, STEEL)
+    obs, truth = draw_scene([handle, blade])
+    out = ShapeClassifier(ClassifyConfig(), StageContext())(obs, _detections(obs, [truth[0] | truth[1]]))
+    assert (out.detections[0].category, out.detections[0].subcategory) == ("blade", "blade_with_grasp")
+
+
+def test_ids_masks_scores_and_boxes_are_kept() -> None:
+    obs, truth = draw_scene(
+        [Prism(disc(200, 200, 30), 0.02, BLACK), Prism(rect(450, 300, 140, 11, 0), 0.012, BLUE)]
+    )
+    dets = _detections(obs, truth)
+    out = ShapeClassifier(ClassifyConfig(), StageContext())(obs, dets)
+    for a, b in zip(dets, out, strict=True):
+        assert (a.instance_id, a.bbox_px, a.score) == (b.instance_id, b.bbox_px, b.score)
+        assert a.mask is b.mask
+
+
+def test_segmenter_classes_pass_through_and_both_are_registered() -> None:
+    obs, truth = draw_scene([Prism(disc(200, 200, 30), 0.02, BLACK)])
+    dets = _detections(obs, truth)
+    assert (
+        SegmenterClassifier(get_stage("classify", "segmenter").config_cls(), StageContext())(obs, dets)
+        is dets
+    )
+    assert resolve_config([]).stage("classify").impl == "shape"
+    assert resolve_config([{"classify": {"impl": "segmenter"}}]).stage("classify").impl == "segmenter"
+
+
+def test_synthetic_cell_isolated_objects_are_classified() -> None:
+    from grasplog.datasets.synthetic import make_scene
+
+    classifier = ShapeClassifier(ClassifyConfig(), StageContext())
+    right = total = 0
+    for seed in range(910, 925):
+        scene = make_scene(seed=seed, preset="isolated")
+        obs = scene.observation
+        # Classify the true masks: this measures the classifier, not the segmenter.
+        dets = _detections(obs, [t.mask for t in scene.truth])
+        out = classifier(obs, dets)
+        for det, truth in zip(out, scene.truth, strict=True):
+            total += 1
+            right += (det.category, det.subcategory) == (truth.category, truth.subcategory)
+    assert right / total >= 0.8, (right, total)

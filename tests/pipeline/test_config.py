@@ -1,0 +1,187 @@
+"""The pipeline config: `grasplog config` round trip, partial files, unknown keys, --set, precedence."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from grasplog.cli import main
+from grasplog.errors import ConfigError
+from grasplog.pipeline.config import (
+    DEFAULT_IMPLEMENTATIONS,
+    apply_overrides,
+    default_config,
+    load_config_file,
+    parse_set,
+    resolve_config,
+)
+from grasplog.pipeline.registry import SLOTS, get_stage
+
+
+def test_printed_toml_parses_back_to_the_same_config(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config"]) == 0
+    text = capsys.readouterr().out
+    parsed = tomllib.loads(text)
+    assert set(parsed) == {"pipeline", *SLOTS}
+    assert resolve_config([parsed]).canonical_json() == default_config().canonical_json()
+
+
+def test_printed_toml_names_every_stage_and_comments_every_parameter(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["config"]) == 0
+    text = capsys.readouterr().out
+    config = default_config()
+    for stage in config.stages:
+        assert f"[{stage.slot}]" in text
+        assert f'impl = "{DEFAULT_IMPLEMENTATIONS[stage.slot]}"' in text
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if "=" in line and not line.startswith(("#", "[", "impl")) and lines[i - 1].strip():
+            assert lines[i - 1].startswith("#"), f"parameter without a comment: {line}"
+
+
+def test_no_comments_round_trips_too(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "--no-comments"]) == 0
+    text = capsys.readouterr().out
+    assert not [line for line in text.splitlines()[1:] if line.startswith("#")]
+    assert resolve_config([tomllib.loads(text)]).sha256() == default_config().sha256()
+
+
+def test_partial_file_overrides_only_what_it_names(tmp_path: Path) -> None:
+    path = tmp_path / "p.toml"
+    path.write_text("[refine]\nkernel_px = 7\n[pipeline]\nseed = 3\n")
+    config = apply_overrides(config_file=path)
+    assert config.stage("refine").params.kernel_px == 7
+    assert config.context.seed == 3
+    default = default_config()
+    for slot in SLOTS:
+        if slot != "refine":
+            assert config.stage(slot).as_dict() == default.stage(slot).as_dict()
+    assert config.stage("refine").params.close is default.stage("refine").params.close
+
+
+@pytest.mark.parametrize(
+    ("layer", "names"),
+    [
+        ({"segment": {"min_area": 3}}, ["min_area", "[segment]"]),
+        ({"refine": {"kernel": 3, "opn": True}}, ["kernel", "opn", "[refine]"]),
+        ({"pipeline": {"threads_count": 2}}, ["threads_count", "[pipeline]"]),
+        ({"segmentation": {"impl": "classical"}}, ["[segmentation]"]),
+    ],
+)
+def test_unknown_keys_are_refused_by_name(layer: dict[str, dict[str, object]], names: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        resolve_config([layer])
+    for name in names:
+        assert name in str(info.value)
+
+
+def test_unknown_key_in_a_file_fails_the_cli_with_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[classify]\ncolumnar_height = 1.0\n")
+    assert main(["config", "--config", str(path)]) == 2
+    assert "columnar_height" in capsys.readouterr().err
+
+
+def test_bad_toml_and_missing_file_are_config_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[refine\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config_file(bad)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config_file(tmp_path / "none.toml")
+
+
+def test_set_values_are_toml_typed() -> None:
+    layer = parse_set(
+        [
+            "refine.kernel_px=3",
+            "refine.matte_full_difference=12.5",
+            "refine.open=false",
+            'refine.kernel_shape="rect"',
+            "segment.impl=classical",
+        ]
+    )
+    assert layer == {
+        "refine": {"kernel_px": 3, "matte_full_difference": 12.5, "open": False, "kernel_shape": "rect"},
+        "segment": {"impl": "classical"},
+    }
+    config = resolve_config([layer])
+    params = config.stage("refine").params
+    assert (params.kernel_px, params.matte_full_difference, params.open, params.kernel_shape) == (
+        3,
+        12.5,
+        False,
+        "rect",
+    )
+
+
+def test_set_ints_widen_to_floats_but_strings_do_not_pass_as_numbers() -> None:
+    assert (
+        resolve_config([parse_set(["refine.matte_full_difference=12"])])
+        .stage("refine")
+        .params.matte_full_difference
+        == 12.0
+    )
+    with pytest.raises(ConfigError, match=r"refine\.kernel_px"):
+        resolve_config([parse_set(['refine.kernel_px="5"'])])
+    with pytest.raises(ConfigError, match=r"stage\.param=value"):
+        parse_set(["kernel_px=5"])
+
+
+def test_precedence_set_over_file_over_session_over_defaults(tmp_path: Path) -> None:
+    session = {"refine": {"kernel_px": 9, "erode_px": 1, "dilate_px": 2}, "pipeline": {"seed": 11}}
+    path = tmp_path / "f.toml"
+    path.write_text("[refine]\nkernel_px = 7\nerode_px = 3\n")
+    config = apply_overrides(session, config_file=path, assignments=["refine.kernel_px=5"])
+    params = config.stage("refine").params
+    assert params.kernel_px == 5  # --set
+    assert params.erode_px == 3  # --config
+    assert params.dilate_px == 2  # session
+    assert params.matte_margin_px == default_config().stage("refine").params.matte_margin_px  # default
+    assert config.context.seed == 11
+
+
+def test_choosing_another_impl_drops_the_old_parameters() -> None:
+    config = resolve_config(
+        [{"classify": {"columnar_min_height_mm": 30.0}}, {"classify": {"impl": "segmenter"}}]
+    )
+    assert config.stage("classify").impl == "segmenter"
+    assert config.stage("classify").as_dict() == {"impl": "segmenter"}
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    kernel_px=st.integers(0, 31),
+    threshold_mm=st.floats(0.5, 50.0, allow_nan=False),
+    seed=st.integers(0, 2**31 - 1),
+    shape=st.sampled_from(["ellipse", "rect", "cross"]),
+)
+def test_any_valid_config_round_trips_through_toml(
+    kernel_px: int, threshold_mm: float, seed: int, shape: str
+) -> None:
+    config = resolve_config(
+        [
+            {
+                "pipeline": {"seed": seed},
+                "refine": {"kernel_px": kernel_px, "kernel_shape": shape},
+                "segment": {"height_threshold_mm": threshold_mm, "flat_height_mm": min(threshold_mm, 2.5)},
+            }
+        ]
+    )
+    again = resolve_config([tomllib.loads(config.to_toml())])
+    assert again.canonical_json() == config.canonical_json()
+
+
+def test_every_registered_default_stage_builds() -> None:
+    config = default_config()
+    for stage in config.stages:
+        info = get_stage(stage.slot, stage.impl)
+        assert isinstance(stage.params, info.config_cls)

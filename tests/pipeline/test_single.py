@@ -1,0 +1,217 @@
+"""`grasplog plan` on the real captures, its input checks, RESULT.json, overlay and determinism."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from grasplog import topics
+from grasplog.cli import main
+from grasplog.errors import InputError
+from grasplog.pipeline.camera_file import load_camera_json, load_frame
+from grasplog.pipeline.config import default_config
+from grasplog.pipeline.core import Pipeline
+from grasplog.pipeline.single import plan_frame
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "6dof_graspnet_demo"
+CAMERA = DATA / "camera.json"
+OBJECT_KEYS = {"id", "category", "subcategory", "score", "bbox_px", "mask_area_px", "depth_m", "grasp"}
+GRASP_KEYS = {"center_px", "angle_rad", "width_m", "position_camera_m", "feasible"}
+
+
+def _inputs(name: str) -> dict[str, str]:
+    return {
+        "rgb_path": str(DATA / f"{name}_color.png"),
+        "depth_path": str(DATA / f"{name}_depth_mm.png"),
+        "camera_path": str(CAMERA),
+    }
+
+
+def _object_pixels(name: str) -> np.ndarray:
+    data = np.load(DATA / f"{name}.DERIVED_plain.npz", allow_pickle=False)
+    K, pc = data["intrinsics_matrix"], data["smoothed_object_pc"]
+    u = np.round(pc[:, 0] / pc[:, 2] * K[0, 0] + K[0, 2]).astype(int)
+    v = np.round(pc[:, 1] / pc[:, 2] * K[1, 1] + K[1, 2]).astype(int)
+    ok = (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+    cloud = np.zeros((480, 640), dtype=np.uint8)
+    cloud[v[ok], u[ok]] = 1
+    # The cloud is sparse where depth is missing: close it into a silhouette.
+    return cv2.morphologyEx(cloud, cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8)) > 0
+
+
+@pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
+def test_real_capture_object_and_grasp_on_it(name: str, tmp_path: Path) -> None:
+    out = tmp_path / "result.json"
+    overlay = tmp_path / "overlay.png"
+    result = plan_frame(**_inputs(name), config=default_config(), out_json=str(out), overlay_png=str(overlay))
+    assert json.loads(out.read_text()) == result
+    silhouette = _object_pixels(name)
+    assert len(result["objects"]) == 1
+    obj = result["objects"][0]
+    assert set(obj) == OBJECT_KEYS
+    assert obj["category"] == "columnar"
+    assert result["target_id"] == obj["id"]
+    x0, y0, x1, y1 = obj["bbox_px"]
+    ys, xs = np.nonzero(silhouette)
+    # The box covers the object's own point cloud (a few px of slack for the mask edge).
+    assert x0 <= xs.min() + 4
+    assert y0 <= ys.min() + 4
+    assert x1 >= xs.max() - 4
+    assert y1 >= ys.max() - 4
+    assert 0.3 < obj["depth_m"] < 0.7
+    grasp = obj["grasp"]
+    assert set(grasp) == GRASP_KEYS
+    u, v = grasp["center_px"]
+    assert silhouette[round(v), round(u)], "the grasp centre is on the object"
+    assert grasp["position_camera_m"][2] == pytest.approx(obj["depth_m"], rel=0.05)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "blue_mug",
+        pytest.param(
+            "cheezit",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="seen from the side the box is ~115 mm wide in the image plane; the image-plane grasp "
+                "rules cannot find its 60 mm thickness, so the grasp is (rightly) marked infeasible",
+            ),
+        ),
+    ],
+)
+def test_real_capture_grasp_is_feasible(name: str) -> None:
+    result = plan_frame(**_inputs(name), config=default_config())
+    assert result["objects"][0]["grasp"]["feasible"] is True
+
+
+def test_without_extrinsics_locate_and_plan_are_skipped() -> None:
+    result = plan_frame(**_inputs("blue_mug"), config=default_config())
+    assert set(result["skipped"]) == {"locate", "plan"}
+    assert "extrinsics" in result["skipped"]["locate"]
+
+
+def test_with_extrinsics_locate_runs(tmp_path: Path) -> None:
+    cam = json.loads(CAMERA.read_text())
+    T = np.eye(4)
+    T[:3, 3] = [0.3, 0.0, 0.5]
+    cam["T_base_from_camera"] = T.tolist()
+    path = tmp_path / "camera.json"
+    path.write_text(json.dumps(cam))
+    calib = load_camera_json(path)
+    assert calib.has_extrinsics
+    assert np.array_equal(calib.T_base_from_camera(), T)
+    result = plan_frame(**{**_inputs("blue_mug"), "camera_path": str(path)}, config=default_config())
+    assert "locate" not in result["skipped"]
+
+
+def test_npy_depth_in_metres_with_nan_gives_the_same_objects(tmp_path: Path) -> None:
+    data = np.load(DATA / "blue_mug.DERIVED_plain.npz", allow_pickle=False)
+    npy = tmp_path / "depth.npy"
+    np.save(npy, data["depth"])
+    from_png = plan_frame(**_inputs("blue_mug"), config=default_config())
+    from_npy = plan_frame(**{**_inputs("blue_mug"), "depth_path": str(npy)}, config=default_config())
+    assert len(from_npy["objects"]) == len(from_png["objects"]) == 1
+    a, b = from_npy["objects"][0], from_png["objects"][0]
+    assert a["category"] == b["category"]
+    assert abs(a["depth_m"] - b["depth_m"]) < 0.002
+    assert np.abs(np.array(a["bbox_px"]) - np.array(b["bbox_px"])).max() <= 4
+
+
+def test_overlay_draws_on_the_image(tmp_path: Path) -> None:
+    overlay = tmp_path / "o.png"
+    plan_frame(**_inputs("blue_mug"), config=default_config(), overlay_png=str(overlay))
+    drawn = cv2.imread(str(overlay))
+    original = cv2.imread(str(DATA / "blue_mug_color.png"))
+    assert drawn.shape == original.shape
+    changed = np.any(drawn != original, axis=2)
+    assert 0.02 < changed.mean() < 0.3
+
+
+def test_cli_plan_prints_and_writes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["plan", "--rgb", _inputs("blue_mug")["rgb_path"], "--depth", _inputs("blue_mug")["depth_path"]]
+    assert main([*args, "--camera", str(CAMERA)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["target_id"] == 1
+    assert main([*args, "--camera", str(CAMERA), "--set", "segment.min_area_px=50000"]) == 0
+    assert json.loads(capsys.readouterr().out)["objects"] == []
+
+
+def _bad_camera(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "cam.json"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("camera_text", "message"),
+    [
+        ("{not json", "not valid JSON"),
+        ('{"width": 640}', "lacks height"),
+        (json.dumps({**json.loads(CAMERA.read_text()), "focal": 1}), "unknown key"),
+        (json.dumps({**json.loads(CAMERA.read_text()), "width": 320}), "320×480"),
+        (json.dumps({**json.loads(CAMERA.read_text()), "fx": -1}), "positive"),
+        (json.dumps({**json.loads(CAMERA.read_text()), "color_to_depth": [[1, 0]]}), "2×3"),
+    ],
+)
+def test_bad_camera_files_are_refused(tmp_path: Path, camera_text: str, message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        plan_frame(
+            **{**_inputs("blue_mug"), "camera_path": _bad_camera(tmp_path, camera_text)},
+            config=default_config(),
+        )
+
+
+def test_missing_files_and_wrong_depth_formats_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="does not exist"):
+        plan_frame(**{**_inputs("blue_mug"), "rgb_path": str(tmp_path / "none.png")}, config=default_config())
+    with pytest.raises(InputError, match="does not exist"):
+        plan_frame(
+            **{**_inputs("blue_mug"), "depth_path": str(tmp_path / "none.png")}, config=default_config()
+        )
+    eight_bit = tmp_path / "d8.png"
+    cv2.imwrite(str(eight_bit), np.zeros((480, 640), np.uint8))
+    with pytest.raises(InputError, match="16-bit"):
+        plan_frame(**{**_inputs("blue_mug"), "depth_path": str(eight_bit)}, config=default_config())
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((240, 320), np.uint16))
+    with pytest.raises(InputError, match="320×240"):
+        plan_frame(**{**_inputs("blue_mug"), "depth_path": str(small)}, config=default_config())
+
+
+def test_cli_reports_input_errors_with_exit_code_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    shutil.copy(CAMERA, tmp_path / "c.json")
+    code = main(
+        ["plan", "--rgb", str(tmp_path / "x.png"), "--depth", "d.png", "--camera", str(tmp_path / "c.json")]
+    )
+    assert code == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_same_inputs_give_byte_identical_outputs() -> None:
+    obs = load_frame(**_inputs("blue_mug"))
+    outputs = [Pipeline(default_config()).run(obs) for _ in range(2)]
+    a, b = outputs
+    assert a.detections is not None
+    assert a.refined is not None
+    assert a.candidates is not None
+    pairs = [
+        (topics.DETECTIONS, a.detections, b.detections),
+        (topics.INSTANCES, a.instances, b.instances),
+        (topics.REFINED, a.refined, b.refined),
+        (topics.OBJECT_DEPTHS, a.object_depths, b.object_depths),
+        (topics.GRASP_CANDIDATES, a.candidates, b.candidates),
+    ]
+    for topic, x, y in pairs:
+        assert bytes(topics.encode(topic, x)) == bytes(topics.encode(topic, y)), topic
+    first = plan_frame(**_inputs("cheezit"), config=default_config())
+    assert json.dumps(first, sort_keys=True) == json.dumps(
+        plan_frame(**_inputs("cheezit"), config=default_config()), sort_keys=True
+    )
