@@ -38,15 +38,17 @@ def _ms(values: Sequence[float]) -> tuple[float, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--weights", default="segmenter-v1")
     args = parser.parse_args(argv)
 
     import torch
 
-    from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
     from grasplog.pipeline.depthmap import depth_in_color_frame
+    from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
 
     config = apply_overrides(
         segmenter="learned", assignments=["pipeline.threads=1", f'segment.weights="{args.weights}"']
@@ -57,7 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     classical = get_stage("segment", "classical").factory(classical_cfg.params, config.context)
     scenes = [render_scene(scene_spec("bench-v1", seed=(1 << 41) + i)) for i in range(args.frames)]
     params = sum(p.numel() for p in learned.network.parameters())
-    print(f"model {learned.model_info()[0][0]}: {params} parameters, input width {learned.spec.input_width} px")
+    print(
+        f"model {learned.model_info()[0][0]}: {params} parameters, input width {learned.spec.input_width} px"
+    )
     print(f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()[0]:.2f}")
 
     for scene in scenes[:3]:  # warm-up
@@ -79,7 +83,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raw = learned.network(x.contiguous(memory_format=torch.channels_last))
         t2 = time.perf_counter()
         decode_outputs(
-            learned.spec, raw, frame_width=obs.color.width, frame_height=obs.color.height, params=learned.decode_params
+            learned.spec,
+            raw,
+            frame_width=obs.color.width,
+            frame_height=obs.color.height,
+            params=learned.decode_params,
         )
         t3 = time.perf_counter()
         prep.append(t1 - t0)

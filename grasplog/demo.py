@@ -16,9 +16,7 @@ __all__ = ["DEMO_FILES", "run_demo"]
 DEMO_FILES = ("demo.mcap", "replay.mcap", "report/report.html", "demo.rrd")
 
 
-def run_demo(
-    out_dir: str | Path, *, seed: int = 0, scenario: Any = None, show_progress: bool = True
-) -> str:
+def run_demo(out_dir: str | Path, *, seed: int = 0, scenario: Any = None, show_progress: bool = True) -> str:
     """Record the demo scenario, replay and diff it, write the report and the .rrd.
 
     ``scenario`` (a :class:`grasplog.recorder.scenario.Scenario`) replaces the full demo
@@ -41,8 +39,12 @@ def run_demo(
     script = scenario if scenario is not None else demo_scenario(seed=seed)
 
     lines = [f"grasplog demo -> {out}/"]
-    recorded = record_scenario(script, session, config=default_config(), show_progress=show_progress, demo=True)
-    lines.append(f"  recorded  {session}  ({recorded.summary().splitlines()[0].removeprefix(f'wrote {session}: ')})")
+    recorded = record_scenario(
+        script, session, config=default_config(), show_progress=show_progress, demo=True
+    )
+    lines.append(
+        f"  recorded  {session}  ({recorded.summary().splitlines()[0].removeprefix(f'wrote {session}: ')})"
+    )
     replayed = replay_session(ReplayOptions(session=session, output=replay, show_progress=show_progress))
     lines.append(f"  replayed  {replay}  ({replayed.summary().splitlines()[0]})")
     diff = diff_sessions(session, replay)
@@ -53,8 +55,14 @@ def run_demo(
         if diff.first_divergence is not None:
             lines.append(f"            {diff.first_divergence.describe()}")
     report = write_report(session, [replay], out_dir=report_dir, show_progress=show_progress)
-    lines.append(f"  report    {report_dir / 'report.html'}  ({report.summary().splitlines()[0].split(';')[0]})")
-    lines.append(f"            {report_dir / 'report.md'} and {sum(p.suffix == '.csv' for p in report.files)} CSV tables")
-    lines.append(f"  rerun     {view_session(session, mode='save', save_path=rrd, show_progress=show_progress)}")
+    lines.append(
+        f"  report    {report_dir / 'report.html'}  ({report.summary().splitlines()[0].split(';')[0]})"
+    )
+    lines.append(
+        f"            {report_dir / 'report.md'} and {sum(p.suffix == '.csv' for p in report.files)} CSV tables"
+    )
+    lines.append(
+        f"  rerun     {view_session(session, mode='save', save_path=rrd, show_progress=show_progress)}"
+    )
     lines.append(f"done in {time.perf_counter() - wall0:.1f} s; open the recording with: rerun {rrd}")
     return "\n".join(lines)

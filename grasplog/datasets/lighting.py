@@ -125,7 +125,7 @@ def smooth_colors(
     parts = faces.parts[face_index]
     out = albedo.astype(f32)[parts] * shade[:, None]
     out += spec[:, None]
-    return out
+    return np.asarray(out, dtype=np.float32)
 
 
 def shadow_mask(

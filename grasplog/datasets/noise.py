@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["approx_normal", "random_bytes", "smooth_noise"]
+__all__ = ["approx_normal", "random_bytes", "smooth_noise", "triangular_noise"]
 
 F32Image = npt.NDArray[np.float32]
 
@@ -24,6 +24,16 @@ def approx_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> F32Image:
     total = raw[0].astype(np.int16) + raw[1] + raw[2]
     # Each byte has mean 127.5 and variance (256² - 1) / 12, so the sum has σ ≈ 127.99.
     out = (total.astype(np.float32) - np.float32(382.5)) * np.float32(1.0 / 127.99)
+    return np.asarray(out.reshape(shape), dtype=np.float32)
+
+
+def triangular_noise(rng: np.random.Generator, shape: tuple[int, ...]) -> F32Image:
+    """Zero-mean, unit-variance noise with a triangular density (two uniform bytes, cheapest)."""
+    n = int(np.prod(shape))
+    raw = random_bytes(rng, 2 * n).reshape(2, n)
+    total = raw[0].astype(np.int16) + raw[1]
+    # Each byte has variance (256² - 1) / 12, so the sum has σ ≈ 104.5.
+    out = (total.astype(np.float32) - np.float32(255.0)) * np.float32(1.0 / 104.5)
     return np.asarray(out.reshape(shape), dtype=np.float32)
 
 

@@ -152,7 +152,9 @@ class _Builder:
         self.hulls: list[FloatArray] = []
         self.cyl: list[tuple[FloatArray, FloatArray, float, float, float, int, int, int]] = []
 
-    def side(self, prism: Prism, loop: FloatArray, outward: float, T: Matrix4, label: int, part: int) -> None:
+    def side(
+        self, prism: Prism, loop: FloatArray, *, outward: float, T: Matrix4, label: int, part: int
+    ) -> None:
         R, t = T[:3, :3], T[:3, 3]
         round_ = _round_center(loop)
         if round_ is not None:
@@ -168,7 +170,9 @@ class _Builder:
             )
             self.hulls.append(local @ R.T + t)
             axis_point = R @ np.array([cx, cy, 0.0]) + t
-            self.cyl.append((axis_point, R[:, 2].copy(), radius, prism.z0, prism.z1, int(outward), label, part))
+            self.cyl.append(
+                (axis_point, R[:, 2].copy(), radius, prism.z0, prism.z1, int(outward), label, part)
+            )
             return
         nxt = np.roll(loop, -1, axis=0)
         edge = nxt - loop
@@ -253,9 +257,9 @@ def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
     """Surfaces of every ``(prism, T_world_from_part, label, part index)``."""
     builder = _Builder()
     for prism, T, label, part in items:
-        builder.side(prism, prism.outline, 1.0, T, label, part)
+        builder.side(prism, prism.outline, outward=1.0, T=T, label=label, part=part)
         if prism.hole is not None:
-            builder.side(prism, prism.hole, -1.0, T, label, part)
+            builder.side(prism, prism.hole, outward=-1.0, T=T, label=label, part=part)
         builder.caps_of(prism, T, label, part)
     return builder.build()
 
@@ -266,7 +270,9 @@ def project_points(points_cam_m: FloatArray, K: FloatArray) -> FloatArray:
     return np.asarray(uv * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]]), dtype=np.float64)
 
 
-def table_depth(*, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int) -> npt.NDArray[np.float32]:
+def table_depth(
+    *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int
+) -> npt.NDArray[np.float32]:
     """Depth (m, float32) of the table plane z = 0 at every pixel (+inf above the horizon)."""
     n_cam = T_camera_from_world[:3, 2]  # world +z in the camera frame
     d = float(n_cam @ T_camera_from_world[:3, 3])  # n·p for the world origin
@@ -305,31 +311,44 @@ def _cylinder_depth(
     """Depth of the ray-cylinder hit at every pixel of ``box`` (u0, v0, w, h); +inf where none.
 
     Ray p(t) = t·r with r = ((u - cx)/fx, (v - cy)/fy, 1), so t is the depth. With x⊥ the
-    part of x across the axis, |t·r⊥ - a⊥|² = R² gives A t² - 2 B t + C = 0.
+    part of x across the unit axis d and a⊥ the axis point's, |t·r⊥ - a⊥|² = R² reads
+    A t² - 2 B t + C = 0 with A = |r|² - (r·d)², B = r·a⊥ and C = |a⊥|² - R²; the hit's
+    position along the axis is s = t (r·d) - a·d.
     """
     f32 = np.float32
     u0, v0, w, h = box
-    xn = ((np.arange(u0, u0 + w, dtype=np.float32) - f32(K[0, 2])) * f32(1.0 / K[0, 0]))[None, :]
-    yn = ((np.arange(v0, v0 + h, dtype=np.float32) - f32(K[1, 2])) * f32(1.0 / K[1, 1]))[:, None]
-    dx, dy, dz = (f32(v) for v in d_cam)
+    xn = (np.arange(u0, u0 + w, dtype=np.float32) - f32(K[0, 2])) * f32(1.0 / K[0, 0])
+    yn = (np.arange(v0, v0 + h, dtype=np.float32) - f32(K[1, 2])) * f32(1.0 / K[1, 1])
     a_dot_d = float(a_cam @ d_cam)
-    ax, ay, az = (f32(v) for v in (a_cam - a_dot_d * d_cam))
-    rd = xn * dx + yn * dy + dz  # r·d
-    px, py, pz = xn - rd * dx, yn - rd * dy, f32(1.0) - rd * dz  # r⊥
-    A = px * px + py * py + pz * pz
-    B = px * ax + py * ay + pz * az
-    C = f32(float(ax * ax + ay * ay + az * az) - radius * radius)
-    disc = B * B - A * C
+    a_perp = a_cam - a_dot_d * d_cam
+    rd = (f32(d_cam[0]) * xn)[None, :] + (f32(d_cam[1]) * yn + f32(d_cam[2]))[:, None]
+    A = (xn * xn)[None, :] + (yn * yn + f32(1.0))[:, None]
+    A -= rd * rd
+    B = (f32(a_perp[0]) * xn)[None, :] + (f32(a_perp[1]) * yn + f32(a_perp[2]))[:, None]
+    C = f32(float(a_perp @ a_perp) - radius * radius)
     with np.errstate(invalid="ignore", divide="ignore"):
-        root = np.sqrt(disc)
-        t = (B + root) / A if far else (B - root) / A
-        s = t * rd - f32(a_dot_d)  # position along the axis
-    ok = (disc >= 0) & (s >= f32(s0)) & (s <= f32(s1)) & (t > 0)
-    return np.where(ok, t, f32(np.inf)).astype(np.float32)
+        root = np.sqrt(B * B - A * C)  # NaN where the ray misses: every comparison below is False
+        t = (B + root) if far else (B - root)
+        t /= A
+        s = t * rd
+    s -= f32(a_dot_d)
+    t[~((s >= f32(s0)) & (s <= f32(s1)))] = np.inf
+    return np.asarray(t, dtype=np.float32)
 
 
-def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, width: int, height: int) -> Raster:
-    """Z-buffer the surfaces over the table on a ``width``×``height`` canvas with matrix ``K``."""
+def rasterize(
+    faces: FaceSet,
+    *,
+    K: FloatArray,
+    T_camera_from_world: Matrix4,
+    width: int,
+    height: int,
+    depth_only: bool = False,
+) -> Raster:
+    """Z-buffer the surfaces over the table on a ``width``×``height`` canvas with matrix ``K``.
+
+    ``depth_only`` skips labels, surface indices and amodal masks (a shadow map).
+    """
     table = table_depth(K=K, T_camera_from_world=T_camera_from_world, width=width, height=height)
     depth = table.copy()
     labels = np.zeros((height, width), dtype=np.uint16)
@@ -363,7 +382,9 @@ def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, wi
         if np.any(hull_cam[:, 2] <= 1e-3):
             continue
         uv = project_points(hull_cam, K)
-        jobs.append((n_planar + j, uv[cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()], None, j))
+        jobs.append(
+            (n_planar + j, uv[cv2.convexHull(uv.astype(np.float32), returnPoints=False).ravel()], None, j)
+        )
 
     a_all = n_cam[:, 0] / K[0, 0]
     b_all = n_cam[:, 1] / K[1, 1]
@@ -398,6 +419,9 @@ def rasterize(faces: FaceSet, *, K: FloatArray, T_camera_from_world: Matrix4, wi
                 box=(u_lo, v_lo, w, h),
             )
         zbuf = depth[v_lo:v_hi, u_lo:u_hi]
+        if depth_only:
+            np.minimum(zbuf, np.where(inside & (z > 0), z, np.float32(np.inf)), out=zbuf)
+            continue
         # Fill-rule pixels just outside a face extrapolate its plane: below the table they are not the face.
         inside &= (z > 0) & (z < table[v_lo:v_hi, u_lo:u_hi])
         win = inside & (z < zbuf)

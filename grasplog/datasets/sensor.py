@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.datasets.camera import CameraPreset
-from grasplog.datasets.noise import approx_normal, random_bytes, smooth_noise
+from grasplog.datasets.noise import random_bytes, smooth_noise, triangular_noise
 from grasplog.types import FloatArray, UInt8Image
 
 __all__ = ["DepthStreams", "finish_color", "simulate_depth"]
@@ -53,7 +53,7 @@ class DepthStreams:
 def simulate_depth(
     *,
     canvas_depth_m: F32Image,
-    canvas_loss: F32Image,
+    canvas_loss: npt.NDArray[np.uint8],
     depth_from_canvas: FloatArray,
     preset: CameraPreset,
     noise: float,
@@ -64,7 +64,7 @@ def simulate_depth(
 
     ``canvas_depth_m`` holds 0 where nothing was hit; ``depth_from_canvas`` is the 2×3
     affine mapping depth pixels to canvas pixels; ``canvas_loss`` the depth-loss
-    susceptibility of the surface seen at each canvas pixel (0 … 1).
+    susceptibility of the surface seen at each canvas pixel (0 … 255 for 0 … 1).
     """
     dw, dh = preset.depth.width, preset.depth.height
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
@@ -72,25 +72,22 @@ def simulate_depth(
         cv2.warpAffine(canvas_depth_m, depth_from_canvas, (dw, dh), flags=flags, borderValue=0.0),
         dtype=np.float32,
     )
-    loss = np.asarray(
-        cv2.warpAffine(canvas_loss, depth_from_canvas, (dw, dh), flags=flags, borderValue=0.0),
-        dtype=np.float32,
+    loss_u8 = np.asarray(
+        cv2.warpAffine(canvas_loss, depth_from_canvas, (dw, dh), flags=flags, borderValue=0), dtype=np.uint8
     )
     valid = clean > 0
     z = clean
     if noise > 0:
         sigma = np.float32(noise * preset.noise_sigma_m_at_1m * 0.7) * clean * clean
-        z = clean + sigma * (approx_normal(rng, (dh, dw)) + smooth_noise(rng, dh, dw, 24.0))
+        z = clean + sigma * (triangular_noise(rng, (dh, dw)) + smooth_noise(rng, dh, dw, 24.0))
         # Depth jumps: lost at the edge, and at random one pixel further.
         kernel = np.ones((3, 3), np.uint8)
         jump = cv2.dilate(clean, kernel) - cv2.erode(clean, kernel)
         edge = (jump > np.maximum(np.float32(0.005), np.float32(0.02) * clean)).view(np.uint8)
         wide = cv2.dilate(edge, kernel)
-        lost = np.zeros((dh, dw), dtype=np.bool_)
-        edge_idx = np.flatnonzero(edge)
-        lost.flat[edge_idx[rng.random(len(edge_idx), dtype=np.float32) < min(1.0, 0.85 * noise)]] = True
-        wide_idx = np.flatnonzero(wide)
-        lost.flat[wide_idx[rng.random(len(wide_idx), dtype=np.float32) < min(0.6, 0.35 * noise)]] = True
+        coin = random_bytes(rng, 2 * dh * dw).reshape(2, dh, dw)
+        lost = edge.view(np.bool_) & (coin[0] < np.uint8(min(255, round(217 * noise))))
+        lost |= wide.view(np.bool_) & (coin[1] < np.uint8(min(153, round(89 * noise))))
         # Occlusion shadow: a second viewpoint displaced by the baseline along +x sees
         # pixel u at u - b·fx/z; a pixel is hidden when a nearer one to its right lands left of it.
         baseline = _OCCLUSION_BASELINE_M.get(preset.name, 0.02)
@@ -107,8 +104,7 @@ def simulate_depth(
         # thresholds from a table of 256 loss levels.
         levels = np.clip(2.0 * hole_rate * (np.arange(256) + 0.5) / 256.0, 1e-6, 0.97)
         table = np.array([_NORMAL.inv_cdf(float(p)) for p in levels], dtype=np.float32)
-        level = np.clip(loss * np.float32(256.0), 0, 255).astype(np.uint8)
-        holes = field < table[level]
+        holes = field < cv2.LUT(loss_u8, table)
         speckle_idx = rng.integers(0, dh * dw, size=int(0.02 * hole_rate * dh * dw))
         holes.flat[speckle_idx] = True
         valid &= ~holes
@@ -139,16 +135,14 @@ def finish_color(
     """
     img8 = np.asarray(cv2.convertScaleAbs(linear_rgb, alpha=255.0), dtype=np.uint8)
     if blur_px > 0:
-        img8 = np.asarray(cv2.GaussianBlur(img8, (0, 0), blur_px), dtype=np.uint8)
+        img8 = np.asarray(cv2.GaussianBlur(img8, (3, 3), blur_px), dtype=np.uint8)
     if noise <= 0:
         return img8
-    # Triangular noise from two uniform bytes: n ∈ [-255, 255], standard deviation 104.2.
-    n = img8.size
-    raw = random_bytes(rng, 2 * n).reshape((2, *img8.shape))
-    tri = raw[0].astype(np.int16) + raw[1].astype(np.int16) - np.int16(255)
+    # Triangular noise from two uniform bytes: a - b ∈ [-255, 255], standard deviation 104.2.
+    raw = random_bytes(rng, 2 * img8.size).reshape((2, *img8.shape))
+    tri = cv2.subtract(raw[0], raw[1], dtype=cv2.CV_16S)
     levels = np.arange(256, dtype=np.float64) / 255.0
     sigma16 = np.clip(np.round(16.0 * noise * (1.0 + 3.0 * np.sqrt(levels))), 0, 120).astype(np.uint8)
-    sigma = cv2.LUT(img8, sigma16).astype(np.int16)
+    sigma = cv2.LUT(img8, sigma16)
     delta = cv2.multiply(tri, sigma, scale=1.0 / (104.2 * 16.0), dtype=cv2.CV_16S)
-    out = cv2.add(img8.astype(np.int16), delta, dtype=cv2.CV_16S)
-    return np.asarray(np.clip(out, 0, 255).astype(np.uint8), dtype=np.uint8)
+    return np.asarray(cv2.add(img8, delta, dtype=cv2.CV_8U), dtype=np.uint8)

@@ -24,10 +24,9 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.datasets import presets as _presets
-from grasplog.datasets.backgrounds import table_albedo
 from grasplog.datasets.camera import CAMERA_PRESETS, CameraPreset
-from grasplog.datasets.lighting import Light, face_colors, random_light, shadow_mask, smooth_colors, vignette
-from grasplog.datasets.render import FaceSet, build_faces, project_points, rasterize
+from grasplog.datasets.compose import ColorInputs, compose_color
+from grasplog.datasets.render import build_faces, project_points, rasterize
 from grasplog.datasets.sensor import finish_color, simulate_depth
 from grasplog.datasets.shapes import KIND_CLASSES, MARKER_KINDS, GraspSpec, ObjectModel, build_object
 from grasplog.datasets.spec import ObjectSpec, SceneSpec, default_T_tool0_from_camera
@@ -215,8 +214,9 @@ class Scene:
         target = min(objs, key=lambda o: o.depth_m).instance_id if objs else 0
         return ObjectDepthArray(stamp_ns=self.stamp_ns, objects=tuple(objs), target_id=target)
 
-    def ground_truth_grasps(self) -> GraspArray:
-        """Every object's grasps (preferred first) with camera and base poses; target = nearest."""
+    def ground_truth_grasps(self, *, all_grasps: bool = False) -> GraspArray:
+        """Each visible object's preferred grasp (or every grasp, preferred first, with
+        ``all_grasps``) with camera and base poses; the target is the nearest object."""
         calib = self.observation.calibration
         T_camera_from_world = _inverse(self.observation.calibration.T_world_from_camera)
         T_base_from_world = calib.T_base_from_world
@@ -224,7 +224,7 @@ class Scene:
         for t in self.truth:
             if not t.mask.any():
                 continue
-            for g in t.grasps:
+            for g in t.grasps if all_grasps else t.grasps[:1]:
                 R_world_from_gripper = _gripper_rotation_world(g)
                 p_world = np.array(g.point_world_m)
                 T_wg = np.eye(4)
@@ -330,56 +330,16 @@ def _yaw_matrix(yaw_rad: float, translation: tuple[float, float, float]) -> Matr
 _TABLE_DEPTH_LOSS = 0.005
 
 
-def _shade_cylinders(
-    img: npt.NDArray[np.float32],
-    *,
-    faces: FaceSet,
-    face_c: npt.NDArray[np.int32],
-    depth_c: npt.NDArray[np.float32],
-    K: FloatArray,
-    T_world_from_camera: Matrix4,
-    albedo: FloatArray,
-    shiny: FloatArray,
-    light: Light,
-    lit: npt.NDArray[np.float32],
-) -> None:
-    """Replace the flat shading of cylinder sides by per-pixel shading (in place)."""
-    if not faces.smooth.any():
-        return
-    lut = np.concatenate([[0], faces.smooth != 0]).astype(np.bool_)
-    flat_face = face_c.ravel()
-    sel = np.flatnonzero(lut[flat_face + 1])
-    if len(sel) == 0:
-        return
-    h, w = face_c.shape
-    v, u = np.divmod(sel, w)
-    f32 = np.float32
-    z = depth_c.ravel()[sel]
-    xc = (u.astype(f32) - f32(K[0, 2])) * f32(1.0 / K[0, 0]) * z
-    yc = (v.astype(f32) - f32(K[1, 2])) * f32(1.0 / K[1, 1]) * z
-    R = T_world_from_camera[:3, :3].astype(f32)
-    t = T_world_from_camera[:3, 3].astype(f32)
-    world = (
-        R[0, 0] * xc + R[0, 1] * yc + R[0, 2] * z + t[0],
-        R[1, 0] * xc + R[1, 1] * yc + R[1, 2] * z + t[1],
-        R[2, 0] * xc + R[2, 1] * yc + R[2, 2] * z + t[2],
-    )
-    colors = smooth_colors(
-        faces,
-        flat_face[sel].astype(np.int64),
-        world,
-        albedo=albedo,
-        shiny=shiny,
-        light=light,
-        camera_center_world_m=T_world_from_camera[:3, 3],
-    )
-    img.reshape(-1, 3)[sel] = colors * lit.ravel()[sel][:, None]
+def _seed(spec: SceneSpec, stream: int) -> np.random.SeedSequence:
+    """The seed of one random stream of a scene (streams are independent of each other)."""
+    return np.random.SeedSequence([spec.seed, stream])
 
 
-def _loss_map(face: npt.NDArray[np.int32], loss_by_face: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    """Depth-loss susceptibility of the surface at every pixel (the table's where no face)."""
+def _loss_map(face: npt.NDArray[np.int32], loss_by_face: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
+    """Depth-loss susceptibility (0 … 255 for 0 … 1) of the surface at every pixel (the table's where no face)."""
     lut = np.concatenate([np.array([_TABLE_DEPTH_LOSS], dtype=np.float32), loss_by_face])
-    return lut[face + 1]
+    lut_u8 = np.clip(np.round(lut * 255.0), 0, 255).astype(np.uint8)
+    return lut_u8[face + 1]
 
 
 def _part_vertices(model: ObjectModel, T_world_from_object: Matrix4) -> list[FloatArray]:
@@ -537,9 +497,8 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     albedo: list[tuple[float, float, float]] = []
     shiny: list[float] = []
     part_vertices: list[FloatArray] = []
-    n_labels = len(placed)
     loss_by_part: list[float] = []
-    surface_rng = np.random.default_rng([spec.seed, _STREAM_SURFACE])
+    surface_rng = np.random.default_rng(_seed(spec, _STREAM_SURFACE))
     for obj in placed:
         factor = float(surface_rng.uniform(0.6, 1.4))
         for part in obj.model.parts:
@@ -557,61 +516,27 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
     face_c = raster.face[crop]
 
     # Colour.
-    light = random_light(np.random.default_rng([spec.seed, _STREAM_LIGHT]), intensity=spec.lighting)
-    tex_rng = np.random.default_rng([spec.seed, _STREAM_TEXTURE])
-    table = table_albedo(
-        spec.background, rng=tex_rng, K=K, T_camera_from_world=T_camera_from_world, width=W, height=H
-    )
-    camera_center = T_world_from_camera[:3, 3]
-    albedo_arr = np.array(albedo, dtype=np.float64).reshape(-1, 3)
-    shiny_arr = np.array(shiny, dtype=np.float64)
-    lut = face_colors(
-        faces,
-        albedo=albedo_arr,
-        shiny=shiny_arr,
-        light=light,
-        camera_center_world_m=camera_center,
-    )
-    table_shade = np.float32(light.ambient + light.diffuse * max(0.0, float(light.direction[2])))
-    shadow = shadow_mask(
-        part_vertices, light=light, K=K, T_camera_from_world=T_camera_from_world, width=W, height=H
-    )
-    lit = vignette(light, width=W, height=H) * np.float32(light.intensity)
     n_graspable = sum(1 for p in placed if p.instance_id > 0)
-    on_table = (labels_c == 0) | (labels_c > n_graspable)
-    shade_map = np.where(on_table, 1.0 - np.float32(light.shadow_strength) * shadow, 1.0).astype(np.float32)
-    plate_lin = table * (table_shade * lit)[:, :, None]
-    img = plate_lin.copy()
-    hit = face_c >= 0
-    if hit.any():
-        img[hit] = lut[face_c[hit]] * lit[hit][:, None]
-    _shade_cylinders(
-        img,
-        faces=faces,
-        face_c=face_c,
-        depth_c=depth_c,
+    img, plate_img = compose_color(
+        ColorInputs(
+            faces=faces,
+            face=face_c,
+            depth_m=depth_c,
+            labels=labels_c,
+            n_graspable=n_graspable,
+            albedo=np.array(albedo, dtype=np.float64).reshape(-1, 3),
+            shiny=np.array(shiny, dtype=np.float64),
+            part_vertices=part_vertices,
+        ),
+        background=spec.background,
+        lighting=spec.lighting,
         K=K,
         T_world_from_camera=T_world_from_camera,
-        albedo=albedo_arr,
-        shiny=shiny_arr,
-        light=light,
-        lit=lit,
+        seeds=(_seed(spec, _STREAM_LIGHT), _seed(spec, _STREAM_TEXTURE)),
     )
-    img *= shade_map[:, :, None]
-    color_rgb = finish_color(img, noise=spec.noise, rng=np.random.default_rng([spec.seed, _STREAM_COLOR]))
-
-    # Background plate: the table and the markers, no graspable object.
-    plate_img = plate_lin
-    is_marker = np.arange(n_labels + 1) > n_graspable
-    if is_marker.any():
-        marker_faces, marker_idx = faces.subset_labels(is_marker)
-        m_raster = rasterize(marker_faces, K=K, T_camera_from_world=T_camera_from_world, width=W, height=H)
-        m_hit = m_raster.face >= 0
-        if m_hit.any():
-            plate_img = plate_lin.copy()
-            plate_img[m_hit] = lut[marker_idx[m_raster.face[m_hit]]] * lit[m_hit][:, None]
+    color_rgb = finish_color(img, noise=spec.noise, rng=np.random.default_rng(_seed(spec, _STREAM_COLOR)))
     plate_rgb = finish_color(
-        plate_img, noise=spec.noise, rng=np.random.default_rng([spec.seed, _STREAM_PLATE])
+        plate_img, noise=spec.noise, rng=np.random.default_rng(_seed(spec, _STREAM_PLATE))
     )
 
     # Depth.
@@ -625,7 +550,7 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         preset=preset,
         noise=spec.noise,
         hole_rate=spec.hole_rate,
-        rng=np.random.default_rng([spec.seed, _STREAM_DEPTH]),
+        rng=np.random.default_rng(_seed(spec, _STREAM_DEPTH)),
     )
 
     # Truth.
@@ -651,9 +576,9 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
             markers.append(MarkerTruth(obj.spec.kind, obj.T_world_from_object, corners_w, corners_px, mask))
             continue
         category, subcategory = KIND_CLASSES[obj.spec.kind]
-        n_vis = int(mask.sum())
+        n_vis = int(np.count_nonzero(mask))
         true_depth = float(clean_depth[mask].mean()) if n_vis else math.nan
-        n_amodal = int(amodal.sum())
+        n_amodal = int(np.count_nonzero(amodal))
         occluded = 1.0 - n_vis / n_amodal if n_amodal else 0.0
         grasps = tuple(
             _grasp_rect(g, obj.T_world_from_object, T_camera_from_world, K) for g in obj.model.grasps

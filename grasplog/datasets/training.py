@@ -35,10 +35,12 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from grasplog.datasets.spec import Background
 from grasplog.errors import DatasetError, InputError
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.model import ModelSpec
+    from grasplog.types import CameraMount
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -62,9 +64,9 @@ EVAL_SEED_BASE: Final = 1 << 40
 
 #: Table finishes of the synthetic cell used in training; ``cloth`` and ``clutter`` are
 #: held out, so that benchmarks can evaluate on backgrounds never seen in training.
-TRAIN_BACKGROUNDS: Final[tuple[str, ...]] = ("wood", "plain", "black", "mat")
+TRAIN_BACKGROUNDS: Final[tuple[Background, ...]] = ("wood", "plain", "black", "mat")
 #: Table finishes never rendered in training.
-HELD_OUT_BACKGROUNDS: Final[tuple[str, ...]] = ("cloth", "clutter")
+HELD_OUT_BACKGROUNDS: Final[tuple[Background, ...]] = ("cloth", "clutter")
 
 #: Synthetic presets cycled through by training scene index.
 TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools", "stacked", "tools")
@@ -109,7 +111,9 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
     classes: dict[int, tuple[int, int]] = {}
     for k, truth in enumerate(scene.truth, start=1):
         if k > 255:
-            msg = f"a training scene holds more than 255 objects ({len(scene.truth)}); use a preset with fewer"
+            msg = (
+                f"a training scene holds more than 255 objects ({len(scene.truth)}); use a preset with fewer"
+            )
             raise DatasetError(msg)
         if truth.subcategory not in spec.subcategories or truth.kind not in spec.kinds:
             msg = f"object kind {truth.kind!r} / subcategory {truth.subcategory!r} is not in the model's class lists; add it to ModelSpec.kinds"
@@ -117,8 +121,10 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
         ids_full[np.asarray(truth.mask, dtype=bool)] = k
         classes[k] = (spec.subcategories.index(truth.subcategory), spec.kinds.index(truth.kind))
     depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
-    rgb = cv2.resize(np.ascontiguousarray(rgb_full), (in_w, in_h), interpolation=cv2.INTER_AREA)
-    ids = cv2.resize(ids_full, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
+    rgb = np.asarray(
+        cv2.resize(np.ascontiguousarray(rgb_full), (in_w, in_h), interpolation=cv2.INTER_AREA), np.uint8
+    )
+    ids = np.asarray(cv2.resize(ids_full, (in_w, in_h), interpolation=cv2.INTER_NEAREST), np.uint8)
     if depth_m is None:
         depth_mm = np.zeros((in_h, in_w), np.uint16)
     else:
@@ -145,7 +151,7 @@ def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> Training
         raise DatasetError(msg) from err
     rng = np.random.default_rng((seed, 11))
     camera = ("d435", "l515")[int(rng.integers(2))]
-    mount = "hand" if rng.random() < 0.25 else "fixed"
+    mount: CameraMount = "hand" if rng.random() < 0.25 else "fixed"
     scene_spec_ = scene_spec(preset, seed=seed, width=640, height=480, camera=camera, mount=mount)
     if scene_spec_.background not in TRAIN_BACKGROUNDS:
         background = TRAIN_BACKGROUNDS[int(rng.integers(len(TRAIN_BACKGROUNDS)))]
@@ -174,7 +180,7 @@ def toy_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample
         r = rng.uniform(0.07, 0.12) * w
         if shape == 0:
             box = ((cx, cy), (2.2 * r, 0.5 * r), rng.uniform(0, 180))
-            cv2.fillPoly(layer, [np.intp(cv2.boxPoints(box))], 1)
+            cv2.fillPoly(layer, [np.asarray(cv2.boxPoints(box), np.intp)], 1)
             sub, kind = "long", "pen"
         elif shape == 1:
             cv2.circle(layer, (int(cx), int(cy)), int(r * 0.8), 1, -1)
@@ -299,12 +305,12 @@ def _procedural_background(rng: np.random.Generator, h: int, w: int) -> npt.NDAr
         for _ in range(int(rng.integers(1, 8))):
             color = tuple(float(c) for c in rng.integers(0, 256, size=3))
             centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
-            size = (float(rng.uniform(0.05, 0.4) * w), float(rng.uniform(0.05, 0.4) * h))
+            extent = (float(rng.uniform(0.05, 0.4) * w), float(rng.uniform(0.05, 0.4) * h))
             if rng.random() < 0.7:
-                box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180))))
-                cv2.fillPoly(img, [np.intp(box)], color)
+                corners = cv2.boxPoints((centre, extent, float(rng.uniform(0, 180))))
+                cv2.fillPoly(img, [np.asarray(corners, np.intp)], color)
             else:
-                axes = (int(size[0] / 2), int(size[1] / 2))
+                axes = (int(extent[0] / 2), int(extent[1] / 2))
                 cv2.ellipse(img, (int(centre[0]), int(centre[1])), axes, 0.0, 0.0, 360.0, color, -1)
     img += rng.normal(0, rng.uniform(0, 12), size=(h, w, 1)).astype(np.float32)
     return np.clip(img, 0, 255).astype(np.uint8)
@@ -323,7 +329,7 @@ def augment_sample(
     h, w = ids.shape
     if replace_background and rng.random() < 0.8:
         alpha = (ids > 0).astype(np.float32)
-        alpha = cv2.GaussianBlur(alpha, (3, 3), 0.7)[..., None]
+        alpha = np.asarray(cv2.GaussianBlur(alpha, (3, 3), 0.7), np.float32)[..., None]
         bg = _procedural_background(rng, h, w)
         rgb = np.clip(alpha * rgb + (1 - alpha) * bg, 0, 255).astype(np.uint8)
     if augment:
@@ -339,12 +345,22 @@ def augment_sample(
         table_valid = table & (depth > 0)
         table_mm = float(np.median(depth[table_valid])) if table_valid.any() else 0.0
         const = cv2.BORDER_CONSTANT
-        inside = cv2.warpAffine(np.ones((h, w), np.uint8), M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const) > 0
-        rgb = cv2.warpAffine(rgb, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        inside = (
+            cv2.warpAffine(np.ones((h, w), np.uint8), M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const)
+            > 0
+        )
+        rgb = np.asarray(
+            cv2.warpAffine(rgb, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), np.uint8
+        )
         rgb[~inside] = table_rgb.astype(np.uint8)
-        depth = cv2.warpAffine(depth, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0)
+        depth = np.asarray(
+            cv2.warpAffine(depth, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0),
+            np.uint16,
+        )
         depth[~inside] = np.uint16(round(table_mm))
-        ids = cv2.warpAffine(ids, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0)
+        ids = np.asarray(
+            cv2.warpAffine(ids, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0), np.uint8
+        )
         img = rgb.astype(np.float32)
         img = img * rng.uniform(0.6, 1.4) + rng.uniform(-30, 30)  # brightness / contrast
         img *= rng.uniform(0.85, 1.15, size=3).astype(np.float32)  # white balance
@@ -374,7 +390,7 @@ def _network_input(spec: ModelSpec, sample: TrainingSample) -> npt.NDArray[np.fl
     from grasplog.pipeline.learned.inference import prepare_input
 
     depth_m = sample.depth_mm.astype(np.float32) * np.float32(0.001)
-    h, w = sample.ids.shape
+    w = sample.ids.shape[1]
     # prepare_input resizes to spec.input_width; a crop is already at scale, so give a spec
     # whose width is the crop's.
     from dataclasses import replace
@@ -408,7 +424,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
         model = build_model(spec)
-    model = model.to(memory_format=torch.channels_last)
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     model.train()
     steps_per_epoch = math.ceil(options.scenes / options.batch_size)
     total_steps = steps_per_epoch * options.epochs
@@ -429,11 +445,17 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     first_loss = math.nan
     step = 0
     bar = progress(
-        range(total_steps), total=total_steps, desc="train segmenter", unit="step", enabled=options.show_progress
+        range(total_steps),
+        total=total_steps,
+        desc="train segmenter",
+        unit="step",
+        enabled=options.show_progress,
     )
     bar_iter = iter(bar)
     with metrics_path.open("w", encoding="utf-8") as log:
-        log.write(json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)}) + "\n")
+        log.write(
+            json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)}) + "\n"
+        )
         for epoch in range(options.epochs):
             order = np.random.default_rng((options.seed, epoch, 1 << 20)).permutation(options.scenes)
             running = 0.0
@@ -456,10 +478,9 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                         crop_px=options.crop_px,
                     )
                     inputs.append(_network_input(spec, sample))
-                    ids_out = cv2.resize(
-                        sample.ids,
-                        (_half(sample.ids.shape[1]), _half(sample.ids.shape[0])),
-                        interpolation=cv2.INTER_NEAREST,
+                    out_size = (_half(sample.ids.shape[1]), _half(sample.ids.shape[0]))
+                    ids_out = np.asarray(
+                        cv2.resize(sample.ids, out_size, interpolation=cv2.INTER_NEAREST), np.uint8
                     )
                     targets.append(encode_targets(spec, ids_out, sample.classes))
                 x = torch.from_numpy(np.stack(inputs)).contiguous(memory_format=torch.channels_last)
@@ -487,7 +508,9 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 step += 1
                 next(bar_iter, None)
             epoch_losses.append(running / max(1, count))
-            log.write(json.dumps({"event": "epoch", "epoch": epoch, "mean_loss": round(epoch_losses[-1], 6)}) + "\n")
+            log.write(
+                json.dumps({"event": "epoch", "epoch": epoch, "mean_loss": round(epoch_losses[-1], 6)}) + "\n"
+            )
             log.flush()
             if epoch < options.epochs - 1:  # a look at the run so far; removed at the end
                 save_checkpoint(partial_path, spec=spec, state_dict=model.state_dict(), meta={"epoch": epoch})
@@ -497,14 +520,15 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
             "steps": step,
             "epoch_losses": [round(x, 6) for x in epoch_losses],
             "torch": str(torch.__version__),
-            "datasets_code_sha256": _datasets_code_sha256(),
             "python": platform.python_version(),
         }
         state = {k: v.contiguous() for k, v in model.state_dict().items()}
         sha = save_checkpoint(options.output, spec=spec, state_dict=state, meta=meta)
         partial_path.unlink(missing_ok=True)
         elapsed = time.perf_counter() - started
-        log.write(json.dumps({"event": "done", "sha256": sha, "steps": step, "elapsed_s": round(elapsed, 1)}) + "\n")
+        log.write(
+            json.dumps({"event": "done", "sha256": sha, "steps": step, "elapsed_s": round(elapsed, 1)}) + "\n"
+        )
     for _ in bar_iter:
         pass
     return TrainReport(
@@ -519,18 +543,6 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         epoch_losses=tuple(epoch_losses),
         elapsed_s=elapsed,
     )
-
-
-def _datasets_code_sha256() -> str:
-    """sha256 over the synthetic cell's source files: the scenes depend on that code."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    folder = Path(__file__).parent
-    for path in sorted(folder.glob("*.py")):
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
 
 
 def _half(n: int) -> int:

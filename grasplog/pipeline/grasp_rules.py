@@ -309,17 +309,21 @@ def circle_inner_contour(view: ObjectView, *, rule: str = "circle.inner_contour"
 
 
 def mug_handle(
-    view: ObjectView, *, body_kernel_ratio: float = 0.45, rule: str = "columnar.handle"
+    view: ObjectView,
+    *,
+    body_kernel_ratio: float = 0.5,
+    rule: str = "columnar.handle",
 ) -> RuleGrasp | None:
     """Seed 000's mug rule: grasp the handle across, at π/2 from the body → handle line.
 
-    The body is the mask opened with a disc of ``body_kernel_ratio`` × the body's
-    equivalent diameter; the handle is the largest piece the opening removed. None when
-    no piece of at least 2 % of the mask is left (the handle is hidden).
+    The body is the mask opened with a disc of ``body_kernel_ratio`` × the mask's
+    largest inscribed diameter; the handle is the largest piece the opening removed. None
+    when no piece of at least 2 % of the mask is left (the handle is hidden).
     """
     mask = view.mask_u8
     area = float(view.points_px.shape[0])
-    diameter = 2.0 * math.sqrt(area / math.pi)
+    # The body's width is its largest inscribed disc (an oblique mug is a disc and its side).
+    diameter = 2.0 * float(cv2.distanceTransform(mask, cv2.DIST_L2, 5).max())
     k = max(3, round(body_kernel_ratio * diameter) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     body = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -336,8 +340,8 @@ def mug_handle(
     body_rows, body_cols = np.nonzero(body)
     body_center = (float(body_cols.mean()), float(body_rows.mean()))
     handle_center = (float(centroids[best][0]), float(centroids[best][1]))
-    radial = math.atan2(handle_center[1] - body_center[1], handle_center[0] - body_center[0])
     rows, cols = np.nonzero(labels == best)
+    radial = math.atan2(handle_center[1] - body_center[1], handle_center[0] - body_center[0])
     handle_points = np.column_stack((cols, rows)).astype(np.float64)
     angle = normalize_angle_rad(radial + math.pi / 2)
     centred, width = opening_along(

@@ -33,7 +33,6 @@ from grasplog.recorder.sources import Shot, SyntheticCamera, SyntheticFrame, ope
 from grasplog.types import (
     ArmState,
     CameraMount,
-    ColorImage,
     Observation,
     PipelineOutput,
     Source,
@@ -404,7 +403,7 @@ def _record_live(source: Source, options: RecordOptions) -> RecordReport:
                     cell.writer.set_calibration(obs.calibration)
                     first = False
                 cell.tick_to(now)
-                output = cell.frame(dataclasses.replace(obs, color=_restamp(obs.color, now)))
+                output = cell.frame(_restamp(obs, now, session_start_ns=start))
                 if output is not None and output.commands:
                     cell.send(output.commands)
         finally:
@@ -419,9 +418,13 @@ def _record_live(source: Source, options: RecordOptions) -> RecordReport:
     return report
 
 
-def _restamp(color: ColorImage, stamp_ns: int) -> ColorImage:
-    # File sources stamp from 0; a live session stamps with the capture clock.
-    return color if color.stamp_ns > 0 else dataclasses.replace(color, stamp_ns=stamp_ns)
+def _restamp(obs: Observation, now_ns: int, *, session_start_ns: int) -> Observation:
+    """Frames stamped before the session (a file source counts from 0) get the capture time."""
+    if obs.stamp_ns >= session_start_ns:
+        return obs
+    color = dataclasses.replace(obs.color, stamp_ns=now_ns)
+    depth = None if obs.depth is None else dataclasses.replace(obs.depth, stamp_ns=now_ns)
+    return dataclasses.replace(obs, color=color, depth=depth)
 
 
 def record(options: RecordOptions) -> RecordReport:

@@ -21,13 +21,16 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import numpy as np
 
 from grasplog.errors import InputError
 from grasplog.pipeline import geometry as g
 from grasplog.types import CameraIntrinsics, CameraMount, FloatArray, Matrix4
+
+if TYPE_CHECKING:
+    from grasplog.datasets.spec import Background, ObjectSpec, SceneSpec
 
 __all__ = [
     "CALIBRATION_SQUARE_HEIGHT_M",
@@ -55,7 +58,7 @@ OBJECT_KINDS: Final = ("pen", "ruler", "tape_roll", "puck", "bottle", "mug", "sc
 _STACK_COLORS: Final = ((200, 40, 40), (40, 150, 70), (40, 80, 200), (230, 190, 40), (150, 60, 170))
 #: Stack bottles are 0.8× the synthetic bottle (53 mm across), inside the 80 mm gripper.
 _STACK_BOTTLE_SCALE: Final = 0.8
-_BACKGROUNDS: Final = ("wood", "plain", "mat", "cloth")
+_BACKGROUNDS: Final[tuple[Background, ...]] = ("wood", "plain", "mat", "cloth")
 
 #: Observe poses (rad) for an eye-in-hand camera, found by a seeded search over joint
 #: space for the widest view of the table that still holds the reference square (camera
@@ -82,8 +85,8 @@ class Placement:
 
     placement_id: int
     part: Part
-    objects: tuple[Any, ...]
-    background: str = "wood"
+    objects: tuple[ObjectSpec, ...]
+    background: Background = "wood"
     touch_points_world_m: tuple[tuple[float, float, float], ...] = ()
     marked_points_world_m: tuple[tuple[float, float, float], ...] = ()
     grasp: bool = False
@@ -146,8 +149,12 @@ class Scenario:
     placement_gap_s: float = 0.5
 
     def scene_spec(
-        self, placement: Placement, *, T_world_from_camera: Matrix4, objects: Sequence[Any] | None = None
-    ) -> Any:
+        self,
+        placement: Placement,
+        *,
+        T_world_from_camera: Matrix4,
+        objects: Sequence[ObjectSpec] | None = None,
+    ) -> SceneSpec:
         """The :class:`SceneSpec` of ``placement`` seen from ``T_world_from_camera``."""
         from grasplog.datasets.spec import SceneSpec
 
@@ -159,7 +166,7 @@ class Scenario:
             mount=self.mount,
             T_world_from_camera=T_world_from_camera,
             T_base_from_world=self.T_base_from_world,
-            background=placement.background,  # type: ignore[arg-type]
+            background=placement.background,
             seed=_mix(self.seed, 7, placement.placement_id),
         )
 

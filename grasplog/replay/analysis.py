@@ -192,7 +192,8 @@ def placements(data: SessionData) -> list[Placement]:
     for pid, (start, info) in starts.items():
         spans[pid] = (start, _OPEN_END_NS, info)
     return [
-        Placement(pid, start, end, info, results.get(pid)) for pid, (start, end, info) in sorted(spans.items())
+        Placement(pid, start, end, info, results.get(pid))
+        for pid, (start, end, info) in sorted(spans.items())
     ]
 
 
@@ -394,7 +395,11 @@ def _grasp_records(data: SessionData) -> list[_GraspRecord]:
         hits = graded = 0
         for s in stamps:
             target = data.grasps[s].target()
-            truth_g, truth_d, pred_d = data.truth_grasps.get(s), data.truth_detections.get(s), data.detections.get(s)
+            truth_g, truth_d, pred_d = (
+                data.truth_grasps.get(s),
+                data.truth_detections.get(s),
+                data.detections.get(s),
+            )
             if target is None or truth_g is None or truth_d is None or pred_d is None:
                 continue
             gt_id = match_truth(pred_d, truth_d).get(target.instance_id)
@@ -403,7 +408,11 @@ def _grasp_records(data: SessionData) -> list[_GraspRecord]:
         last = stamps[-1]
         target = data.grasps[last].target()
         truth, label = None, p.objects[0] if len(p.objects) == 1 else "/".join(p.objects)
-        truth_g, truth_d, pred_d = data.truth_grasps.get(last), data.truth_detections.get(last), data.detections.get(last)
+        truth_g, truth_d, pred_d = (
+            data.truth_grasps.get(last),
+            data.truth_detections.get(last),
+            data.detections.get(last),
+        )
         if target is not None and truth_g is not None and truth_d is not None and pred_d is not None:
             gt_id = match_truth(pred_d, truth_d).get(target.instance_id)
             # The truth's preferred grasp of the object comes first.

@@ -59,9 +59,13 @@ def _depth_records(data: SessionData) -> list[_DepthRecord]:
             gt = matches.get(obj.instance_id)
             if gt is None or gt not in true_by_id:
                 continue
-            grasp = next((g for g in grasps.grasps if g.instance_id == obj.instance_id), None) if grasps else None
+            grasp = (
+                next((g for g in grasps.grasps if g.instance_id == obj.instance_id), None) if grasps else None
+            )
             center = grasp.center_px if grasp is not None else (math.nan, math.nan)
-            out.append(_DepthRecord(pid, gt, labels.get(gt, str(gt)), true_by_id[gt], dict(obj.methods), center))
+            out.append(
+                _DepthRecord(pid, gt, labels.get(gt, str(gt)), true_by_id[gt], dict(obj.methods), center)
+            )
     return out
 
 
@@ -69,7 +73,9 @@ def _methods(records: Sequence[_DepthRecord]) -> list[str]:
     seen: dict[str, None] = {}
     for r in records:
         seen.update(dict.fromkeys(r.estimates))
-    return sorted(seen, key=lambda m: (_SEED_METHODS.index(m) if m in _SEED_METHODS else len(_SEED_METHODS), m))
+    return sorted(
+        seen, key=lambda m: (_SEED_METHODS.index(m) if m in _SEED_METHODS else len(_SEED_METHODS), m)
+    )
 
 
 def _error_pct(estimate_m: float, true_m: float) -> float:
@@ -108,7 +114,10 @@ def depth_imputation_table(data: SessionData) -> Table:
             errs.append(err)
             if math.isfinite(err):
                 all_errs[m].append(err)
-            row += [round(est * 1000, 1) if vals else math.nan, round(err, 2) if math.isfinite(err) else math.nan]
+            row += [
+                round(est * 1000, 1) if vals else math.nan,
+                round(err, 2) if math.isfinite(err) else math.nan,
+            ]
         _bold_best(bold, len(rows), errs)
         rows.append(tuple(row))
     avg = [float(np.mean(all_errs[m])) if all_errs[m] else math.nan for m in methods]
@@ -171,7 +180,15 @@ def imputation_method_summary(data: SessionData) -> Table:
     )
     best = rows[0][3]
     bold = frozenset((i, 3) for i, r in enumerate(rows) if r[3] == best)
-    cols = ("rank", "method", "objects", "mean err %", "mean |err| mm", "grasp point err mm", "max grasp point err mm")
+    cols = (
+        "rank",
+        "method",
+        "objects",
+        "mean err %",
+        "mean |err| mm",
+        "grasp point err mm",
+        "max grasp point err mm",
+    )
     return Table(title, cols, rows, bold=bold)
 
 
@@ -214,7 +231,9 @@ def _recognition(data: SessionData) -> tuple[dict[str, _ClassStats], dict[str, f
     aps: dict[str, float] = {}
     if frames:
         aps["mask AP50"] = average_precision(frames, threshold=0.5)
-        aps["mask AP50:95"] = float(np.mean([average_precision(frames, threshold=t) for t in COCO_THRESHOLDS]))
+        aps["mask AP50:95"] = float(
+            np.mean([average_precision(frames, threshold=t) for t in COCO_THRESHOLDS])
+        )
         per_sub = [average_precision(f, threshold=0.5) for f in by_sub.values()]
         finite = [a for a in per_sub if math.isfinite(a)]
         aps["mask mAP50 (per subcategory)"] = float(np.mean(finite)) if finite else math.nan
@@ -232,7 +251,9 @@ def recognition_table(sessions: Sequence[SessionData]) -> Table:
     results = [_recognition(s) for s in sessions]
     classes = sorted({c for per, _ in results for c in per})
     if not classes:
-        return Table(title, ("class",), (), "needs /perception/detections and /ground_truth/perception/detections")
+        return Table(
+            title, ("class",), (), "needs /perception/detections and /ground_truth/perception/detections"
+        )
     cols = ["class"]
     for s in sessions:
         cols += [f"{s.name} rate", f"{s.name} score", f"{s.name} IoU"]
@@ -297,9 +318,7 @@ def timing_table(sessions: Sequence[SessionData]) -> Table:
         if rows
         else "no grasplog.timing metadata: demo recordings keep measured latency out of the file (it would break byte reproducibility); replay the session to measure it"
     )
-    return Table(
-        "Stage latency (ms)", ("session", "stage", "frames", "mean", "median", "max"), rows, note
-    )
+    return Table("Stage latency (ms)", ("session", "stage", "frames", "mean", "median", "max"), rows, note)
 
 
 def health_table(data: SessionData) -> Table:

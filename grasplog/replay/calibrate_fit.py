@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from grasplog.pipeline import geometry as g
 from grasplog.types import ColorImage, FloatArray, Matrix4
@@ -17,32 +18,100 @@ __all__ = ["detect_square_corners", "pixels_to_world", "refine_jointly"]
 _CORNER_SEARCH_PX = 4.0
 
 
-def detect_square_corners(
-    color: ColorImage, approx_px: FloatArray, *, search_px: float = _CORNER_SEARCH_PX
+def _edge_line(
+    grey: npt.NDArray[np.float32], a: FloatArray, b: FloatArray, search_px: float
 ) -> FloatArray | None:
-    """Sub-pixel corners of the square near ``approx_px`` (N×2), or None when one drifts away.
+    """The line (point, unit direction) of the straight edge running from near ``a`` to near ``b``.
 
-    Uses OpenCV's ``cornerSubPix`` on the grey image; a corner that moves more than
-    ``search_px`` from its prior, or lands outside the image, fails the detection.
+    Intensity profiles across the edge (±``search_px`` + 2 px) are sampled at many
+    points between 15 % and 85 % of its length; each gives an edge point from the area
+    under its normalised profile, and a least-squares line through them (outliers
+    dropped once) is returned as a 2×2 array ``[point, direction]``. Averaging along the
+    edge makes the result sub-pixel where a corner detector is biased.
     """
     import cv2
 
+    length = float(np.linalg.norm(b - a))
+    if length < 12.0:
+        return None
+    t = (b - a) / length
+    n = np.array([-t[1], t[0]])
+    along = np.linspace(0.15 * length, 0.85 * length, max(8, int(length / 2)))
+    across = np.arange(-(search_px + 2), search_px + 2 + 1e-9, 0.25)
+    pts = a[None, None, :] + along[:, None, None] * t + across[None, :, None] * n
+    prof = cv2.remap(
+        grey, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR
+    ).astype(np.float64)
+    # Normalise each profile to run 0 → 1 across the edge (ends averaged over 1 px) and
+    # take the edge where the area under it says: e = end - ∫ q. Unlike a 50 % crossing
+    # of the interpolated profile this is unbiased for area-sampled (anti-aliased) edges.
+    start, end = prof[:, :4].mean(axis=1), prof[:, -4:].mean(axis=1)
+    contrast = np.abs(end - start)
+    q = np.clip((prof - start[:, None]) / np.where(contrast > 0, end - start, 1.0)[:, None], 0.0, 1.0)
+    offsets = across[-1] - np.trapezoid(q, across, axis=1)
+    good = (contrast >= 20.0) & (np.abs(offsets) <= search_px)
+    edge = [a + along[k] * t + offsets[k] * n for k in np.flatnonzero(good)]
+    if len(edge) < 6:
+        return None
+    e = np.asarray(edge)
+    for _ in range(2):
+        centre_pt = e.mean(axis=0)
+        _, _, vt = np.linalg.svd(e - centre_pt)
+        direction, normal = vt[0], vt[1]
+        residual = np.abs((e - centre_pt) @ normal)
+        keep = residual < max(3 * float(np.median(residual)), 0.3)
+        if keep.all() or keep.sum() < 6:
+            break
+        e = e[keep]
+    out: FloatArray = np.stack([centre_pt, direction])
+    return out
+
+
+def _intersect(l1: FloatArray, l2: FloatArray) -> FloatArray | None:
+    (p1, d1), (p2, d2) = l1, l2
+    m = np.column_stack([d1, -d2])
+    if abs(float(np.linalg.det(m))) < 1e-6:
+        return None
+    s, _ = np.linalg.solve(m, p2 - p1)
+    out: FloatArray = p1 + s * d1
+    return out
+
+
+def detect_square_corners(
+    color: ColorImage, approx_px: FloatArray, *, search_px: float = _CORNER_SEARCH_PX
+) -> FloatArray | None:
+    """Sub-pixel corners (4×2, px) of the square whose corners are roughly ``approx_px``.
+
+    ``approx_px`` lists the 4 corners in order around the square (e.g. projected from a
+    first PnP). Each side is located as a straight edge (see :func:`_edge_line`) and
+    adjacent sides are intersected. None when a side is not found or a corner moves
+    more than ``search_px`` from its prior.
+    """
+    import cv2
+
+    prior = np.asarray(approx_px, dtype=np.float64).reshape(-1, 2)
     grey = cv2.cvtColor(np.ascontiguousarray(color.rgb()), cv2.COLOR_RGB2GRAY).astype(np.float32)
     h, w = grey.shape
-    prior = np.asarray(approx_px, dtype=np.float32).reshape(-1, 1, 2)
+    margin = 2 * search_px + 2
     if (
-        not np.isfinite(prior).all()
-        or (prior < 3).any()
-        or (prior[..., 0] > w - 4).any()
-        or (prior[..., 1] > h - 4).any()
+        prior.shape != (4, 2)
+        or not np.isfinite(prior).all()
+        or (prior < margin).any()
+        or (prior[:, 0] > w - 1 - margin).any()
+        or (prior[:, 1] > h - 1 - margin).any()
     ):
         return None
-    half = max(2, round(search_px))
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
-    refined = cv2.cornerSubPix(grey, prior.copy(), (half, half), (-1, -1), criteria)
-    out: FloatArray = np.asarray(refined, dtype=np.float64).reshape(-1, 2)
-    if float(np.max(np.linalg.norm(out - prior.reshape(-1, 2), axis=1))) > search_px:
-        return None
+    lines = [_edge_line(grey, prior[i], prior[(i + 1) % 4], search_px) for i in range(4)]
+    corners = []
+    for i in range(4):
+        before, after = lines[i - 1], lines[i]
+        if before is None or after is None:
+            return None
+        corner = _intersect(before, after)
+        if corner is None or float(np.linalg.norm(corner - prior[i])) > search_px:
+            return None
+        corners.append(corner)
+    out: FloatArray = np.asarray(corners)
     return out
 
 

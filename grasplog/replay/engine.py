@@ -8,12 +8,14 @@ DESIGN.md §6, as implemented here:
   pipeline outputs (or on every colour frame with ``all_frames``).
 - **Pairing of inputs.** A frame is paired with the depth frame of the nearest stamp
   (ties go to the earlier one; the engine holds a frame until the first depth stamp at
-  or after it has been read), the latest ``/joint_states`` and background plate with a
-  log time not after the frame's, and the session's calibration.
-- **No clock.** Outputs carry the colour frame's stamp (the stages stamp them so) and
-  are written at the **log time of their colour frame**: a replay needs no clock, and
-  its outputs sort right after the frame they were computed from. Latency is measured
-  (monotonic counter) and goes to ``grasplog.timing`` only, outside identity.
+  or after it has been read, at most 16 frames), the latest ``/joint_states`` and
+  background plate with a log time not after the frame's (equal counts), and the
+  session's ``grasplog.calibration`` (else intrinsics from the latest camera_info).
+- **No clock.** Outputs carry the colour frame's stamp (checked: an output stamped
+  otherwise is a ReplayError) and are written at the **log time of their colour frame**:
+  a replay needs no clock, and its outputs sort right after the frame they were computed
+  from. Latency is measured (monotonic counter) and goes to ``grasplog.timing`` only,
+  outside identity.
 - **Config.** The session's stored config, overridden with the precedence of DESIGN.md §5
   (``--set`` over ``--config`` over the stored config over the defaults). Every key that
   differs from the stored config is reported, the thread count included: outputs are
@@ -46,9 +48,10 @@ from grasplog.pipeline.core import Pipeline
 from grasplog.recorder.clock import VirtualClock
 from grasplog.recorder.metadata import SessionInfo
 from grasplog.recorder.writer import Compression, SessionWriter
-from grasplog.replay.diff import ConfigDifference, DiffReport, config_differences, diff_sessions
+from grasplog.replay.diff import config_differences, diff_sessions
 from grasplog.replay.identity import InputHasher, is_copied_input
 from grasplog.replay.pairing import header_stamp_ns
+from grasplog.replay.results import ReplayedMessage, ReplayOptions, ReplayReport, ReplayResult, StageTiming
 from grasplog.types import (
     ArmState,
     CameraCalibration,
@@ -90,112 +93,6 @@ _OWN_METADATA: Final = frozenset(
         META_REPLAY,
     }
 )
-
-
-@dataclass(frozen=True, slots=True)
-class ReplayOptions:
-    """What ``grasplog replay`` asks for.
-
-    Attributes:
-        session: The session to replay.
-        output: Where to write the replay; None writes ``<session>.replay.mcap`` next to
-            the session, or a temporary file when ``check`` is set.
-        config_file: A partial TOML config laid over the stored one.
-        assignments: ``stage.param=value`` overrides (TOML-typed), highest precedence.
-        segmenter: ``classical``, ``learned`` or ``torchscript:PATH``.
-        all_frames: Run on every colour frame, not only those with recorded outputs.
-        check: Diff the replay against the session's own recorded outputs.
-        tolerances: Tolerance policy (TOML) for ``check``.
-        show_progress: Show a progress bar (on a terminal).
-    """
-
-    session: Path
-    output: Path | None = None
-    config_file: str | None = None
-    assignments: tuple[str, ...] = ()
-    segmenter: str | None = None
-    all_frames: bool = False
-    check: bool = False
-    tolerances: str | None = None
-    show_progress: bool = False
-
-
-@dataclass(frozen=True, slots=True)
-class ReplayedMessage:
-    """One message of a replay, in the replay's total order (bytes as written)."""
-
-    topic: str
-    msgtype: str
-    log_time_ns: int
-    data: bytes
-    value: Any = None
-
-
-@dataclass(frozen=True, slots=True)
-class StageTiming:
-    """Latency of one stage over a replay (ns)."""
-
-    stage: str
-    count: int
-    total_ns: int
-    max_ns: int
-
-    @property
-    def mean_ns(self) -> float:
-        return self.total_ns / self.count if self.count else 0.0
-
-
-@dataclass(frozen=True)
-class ReplayResult:
-    """What :meth:`ReplayEngine.run` did. ``messages`` is filled with ``keep_messages``."""
-
-    source: str
-    output: str
-    frames_run: int
-    color_frames: int
-    input_sha256: str
-    config: PipelineConfig
-    source_config_sha256: str
-    config_differences: tuple[ConfigDifference, ...]
-    timing: tuple[StageTiming, ...]
-    pipeline_ns: int
-    messages: tuple[ReplayedMessage, ...] = ()
-    outputs: tuple[PipelineOutput, ...] = ()
-
-
-@dataclass(frozen=True)
-class ReplayReport:
-    """What ``grasplog replay`` prints: the replay, its config differences and the check."""
-
-    result: ReplayResult
-    diff: DiffReport | None = None
-    kept_output: bool = True
-
-    @property
-    def ok(self) -> bool:
-        """True unless a check ran and found the replay out of tolerance."""
-        return self.diff is None or self.diff.ok
-
-    def summary(self) -> str:
-        r = self.result
-        where = r.output if self.kept_output else "(temporary file, removed)"
-        lines = [
-            f"replayed {r.frames_run} of {r.color_frames} colour frames of {r.source} -> {where}",
-            f"config {r.config.sha256()[:12]} (session {r.source_config_sha256[:12] or 'none stored'}), "
-            f"input {r.input_sha256[:12]}",
-        ]
-        if r.frames_run == 0 and r.color_frames:
-            lines.append("no frame has recorded pipeline outputs: pass --all to run on every colour frame")
-        if r.config_differences:
-            lines.append("config differs from the session's:")
-            lines.extend(f"  {d.describe()}" for d in r.config_differences)
-        if r.timing:
-            stage_text = ", ".join(f"{t.stage} {t.mean_ns / 1e6:.1f}" for t in r.timing)
-            lines.append(f"mean latency (ms): {stage_text}")
-        if self.diff is not None:
-            lines.append("")
-            lines.append(self.diff.table())
-        return "\n".join(lines)
 
 
 def output_messages(output: PipelineOutput) -> list[tuple[str, Any]]:
@@ -582,13 +479,20 @@ class ReplayEngine:
         log_ns = frame.message.log_time_ns
         for topic, value in output_messages(out):
             data = topics.encode(topic, value)
+            msgtype = topics.spec_for(topic).msgtype
+            stamp = header_stamp_ns(msgtype, data)
+            if stamp != frame.color.stamp_ns:
+                msg = (
+                    f"the pipeline stamped its {topic} output {stamp} ns for the colour frame stamped "
+                    f"{frame.color.stamp_ns} ns; every output must carry its colour frame's stamp "
+                    "(DESIGN.md §3): fix the stage that builds it"
+                )
+                raise ReplayError(msg)
             writer.write_encoded(
                 topic, data, log_time_ns=log_ns, publish_time_ns=frame.color.stamp_ns, droppable=False
             )
             if state.keep_messages:
-                state.kept.append(
-                    ReplayedMessage(topic, topics.spec_for(topic).msgtype, log_ns, bytes(data), value)
-                )
+                state.kept.append(ReplayedMessage(topic, msgtype, log_ns, bytes(data), value))
         if state.keep_messages:
             state.outputs.append(out)
 

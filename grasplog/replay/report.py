@@ -122,7 +122,9 @@ def _html_table(table: Table) -> str:
     body = []
     for r, row in enumerate(table.rows):
         cells = "".join(
-            f"<td><b>{html.escape(_fmt(v))}</b></td>" if (r, c) in table.bold else f"<td>{html.escape(_fmt(v))}</td>"
+            f"<td><b>{html.escape(_fmt(v))}</b></td>"
+            if (r, c) in table.bold
+            else f"<td>{html.escape(_fmt(v))}</td>"
             for c, v in enumerate(row)
         )
         body.append(f"<tr>{cells}</tr>")
@@ -170,7 +172,9 @@ def _plots(sections: Sequence[Section]) -> dict[str, list[tuple[str, bytes]]]:
         fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
         names = [str(v) for v in _column(grasps, "object")]
         ax.bar(names, [float(v) if _finite([v]) else 0.0 for v in _column(grasps, "mean err")], label="mean")
-        ax.plot(names, [float(v) if _finite([v]) else 0.0 for v in _column(grasps, "max err")], "kv", label="max")
+        ax.plot(
+            names, [float(v) if _finite([v]) else 0.0 for v in _column(grasps, "max err")], "kv", label="max"
+        )
         ax.set_ylabel("grasp point vs truth (mm)")
         ax.set_title("Grasp point error per object")
         ax.tick_params(axis="x", labelrotation=30, labelsize=8)
@@ -195,7 +199,9 @@ def _plots(sections: Sequence[Section]) -> dict[str, list[tuple[str, bytes]]]:
     timing = by_title.get("Stage latency (ms)")
     if timing is not None and timing.rows:
         fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
-        labels = [f"{s}\n{st}" for s, st in zip(_column(timing, "session"), _column(timing, "stage"), strict=True)]
+        labels = [
+            f"{s}\n{st}" for s, st in zip(_column(timing, "session"), _column(timing, "stage"), strict=True)
+        ]
         values = [
             float(m) if _finite([m]) else float(md) if _finite([md]) else 0.0
             for m, md in zip(_column(timing, "mean"), _column(timing, "median"), strict=True)
@@ -249,7 +255,9 @@ def write_report(
             msg = f"session {p} does not exist; pass recorded sessions (grasplog record) or replays (grasplog replay)"
             raise InputError(msg)
     sessions = []
-    for p in progress(paths, total=len(paths), desc="report", unit="session", enabled=None if show_progress else False):
+    for p in progress(
+        paths, total=len(paths), desc="report", unit="session", enabled=None if show_progress else False
+    ):
         try:
             sessions.append(analysis.load_session(p))
         except GrasplogError:

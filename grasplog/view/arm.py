@@ -128,6 +128,8 @@ class ArmLogger:
         self.meshes_logged = 0
         self.missing: list[str] = []
         self._last_q: FloatArray | None = None
+        self._times: list[int] = []
+        self._poses: dict[str, list[FloatArray]] = {}
         self._links: tuple[str, ...] = tuple(robot.link_names)
         for vis in urdf_visuals(urdf_text):
             if vis.link not in self._links:
@@ -160,20 +162,40 @@ class ArmLogger:
             return None
         return np.array([by_name[n] for n in self.robot.joint_names], dtype=np.float64)
 
-    def log_state(self, state: ArmState) -> bool:
-        """Pose every link at ``state`` (current time); False when unchanged or unusable."""
+    def log_state(self, log_time_ns: int, state: ArmState) -> bool:
+        """Buffer every link's pose at ``state``; False when the arm has not moved or a joint is missing.
+
+        Poses go out as one column per link in :meth:`flush` (a log call per link and
+        state would cost seconds on a session with grasps).
+        """
         q = self.joint_vector(state)
         if q is None or (self._last_q is not None and np.max(np.abs(q - self._last_q)) < _STILL_RAD):
             return False
         self._last_q = q
+        self._times.append(log_time_ns)
         for link, T in self.robot.frame_transforms(q).items():
             if link in self._links:
-                self.rec.log(
-                    f"{self.entity}/{link}",
-                    self._rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
-                    self._rr.TransformAxes3D(0.03),
-                )
+                self._poses.setdefault(link, []).append(T)
         return True
+
+    def flush(self) -> None:
+        """Send the buffered link poses (``Transform3D`` columns on the ``log_time`` timeline)."""
+        from grasplog.view.blueprint import TIMELINE
+
+        rr = self._rr
+        if not self._times:
+            return
+        times = np.asarray(self._times, dtype="datetime64[ns]")
+        for link, poses in sorted(self._poses.items()):
+            T = np.asarray(poses)
+            self.rec.log(f"{self.entity}/{link}", rr.TransformAxes3D(0.03), static=True)
+            self.rec.send_columns(
+                f"{self.entity}/{link}",
+                indexes=[rr.TimeColumn(TIMELINE, timestamp=times)],
+                columns=rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3]),
+            )
+        self._times.clear()
+        self._poses.clear()
 
     def fk(self, q: Sequence[float] | FloatArray, frame: str) -> FloatArray:
         """``T_base_from_frame`` at ``q`` (rad)."""

@@ -9,7 +9,6 @@ image point (a detection's or grasp's centre) — a magenta marker on both colou
 
 from __future__ import annotations
 
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +30,7 @@ def save_diff_view(report: Any, path: str | Path) -> Path:
     The report's ``golden_path`` and ``candidate_path`` name the sessions; its
     ``first_divergence`` (a :class:`~grasplog.replay.diff.Divergence`, or None) is marked.
     """
-    import rerun as rr
-
-    from grasplog.view.session import log_session
+    from grasplog.view.session import log_session, recording_stream
 
     out = Path(path)
     golden, candidate = Path(report.golden_path), Path(report.candidate_path)
@@ -41,8 +38,7 @@ def save_diff_view(report: Any, path: str | Path) -> Path:
         if not p.is_file():
             msg = f"the diff's {role} session {p} is not a file; a diff view needs both sessions on disk"
             raise InputError(msg)
-    rid = uuid.uuid5(uuid.NAMESPACE_URL, f"grasplog-diff:{golden.resolve()}:{candidate.resolve()}")
-    rec = rr.RecordingStream("grasplog", recording_id=rid)
+    rec = recording_stream(f"diff:{golden.resolve()}:{candidate.resolve()}")
     try:
         rec.save(out, default_blueprint=bp.build_blueprint(prefixes=(GOLDEN_PREFIX, CANDIDATE_PREFIX)))
         log_session(rec, golden, prefix=GOLDEN_PREFIX)

@@ -37,7 +37,14 @@ from grasplog.types import (
 )
 from grasplog.view import blueprint as bp
 
-__all__ = ["CLASS_IDS", "SessionLogger", "grasp_corners_px", "log_session", "view_session"]
+__all__ = [
+    "CLASS_IDS",
+    "SessionLogger",
+    "grasp_corners_px",
+    "log_session",
+    "recording_stream",
+    "view_session",
+]
 
 #: Class id of each subcategory in segmentation images and boxes (0 = background).
 CLASS_IDS: dict[str, int] = {name: i + 1 for i, name in enumerate(SUBCATEGORIES)}
@@ -56,8 +63,16 @@ _VIEWED = (
     topics.ground_truth(topics.DETECTIONS),
     topics.GRASP_CANDIDATES,
     topics.OBJECT_DEPTHS,
+    topics.ground_truth(topics.OBJECT_DEPTHS),
     topics.JOINT_STATES,
     topics.EVENTS,
+)
+#: What the depth-error series pairs per frame: predicted and true objects and depths.
+_DEPTH_ERROR_INPUTS = (
+    topics.DETECTIONS,
+    topics.ground_truth(topics.DETECTIONS),
+    topics.OBJECT_DEPTHS,
+    topics.ground_truth(topics.OBJECT_DEPTHS),
 )
 
 
@@ -97,7 +112,9 @@ class SessionLogger:
         self.arm: Any = None
         self._joint_t: list[int] = []
         self._joint_q: dict[str, list[float]] = {}
-        self._last_cam_q: np.ndarray[Any, Any] | None = None
+        self._pending: dict[int, dict[str, Any]] = {}
+        self._camera_t: list[int] = []
+        self._camera_T: list[np.ndarray[Any, Any]] = []
         labels = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
         labels += [rr.AnnotationInfo(id=i, label=name) for name, i in CLASS_IDS.items()]
         rec.log(self.p(bp.ENTITY_COLOR), rr.AnnotationContext(labels), static=True)
@@ -159,17 +176,31 @@ class SessionLogger:
             self._log_detections(value)
         elif topic == topics.ground_truth(topics.DETECTIONS) and isinstance(value, DetectionArray):
             self._log_boxes(bp.ENTITY_TRUTH_BOXES, value, truth=True)
+        if topic in _DEPTH_ERROR_INPUTS and isinstance(value, (DetectionArray, ObjectDepthArray)):
+            self._pending.setdefault(value.stamp_ns, {})[topic] = value
+            self._log_depth_error(value.stamp_ns)
         elif topic == topics.GRASP_CANDIDATES and isinstance(value, GraspArray):
             self._log_grasps(value)
-        elif topic == topics.OBJECT_DEPTHS and isinstance(value, ObjectDepthArray):
-            for obj in value.objects:
-                if math.isfinite(obj.true_depth_m) and math.isfinite(obj.depth_m):
-                    err_mm = (obj.depth_m - obj.true_depth_m) * 1000.0
-                    self.rec.log(
-                        self.p(f"{bp.ENTITY_DEPTH_ERROR}/object_{obj.instance_id}"), self._rr.Scalars(err_mm)
-                    )
         elif topic == topics.EVENTS and isinstance(value, Event):
             self._log_event(value)
+
+    def _log_depth_error(self, stamp_ns: int) -> None:
+        """Chosen depth − true depth (mm) per true object, once a frame's four inputs are in."""
+        from grasplog.replay.analysis import match_truth
+
+        frame = self._pending.get(stamp_ns, {})
+        if len(frame) < len(_DEPTH_ERROR_INPUTS):
+            return
+        del self._pending[stamp_ns]
+        pred_d, truth_d, depths, truth = (frame[t] for t in _DEPTH_ERROR_INPUTS)
+        true_m = {o.instance_id: o.true_depth_m for o in truth.objects}
+        for pred_id, gt in sorted(match_truth(pred_d, truth_d).items()):
+            obj = next((o for o in depths.objects if o.instance_id == pred_id), None)
+            if obj is not None and math.isfinite(obj.depth_m) and math.isfinite(true_m.get(gt, math.nan)):
+                self.rec.log(
+                    self.p(f"{bp.ENTITY_DEPTH_ERROR}/object_{gt}"),
+                    self._rr.Scalars((obj.depth_m - true_m[gt]) * 1000.0),
+                )
 
     def _log_depth(self, depth: DepthImage) -> None:
         rr = self._rr
@@ -233,7 +264,9 @@ class SessionLogger:
                 name = "target" if is_target else f"object_{g.instance_id}"
                 self.rec.log(
                     self.p(f"{bp.ENTITY_GRASP_POSES}/{name}"),
-                    rr.Transform3D(translation=g.pose_base.position_m, quaternion=g.pose_base.orientation_xyzw),
+                    rr.Transform3D(
+                        translation=g.pose_base.position_m, quaternion=g.pose_base.orientation_xyzw
+                    ),
                     rr.TransformAxes3D(0.08 if is_target else 0.04),
                 )
         if strips:
@@ -250,17 +283,28 @@ class SessionLogger:
         arm = self.arm
         if arm is None:
             return
-        self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(log_time_ns, "ns"))
-        moved = arm.log_state(state)
+        moved = arm.log_state(log_time_ns, state)
         calib = self.calibration
         if moved and calib is not None and calib.mount == "hand" and calib.T_tool0_from_camera is not None:
             q = arm.joint_vector(state)
             if q is not None:
-                self._log_camera_pose(arm.fk(q, "tool0") @ calib.T_tool0_from_camera)
+                self._camera_t.append(log_time_ns)
+                self._camera_T.append(arm.fk(q, "tool0") @ calib.T_tool0_from_camera)
 
     def finish(self) -> None:
-        """Send the buffered joint-angle series (one column per joint)."""
+        """Send the buffered series: arm link poses, a hand camera's pose, joint angles."""
         rr = self._rr
+        if self.arm is not None:
+            self.arm.flush()
+        if self._camera_t:
+            T = np.asarray(self._camera_T)
+            self.rec.send_columns(
+                self.p(bp.ENTITY_CAMERA),
+                indexes=[
+                    rr.TimeColumn(bp.TIMELINE, timestamp=np.asarray(self._camera_t, dtype="datetime64[ns]"))
+                ],
+                columns=rr.Transform3D.columns(translation=T[:, :3, 3], mat3x3=T[:, :3, :3]),
+            )
         if not self._joint_t:
             return
         times = np.asarray(self._joint_t, dtype="datetime64[ns]")
@@ -317,7 +361,9 @@ class SessionLogger:
         return logged
 
 
-def log_session(rec: Any, path: str | Path, *, prefix: str = "", show_progress: bool = False) -> SessionLogger:
+def log_session(
+    rec: Any, path: str | Path, *, prefix: str = "", show_progress: bool = False
+) -> SessionLogger:
     """Log every viewable message of the session at ``path`` to ``rec`` under ``prefix``."""
     from grasplog.progress import progress
     from grasplog.replay.reader import SessionReader
@@ -334,7 +380,11 @@ def log_session(rec: Any, path: str | Path, *, prefix: str = "", show_progress: 
         wanted = [t for t in _VIEWED if t in summaries]
         total = sum(summaries[t].count for t in wanted)
         bar = progress(
-            reader.messages(wanted), total=total, desc="rerun", unit="msg", enabled=None if show_progress else False
+            reader.messages(wanted),
+            total=total,
+            desc="rerun",
+            unit="msg",
+            enabled=None if show_progress else False,
         )
         for msg in bar:
             logger.log(msg.topic, msg.log_time_ns, msg.value)
@@ -343,12 +393,24 @@ def log_session(rec: Any, path: str | Path, *, prefix: str = "", show_progress: 
     return logger
 
 
-def _recording(path: str | Path) -> Any:
+def recording_stream(key: str) -> Any:
+    """A RecordingStream whose id derives from ``key`` and whose only timeline is the session's.
+
+    rerun's own wall-clock ``log_time`` and ``log_tick`` timelines are switched off (the
+    session's log time takes the ``log_time`` name), and no wall-clock start time is sent,
+    so repeated exports of a session carry the same ids and times.
+    """
     import rerun as rr
 
-    # A recording id derived from the file name keeps repeated exports comparable.
-    rid = uuid.uuid5(uuid.NAMESPACE_URL, f"grasplog:{Path(path).resolve()}")
-    return rr.RecordingStream("grasplog", recording_id=rid)
+    rid = uuid.uuid5(uuid.NAMESPACE_URL, f"grasplog:{key}")
+    rec = rr.RecordingStream("grasplog", recording_id=rid, send_properties=False)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec
+
+
+def _recording(path: str | Path) -> Any:
+    return recording_stream(str(Path(path).resolve()))
 
 
 def view_session(

@@ -248,6 +248,9 @@ def test_ground_truth_helpers_agree_with_truth() -> None:
     assert target.instance_id == nearest.instance_id
     assert target.pose_camera is not None
     assert target.pose_base is not None
+    assert [g.instance_id for g in grasps.grasps] == [t.instance_id for t in visible]  # one each
+    every = scene.ground_truth_grasps(all_grasps=True)
+    assert len(every.grasps) == sum(len(t.grasps) for t in visible)
     for det in dets:
         x0, y0, x1, y1 = det.bbox_px
         assert det.mask[y0:y1, x0:x1].sum() == det.mask.sum()

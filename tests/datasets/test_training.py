@@ -110,7 +110,9 @@ def test_background_replacement_keeps_the_objects() -> None:
 
 def test_augmentation_moves_labels_with_pixels() -> None:
     sample = _sample()
-    out = augment_sample(sample, np.random.default_rng(2), augment=True, replace_background=False, crop_px=(96, 64))
+    out = augment_sample(
+        sample, np.random.default_rng(2), augment=True, replace_background=False, crop_px=(96, 64)
+    )
     assert out.rgb.shape == (64, 96, 3)
     assert out.ids.shape == out.depth_mm.shape == (64, 96)
     assert set(np.unique(out.ids).tolist()) <= set(np.unique(sample.ids).tolist())

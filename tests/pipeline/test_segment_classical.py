@@ -114,7 +114,7 @@ def test_touching_objects_with_a_neck_are_split() -> None:
     obs, truth = draw_scene(
         [
             Prism(disc(260, 240, 50), 0.030, (40, 80, 170)),
-            Prism(disc(356, 240, 50), 0.030, (40, 80, 170)),
+            Prism(disc(358, 240, 50), 0.030, (40, 80, 170)),
         ]
     )
     dets = _segmenter().segment(obs)

@@ -87,7 +87,8 @@ def test_prepare_input_channels() -> None:
     assert np.allclose(x[:3], 0.5)
     assert x[3, 15, 15] == pytest.approx(1.0)  # 10 cm above the table
     assert x[3, 30, 30] == 0.0
-    assert x[4, 0].sum() == 0 and x[4, 30, 30] == 1.0
+    assert x[4, 0].sum() == 0
+    assert x[4, 30, 30] == 1.0
     assert np.all(prepare_input(SMALL, rgb, None)[3:] == 0)
 
 
@@ -194,3 +195,20 @@ def test_building_the_default_pipeline_does_not_import_torch() -> None:
         "print('torch' in sys.modules)\n"
     )
     assert out == "False"
+
+
+@pytest.mark.slow
+def test_shipped_segmenter_finds_every_isolated_object() -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+    from grasplog.replay.metrics import mask_iou_matrix
+
+    seg = LearnedSegmenter(LearnedSegmentConfig(), StageContext(threads=1))
+    missed = []
+    for seed in range(EVAL_SEED_BASE, EVAL_SEED_BASE + 6):
+        scene = make_scene(seed=seed, preset="isolated")
+        dets = seg.segment(scene.observation)
+        iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
+        best = iou.max(axis=0) if len(dets) else np.zeros(len(scene.truth))
+        missed += [(seed, t.kind, round(float(b), 2)) for t, b in zip(scene.truth, best, strict=True) if b < 0.5]
+    assert missed == []

@@ -170,7 +170,7 @@ def test_unmapped_label_is_an_error(tmp_path: Path) -> None:
 
 
 def test_missing_path_file_or_class_map(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="segment.path"):
+    with pytest.raises(ConfigError, match=r"segment\.path"):
         TorchScriptSegmenter(TorchScriptSegmentConfig(), StageContext())
     with pytest.raises(ModelError, match="does not exist"):
         TorchScriptSegmenter(TorchScriptSegmentConfig(path=str(tmp_path / "none.pt")), StageContext())

@@ -265,6 +265,11 @@ def test_record_from_an_image_folder(tmp_path: Path) -> None:
         assert found[topics.COLOR_IMAGE].count == 2
         assert topics.JOINT_STATES in found
         info = reader.session_info
+        colors = [m.value.stamp_ns for m in reader.messages([topics.COLOR_IMAGE])]
+        depths = [m.value.stamp_ns for m in reader.messages([topics.DEPTH_IMAGE])]
+    # File frames are restamped with the session clock, colour and depth alike.
+    assert colors == depths
+    assert colors[0] < colors[1]
     assert info is not None
     assert info.start_time_ns > 0  # a live session keeps its wall-clock start
     assert isinstance(report.summary(), str)

@@ -165,11 +165,17 @@ class ReplayDepth:
         return ObjectDepthArray(stamp_ns=detections.stamp_ns, objects=tuple(objects), target_id=target)
 
 
+@dataclass(frozen=True)
+class GraspConfig:
+    stamp_offset_ns: int = 0
+    """A bug to inject: stamp the grasps this much off their colour frame (ns)."""
+
+
 class ReplayGrasp:
     """A grasp at each mask's centroid, closing along +u."""
 
-    def __init__(self, config: EmptyConfig, context: Any) -> None:
-        pass
+    def __init__(self, config: GraspConfig, context: Any) -> None:
+        self.offset = config.stamp_offset_ns
 
     def __call__(
         self, observation: Observation, detections: DetectionArray, depths: ObjectDepthArray
@@ -191,7 +197,9 @@ class ReplayGrasp:
                     stamp_ns=detections.stamp_ns,
                 )
             )
-        return GraspArray(stamp_ns=detections.stamp_ns, grasps=tuple(grasps), target_id=depths.target_id)
+        return GraspArray(
+            stamp_ns=detections.stamp_ns + self.offset, grasps=tuple(grasps), target_id=depths.target_id
+        )
 
 
 class ReplayLocate:
@@ -215,7 +223,7 @@ STAGES = (
     ("classify", ReplayClassify, EmptyConfig),
     ("refine", ReplayRefine, RefineConfig),
     ("depth", ReplayDepth, DepthConfig),
-    ("grasp", ReplayGrasp, EmptyConfig),
+    ("grasp", ReplayGrasp, GraspConfig),
     ("locate", ReplayLocate, EmptyConfig),
     ("plan", ReplayPlan, EmptyConfig),
 )

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from grasplog import topics
 from grasplog.cli import main
@@ -329,3 +331,31 @@ def test_a_changed_depth_frame_is_upstream_of_the_colour_frame_it_pairs_with() -
         d for d in diff_messages(golden, arm_changed).divergences if d.topic == topics.GRASP_TARGET
     )
     assert (grasp_div.upstream_stage, grasp_div.upstream_topic) == ("arm", topics.JOINT_STATES)
+
+
+@settings(deadline=None, max_examples=40)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 6))
+def test_field_comparison_of_detections(seed: int, flips: int) -> None:
+    from grasplog.replay.compare import compare_values
+    from grasplog.replay.tolerances import load_policy, mask_iou
+
+    rng = np.random.default_rng(seed)
+    mask = rng.random((12, 16)) > 0.4
+    det = Detection(1, (0, 0, 16, 12), "circle", "solid", 0.5, mask)
+    golden = DetectionArray(stamp_ns=1, width=16, height=12, detections=(det,))
+    policy = load_policy()
+    assert all(r.within for r in compare_values(topics.DETECTIONS, golden, golden, policy))
+    changed = mask.copy()
+    flat = changed.reshape(-1)
+    flat[rng.choice(flat.size, size=flips, replace=False)] ^= True
+    candidate = DetectionArray(
+        stamp_ns=1,
+        width=16,
+        height=12,
+        detections=(Detection(1, (0, 0, 16, 12), "circle", "solid", 0.5, changed),),
+    )
+    results = {r.field: r for r in compare_values(topics.DETECTIONS, golden, candidate, policy)}
+    mask_result = results["detections[1].mask"]
+    assert mask_result.measure == pytest.approx(mask_iou(mask, changed))
+    assert mask_result.within == (mask_iou(mask, changed) >= 0.95)
+    assert results["detections[1].category"].within

@@ -223,3 +223,11 @@ def test_frames_after_the_depth_stream_stops_take_the_last_depth(
     }
     assert seen == {last_depth}
     assert diff_sessions(session, tmp_path / "r.mcap").identical
+
+
+def test_an_output_stamped_off_its_frame_is_an_error(session: Path, tmp_path: Path) -> None:
+    with (
+        ReplayEngine(session, assignments=("grasp.stamp_offset_ns=5",)) as engine,
+        pytest.raises(ReplayError, match="must carry its colour frame's stamp"),
+    ):
+        engine.run(tmp_path / "r.mcap")

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812 - the conventional alias
 from torch import nn
 
 from grasplog.errors import ModelError
@@ -110,7 +110,7 @@ class ModelSpec:
         if unknown:
             msg = f"the weights file's model spec has unknown key(s) {', '.join(unknown)}; it was written by a newer grasplog, upgrade it"
             raise ModelError(msg)
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         try:
             return cls(**values)
         except TypeError as err:

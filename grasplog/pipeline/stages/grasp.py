@@ -68,7 +68,7 @@ class RulesGraspConfig:
     """Margin around each object's box when cropping it for the rules (px)."""
     lsd_min_length_ratio: float = 0.3
     """LSD rules need a segment at least this share of the object's diagonal, else fall back."""
-    mug_body_kernel_ratio: float = 0.45
+    mug_body_kernel_ratio: float = 0.5
     """Opening disc (share of the mug's equivalent diameter) that removes the handle."""
     blade_grasp_part: BladeGraspPart = "wider"
     """Which half of a blade object is its grasp part: wider or narrower."""

@@ -90,16 +90,16 @@ class ClassicalSegmentConfig:
     """A distance-transform core is where the distance is at least this fraction of the peak."""
     min_core_px: float = 6.0
     """A core must be at least this far from the instance's edge to seed a split (full-res px)."""
+    split_neck_ratio: float = 0.3
+    """A split needs a neck narrower than this fraction of the part's own width."""
     split_min_part: float = 0.25
     """A split part must hold at least this share of the piece it was cut from."""
     merge_enclosed_fraction: float = 0.7
     """A piece whose rim is at least this share of one other piece joins it."""
     merge_fragment_fraction: float = 0.35
-    """A piece at most this share of its neighbour's size may join it (see merge_gap_px)."""
+    """A piece at most this share of its neighbour's size joins it when their heights agree at the border."""
     merge_color_delta: float = 8.0
     """Neighbouring pieces whose mean colours differ by less than this join (CIELAB ΔE; 0 = never)."""
-    merge_gap_px: int = 6
-    """Pieces this close whose heights agree at the contact join (full-res px)."""
     max_instances: int = 64
     """At most this many instances (the largest are kept)."""
 
@@ -124,8 +124,8 @@ class ClassicalSegmentConfig:
             ("core_fraction", 0 < self.core_fraction < 1),
             ("min_core_px", self.min_core_px >= 0),
             ("split_min_part", 0 < self.split_min_part < 0.5),
+            ("split_neck_ratio", 0 < self.split_neck_ratio <= 1),
             ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
-            ("merge_gap_px", self.merge_gap_px >= 1),
             ("merge_color_delta", self.merge_color_delta >= 0),
             ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
             ("max_instances", self.max_instances >= 1),
@@ -179,12 +179,14 @@ def plate_foreground(
     """
     img = color_rgb.astype(np.float32)
     bg = plate_rgb.astype(np.float32)
+    ones = np.ones((1, 3), dtype=np.float32)
     diff = img - bg
-    dist = cv2.blur(np.sqrt((diff * diff).sum(axis=2)), (3, 3))
-    bb = (bg * bg).sum(axis=2) + np.float32(1.0)
-    ratio = (img * bg).sum(axis=2) / bb
+    # cv2.transform sums the channels far faster than a numpy reduction over the last axis.
+    dist = cv2.blur(cv2.sqrt(cv2.transform(diff * diff, ones)), (3, 3))
+    bb = cv2.transform(bg * bg, ones) + np.float32(1.0)
+    ratio = cv2.transform(img * bg, ones) / bb
     resid = img - ratio[:, :, None] * bg
-    distortion = cv2.blur(np.sqrt((resid * resid).sum(axis=2)), (3, 3))
+    distortion = cv2.blur(cv2.sqrt(cv2.transform(resid * resid, ones)), (3, 3))
     shadow = (ratio > 0.2) & (ratio < 0.95) & (distortion < np.float32(threshold / 4.0))
     return np.asarray((dist > np.float32(threshold)) & ~shadow, dtype=np.bool_)
 
@@ -265,7 +267,6 @@ def _merge_pieces(
     fg: Mask,
     *,
     step_m: float,
-    gap_px: int,
     enclosed_fraction: float,
     fragment_fraction: float,
     lab: npt.NDArray[np.uint8],
@@ -273,90 +274,92 @@ def _merge_pieces(
 ) -> I32:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
-    A piece at most ``fragment_fraction`` the size of a neighbour within ``gap_px`` joins
-    it when their heights near the contact differ by at most ``step_m`` (a fragment cut
-    off by missing depth: a screwdriver's ferrule, a bit of a bottle's label); a piece whose rim is at least
-    ``enclosed_fraction`` one other piece joins it (the inside of a mug, a bottle's cap
-    ringed by its shoulder). A stacked object stands far above the one below it at
-    their contact, so the two stay apart. Neighbours whose mean colours differ by
-    less than ``color_delta`` (CIELAB ΔE) join whatever their heights: a mug's inside seen
-    over its rim, in the mug's own colour.
+    Pieces are judged by the pixels along their common border (8-neighbours). A piece
+    at most ``fragment_fraction`` the size of a neighbour joins it when their mean
+    heights along the border differ by at most ``step_m`` (a fragment cut off by missing
+    depth: a screwdriver's ferrule, a bit of a bottle's label; a crumb a tenth the size
+    of its neighbour or less, three times as far: a mug's handle); a piece whose rim is at
+    least ``enclosed_fraction`` one larger piece joins it (the inside of a mug, a
+    bottle's cap ringed by its shoulder); neighbours whose mean colours differ by less
+    than ``color_delta`` (CIELAB ΔE) join whatever their heights (a mug's inside seen over
+    its rim, in the mug's own colour). A stacked object stands far above the one below
+    it and differs in colour, so the two stay apart. Unlabelled foreground on a rim (a
+    band of missing depth) counts for neither side. The cost is a few whole-grid passes.
     """
     n = int(labels.max())
     if n < 2:
         return labels
     lab_f = _lab_float(lab)
     flat = labels.reshape(-1)
-    counts = np.maximum(np.bincount(flat, minlength=n + 1), 1).astype(np.float64)
+    areas = np.bincount(flat, minlength=n + 1)
+    safe = np.maximum(areas, 1).astype(np.float64)
     means = np.stack(
-        [np.bincount(flat, weights=lab_f[:, :, c].reshape(-1), minlength=n + 1) / counts for c in range(3)],
-        axis=1,
+        [np.bincount(flat, weights=lab_f[:, :, c].reshape(-1), minlength=n + 1) / safe for c in range(3)], axis=1
     )
+    # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
+    code = np.where(labels > 0, labels, np.where(fg, -1, 0)).astype(np.int64)
+    h = np.where(np.isfinite(heights_m), heights_m, np.float32(0.0)).astype(np.float64)
+    h_ok = np.isfinite(heights_m)
+    width = n + 2
+    counts = np.zeros((n + 1) * width, dtype=np.float64)
+    h_sum = np.zeros_like(counts)
+    h_cnt = np.zeros_like(counts)
+    rows, cols = labels.shape
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ys_a = slice(0, rows - dy)
+        ys_b = slice(dy, rows)
+        xs_a = slice(max(0, -dx), cols - max(0, dx))
+        xs_b = slice(max(0, dx), cols - max(0, -dx))
+        for (ya, xa), (yb, xb) in (((ys_a, xs_a), (ys_b, xs_b)), ((ys_b, xs_b), (ys_a, xs_a))):
+            me = code[ya, xa]
+            them = code[yb, xb]
+            edge = (me > 0) & (them != me)
+            key = me[edge] * width + (them[edge] + 1)
+            counts += np.bincount(key, minlength=counts.size)
+            ok = h_ok[ya, xa][edge]
+            h_sum += np.bincount(key, weights=np.where(ok, h[ya, xa][edge], 0.0), minlength=counts.size)
+            h_cnt += np.bincount(key, weights=ok.astype(np.float64), minlength=counts.size)
+    counts = counts.reshape(n + 1, width)
+    h_sum = h_sum.reshape(n + 1, width)
+    h_cnt = h_cnt.reshape(n + 1, width)
+    rim = counts[:, 1:].sum(axis=1)  # table and pieces, not the neutral band
     parent = list(range(n + 1))
-    k = 2 * gap_px + 1
-    kernel = np.ones((k, k), dtype=np.uint8)
-    ring_kernel = np.ones((3, 3), dtype=np.uint8)
-    height, width = labels.shape
-    h0 = heights_m
-    boxes = label_boxes(labels)
-    areas = np.bincount(labels.reshape(-1), minlength=n + 1)
-    for label, (bx0, by0, bx1, by1) in sorted(boxes.items()):
-        x0, y0 = max(0, bx0 - gap_px - 2), max(0, by0 - gap_px - 2)
-        x1, y1 = min(width, bx1 + gap_px + 2), min(height, by1 + gap_px + 2)
-        sub = labels[y0:y1, x0:x1] == label
-        sub_u8 = sub.astype(np.uint8)
-        lab_sub = labels[y0:y1, x0:x1]
-        h_sub = h0[y0:y1, x0:x1]
-        near = (cv2.dilate(sub_u8, kernel) > 0) & ~sub
-        neighbours = np.unique(lab_sub[near])
-        neighbours = neighbours[(neighbours > label)]
-        ring = (cv2.dilate(sub_u8, ring_kernel, iterations=2) > 0) & ~sub
-        # Unlabelled foreground on the rim (a band of missing depth) is neither side.
-        ring &= (lab_sub > 0) | ~fg[y0:y1, x0:x1]
-        ring_labels = lab_sub[ring]
-        for other in neighbours.tolist():
-            if _find(parent, other) == _find(parent, label):
-                continue
-            other_mask = lab_sub == other
-            other_near = (cv2.dilate(other_mask.astype(np.uint8), kernel) > 0) & sub
-            mine_near = near & other_mask
-            ha = h_sub[other_near]
-            hb = h_sub[mine_near]
-            ha, hb = ha[np.isfinite(ha)], hb[np.isfinite(hb)]
-            joined = False
-            small = min(areas[label], areas[other]) <= fragment_fraction * max(areas[label], areas[other])
-            if small and ha.size >= 2 and hb.size >= 2:
-                joined = abs(float(np.median(ha)) - float(np.median(hb))) <= step_m
-            if not joined and color_delta > 0 and np.any(other_near) and np.any(mine_near):
-                delta = means[label] - means[other]
-                joined = float(np.sqrt((delta * delta).sum())) < color_delta
-            if not joined and ring_labels.size:
-                share_mine = float(np.count_nonzero(ring_labels == other)) / ring_labels.size
-                joined = share_mine >= enclosed_fraction
-            if not joined:
-                other_ring = (
-                    cv2.dilate(other_mask.astype(np.uint8), ring_kernel, iterations=2) > 0
-                ) & ~other_mask
-                other_ring &= (lab_sub > 0) | ~fg[y0:y1, x0:x1]
-                o_labels = lab_sub[other_ring]
-                # The other piece's ring may leave the crop: only judge it when it does not.
-                ox0, oy0, ox1, oy1 = bbox_of_mask(other_mask)
-                inside = ox0 > 0 and oy0 > 0 and ox1 < sub.shape[1] and oy1 < sub.shape[0]
-                if inside and o_labels.size:
-                    joined = float(np.count_nonzero(o_labels == label)) / o_labels.size >= enclosed_fraction
-            if joined:
-                parent[_find(parent, other)] = _find(parent, label)
+    for a_label, b_col in zip(*np.nonzero(counts[:, 2:]), strict=True):
+        a, b = int(a_label), int(b_col) + 1
+        if a == 0 or b <= a or _find(parent, a) == _find(parent, b):
+            continue
+        delta = means[a] - means[b]
+        joined = color_delta > 0 and float(np.sqrt((delta * delta).sum())) < color_delta
+        small, big = (a, b) if areas[a] <= areas[b] else (b, a)
+        if not joined and rim[small] > 0:
+            joined = counts[small, big + 1] / rim[small] >= enclosed_fraction
+        if not joined and areas[small] <= fragment_fraction * areas[big]:
+            n_ab, n_ba = h_cnt[a, b + 1], h_cnt[b, a + 1]
+            # A crumb (a tenth of its neighbour or less) may sit three steps off: a handle.
+            tolerance = step_m * (3.0 if areas[small] <= 0.1 * areas[big] else 1.0)
+            if n_ab >= 2 and n_ba >= 2:
+                joined = abs(h_sum[a, b + 1] / n_ab - h_sum[b, a + 1] / n_ba) <= tolerance
+        if joined:
+            parent[_find(parent, b)] = _find(parent, a)
     remap = np.array([_find(parent, i) for i in range(n + 1)], dtype=np.int32)
     return remap[labels]
 
 
 def _split_by_cores(
-    labels: I32, color: npt.NDArray[np.uint8], *, core_fraction: float, min_core_px: float, min_part: float
+    labels: I32,
+    color: npt.NDArray[np.uint8],
+    *,
+    core_fraction: float,
+    min_core_px: float,
+    min_part: float,
+    neck_ratio: float,
 ) -> I32:
-    """Split every piece with several distance-transform cores by a colour watershed.
+    """Split every piece with several distance-transform cores by a watershed.
 
     Only regions holding at least ``min_part`` of the piece become instances; smaller
-    ones (a spanner's head, a hex key's short arm) stay with the first large region.
+    ones (a spanner's head, a hex key's short arm) stay with the first large region, and
+    so does a region joined to the rest by a neck at least ``neck_ratio`` as wide as
+    the region itself.
     """
     out = labels.copy()
     next_label = int(labels.max()) + 1
@@ -374,17 +377,40 @@ def _split_by_cores(
             continue
         markers = core_labels.astype(np.int32)
         markers[sub == 0] = n_cores  # everything outside the piece floods as one basin
-        crop = np.ascontiguousarray(color[y0:y1, x0:x1])
-        cv2.watershed(crop, markers)
+        # Flood the inverted distance, so the line between two cores runs along the neck;
+        # the colour edges steer it where the distance is flat.
+        relief = (255.0 * (1.0 - dist / peak)).astype(np.float32)
+        grey = cv2.cvtColor(np.ascontiguousarray(color[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+        edges = cv2.magnitude(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
+        mixed = np.clip(0.7 * relief + 0.3 * np.minimum(edges, np.float32(255.0)), 0, 255).astype(np.uint8)
+        cv2.watershed(cv2.cvtColor(mixed, cv2.COLOR_GRAY2BGR), markers)
         region = out[y0:y1, x0:x1]
         inside = sub.astype(np.bool_)
-        # Watershed lines (-1) inside the piece go to the first core; they are 1 px wide.
-        markers[(markers == -1) & inside] = 1
+        line = (markers == -1) & inside
+        ring3 = np.ones((3, 3), dtype=np.uint8)
+        # Watershed lines (-1) inside the piece go to their largest neighbouring core later.
+        markers[line] = 0
         areas = np.bincount(markers[inside].reshape(-1), minlength=n_cores + 1)
         total = float(np.count_nonzero(inside))
         big = [k for k in range(1, n_cores) if areas[k] >= min_part * total]
+        # A second object meets the first at a neck narrower than both: two touching
+        # discs do, a mug's opening and its body (seen obliquely) do not.
+        narrow = []
+        for k in big:
+            region_k = markers == k
+            rest = inside & (markers > 0) & (markers != k) & (markers != n_cores)
+            touching = (
+                line
+                & (cv2.dilate(region_k.astype(np.uint8), ring3) > 0)
+                & (cv2.dilate(rest.astype(np.uint8), ring3) > 0)
+            )
+            neck = float(dist[touching].max()) if np.any(touching) else 0.0
+            if neck < neck_ratio * float(dist[region_k].max()):
+                narrow.append(k)
+        big = [k for k in big if k in narrow or k == big[0]] if len(narrow) >= 1 else big[:1]
         if len(big) < 2:
             continue  # a knob or a head, not a second object
+        markers[line] = big[0]
         for k in range(1, n_cores):
             if k == big[0] or k not in big:
                 continue
@@ -469,13 +495,15 @@ def segment_table_scene(
     labels: I32 = np.asarray(cc, dtype=np.int32)
     min_area_work = max(1, config.min_area_px // (step * step))
     labels = _drop_small(labels, max(2, min_area_work // 8))
-    labels = _propagate(labels, fg, 2)
+    fill = ~valid & rare
+    # Grow into what the opening removed and across thin bands of missing depth, so that
+    # the pieces of one object touch before they are judged.
+    labels = _propagate(labels, fg | high_raw | fill, 3)
     labels = _merge_pieces(
         labels,
         h,
         fg,
         step_m=config.depth_jump_mm / 1000.0,
-        gap_px=max(1, round(config.merge_gap_px / step)),
         enclosed_fraction=config.merge_enclosed_fraction,
         fragment_fraction=config.merge_fragment_fraction,
         lab=lab,
@@ -487,10 +515,10 @@ def segment_table_scene(
         core_fraction=config.core_fraction,
         min_core_px=config.min_core_px / step,
         min_part=config.split_min_part,
+        neck_ratio=config.split_neck_ratio,
     )
     if plate is None:
         labels = _keep_objects(labels, high=high, lab=lab, min_contrast=config.flat_min_contrast)
-    fill = ~valid & rare
     # Pixels the opening removed (speckle between depth holes) rejoin their instance too.
     labels = _propagate(labels, fill | fg | high_raw, max(0, round(config.hole_fill_px / step)))
     labels = _drop_small(labels, min_area_work)

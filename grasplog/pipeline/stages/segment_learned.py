@@ -105,7 +105,7 @@ class LearnedSegmenter:
             msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
             raise ModelError(msg) from err
         model.eval()
-        self._model: SegmenterNet = model.to(memory_format=torch.channels_last)
+        self._model: SegmenterNet = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self._params: DecodeParams = DecodeParams(
             fg_threshold=config.fg_threshold,
             center_threshold=config.center_threshold,

@@ -79,20 +79,20 @@ def parse_class_map(entries: tuple[str, ...] | list[str]) -> tuple[tuple[str, Su
         if sub not in SUBCATEGORIES:
             msg = f"class_map[{i}] = {entry!r} names no grasplog subcategory; write 'name:subcategory' with one of {', '.join(SUBCATEGORIES)}"
             raise ConfigError(msg)
-        parsed.append((name, sub))  # type: ignore[arg-type]
+        parsed.append((name, sub))
     return tuple(parsed)
 
 
 def _sidecar_class_map(model_path: Path) -> tuple[str, ...]:
     sidecar = model_path.with_suffix(".json")
     if not sidecar.is_file():
-        msg = f"segment.class_map is empty and {sidecar} does not exist; give class_map = [\"__background__\", \"bottle:plain\", ...] or write that JSON sidecar"
+        msg = f'segment.class_map is empty and {sidecar} does not exist; give class_map = ["__background__", "bottle:plain", ...] or write that JSON sidecar'
         raise ConfigError(msg)
     try:
         data = json.loads(sidecar.read_text(encoding="utf-8"))
         entries = data["class_map"]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        msg = f"{sidecar} must be JSON like {{\"class_map\": [\"__background__\", \"bottle:plain\"]}} ({err})"
+        msg = f'{sidecar} must be JSON like {{"class_map": ["__background__", "bottle:plain"]}} ({err})'
         raise ConfigError(msg) from err
     if not isinstance(entries, list):
         msg = f"{sidecar}: class_map must be a list of strings, got {type(entries).__name__}"
@@ -146,8 +146,10 @@ class TorchScriptSegmenter:
         self.class_map = parse_class_map(entries)
         try:
             with warnings.catch_warnings():  # TorchScript is the format users' models come in
-                warnings.filterwarnings("ignore", message=r".*torch\.jit\.load.*deprecated", category=DeprecationWarning)
-                self._model = torch.jit.load(str(path), map_location="cpu")
+                warnings.filterwarnings(
+                    "ignore", message=r".*torch\.jit\.load.*deprecated", category=DeprecationWarning
+                )
+                self._model = torch.jit.load(str(path), map_location="cpu")  # type: ignore[no-untyped-call]
         except (RuntimeError, ValueError) as err:
             msg = f"{path} is not a loadable TorchScript model ({err}); save it with torch.jit.script(model).save(path)"
             raise ModelError(msg) from err
