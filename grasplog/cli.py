@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from grasplog import __version__
 from grasplog.errors import GrasplogError
@@ -218,7 +218,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from grasplog.view.session import view_session
 
-    mode = "serve" if args.serve else "spawn" if args.spawn else "save"
+    mode: Literal["save", "spawn", "serve"] = "serve" if args.serve else "spawn" if args.spawn else "save"
     save = args.save or (str(Path(args.session).with_suffix(".rrd")) if mode == "save" else None)
     message = view_session(args.session, mode=mode, save_path=save, port=args.port)
     print(message)
@@ -229,6 +229,39 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from grasplog.demo import run_demo
 
     print(run_demo(Path(args.out)))
+    return EXIT_OK
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from grasplog.datasets.bags import import_bag
+    from grasplog.errors import InputError
+
+    topic_map: dict[str, str] = {}
+    for item in args.map:
+        src, sep, dst = item.partition("=")
+        if not sep or not src or not dst:
+            msg = f"--map takes SRC=DST (a bag topic and a session topic), got {item!r}"
+            raise InputError(msg)
+        topic_map[src] = dst
+    report = import_bag(
+        args.bag,
+        args.output,
+        topics=args.topics,
+        topic_map=topic_map,
+        unmapped="skip" if args.skip_unmapped else "copy",
+        show_progress=None,
+    )
+    print(report.summary())
+    return EXIT_OK
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from grasplog.datasets.bags import export_session
+
+    report = export_session(
+        args.session, args.output, bag_format=args.format, topics=args.topics, show_progress=None
+    )
+    print(report.summary())
     return EXIT_OK
 
 
@@ -433,6 +466,46 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_demo,
     )
     p.add_argument("--out", default="demo-out")
+
+    p = _add(
+        sub,
+        "import",
+        "import a ROS 1 .bag or a rosbag2 (sqlite3/mcap) into a session",
+        "grasplog import recording.bag -o session.mcap --map /head/rgb/image=/camera/color/image_raw",
+        _cmd_import,
+    )
+    p.add_argument("bag", help="a ROS 1 .bag file or a rosbag2 directory")
+    p.add_argument("-o", "--output", required=True, metavar="SESSION.mcap")
+    p.add_argument("--topics", nargs="+", default=None, metavar="T", help="import only these bag topics")
+    p.add_argument(
+        "--map",
+        action="append",
+        default=[],
+        metavar="SRC=DST",
+        help="send bag topic SRC to session topic DST (repeatable), over the default mapping",
+    )
+    p.add_argument(
+        "--skip-unmapped",
+        action="store_true",
+        help="skip topics no grasplog topic takes (default: copy them through with their definitions)",
+    )
+
+    p = _add(
+        sub,
+        "export",
+        "export a session as a rosbag2 (mcap or sqlite3 storage) or a ROS 1 bag",
+        "grasplog export session.mcap -o session_bag --format rosbag2",
+        _cmd_export,
+    )
+    p.add_argument("session")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="new rosbag2 directory, or X.bag")
+    p.add_argument(
+        "--format",
+        default="rosbag2",
+        choices=("rosbag2", "rosbag2-sqlite3", "rosbag1"),
+        help="rosbag2 with mcap storage (default), rosbag2 with sqlite3, or a ROS 1 .bag",
+    )
+    p.add_argument("--topics", nargs="+", default=None, metavar="T", help="export only these session topics")
     return parser
 
 

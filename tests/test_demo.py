@@ -24,11 +24,13 @@ def test_demo_runs_the_full_loop(tmp_path: Path) -> None:
     assert "diff      identical" in text
     assert diff_sessions(out / "demo.mcap", out / "replay.mcap").identical
     with SessionReader(out / "demo.mcap") as reader:
-        assert reader.session_info is not None and reader.session_info.scenario == "demo"
+        assert reader.session_info is not None
+        assert reader.session_info.scenario == "demo"
     with SessionReader(out / "replay.mcap") as reader:
         assert "segment" in reader.metadata()["grasplog.timing"]
     verify = subprocess.run(
         [str(Path(sys.executable).with_name("rerun")), "rrd", "verify", str(out / "demo.rrd")],
+        check=False,
         capture_output=True,
         timeout=60,
     )

@@ -64,7 +64,9 @@ def store_from_schema(name: str, encoding: str, text: str) -> Typestore:
                 idl = part.split("\n", 1)[1] if part.startswith("IDL: ") else part
                 store.register(get_types_from_idl(idl))
         else:
-            msg = f"the schema of {name} is in {encoding!r}; ROS bags carry 'ros2msg' or 'ros2idl' definitions"
+            msg = (
+                f"the schema of {name} is in {encoding!r}; ROS bags carry 'ros2msg' or 'ros2idl' definitions"
+            )
             raise InputError(msg)
     except TypesysError as err:
         msg = f"the {encoding} definition of {name} does not parse ({err}); the file's schema is corrupt"

@@ -43,6 +43,9 @@ class ColorInputs:
         albedo: RGB albedo per part.
         shiny: Specular strength per part.
         part_vertices: World vertices of every part (for the table's shadows).
+        decals: ``(label, segments N×2×3 world m, line width m, darkness)`` per decal.
+        object_shadows: Compute shadows on object surfaces (a shadow map); False when no
+            object can shade one (the caller knows the layout).
     """
 
     faces: FaceSet
@@ -53,6 +56,13 @@ class ColorInputs:
     albedo: FloatArray
     shiny: FloatArray
     part_vertices: list[FloatArray]
+    decals: tuple[tuple[int, FloatArray, float, float], ...] = ()
+    object_shadows: bool = True
+
+
+def _times(rgb: F32Image, gain: F32Image) -> F32Image:
+    """``rgb * gain[:, :, None]`` (OpenCV's per-element product is several times faster)."""
+    return np.asarray(cv2.multiply(rgb, cv2.cvtColor(gain, cv2.COLOR_GRAY2RGB)), dtype=np.float32)
 
 
 def _pixels_world(
@@ -142,6 +152,37 @@ def _contact_shadow(
     return np.asarray(cv2.GaussianBlur(mask, (0, 0), 3.0), dtype=np.float32)
 
 
+def _draw_decals(img: F32Image, inputs: ColorInputs, *, K: FloatArray, T_camera_from_world: Matrix4) -> None:
+    """Darken (or lighten) printed lines where their object is visible (in place)."""
+    h, w = inputs.labels.shape
+    R, t = T_camera_from_world[:3, :3], T_camera_from_world[:3, 3]
+    for label, segments, width_m, darkness in inputs.decals:
+        cam = segments.reshape(-1, 3) @ R.T + t
+        if np.any(cam[:, 2] <= 1e-3):
+            continue
+        uv = cam[:, :2] / cam[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+        lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 2, 0)
+        hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 3, (w, h))
+        if np.any(hi <= lo):
+            continue
+        box = (slice(int(lo[1]), int(hi[1])), slice(int(lo[0]), int(hi[0])))
+        ink = np.zeros((int(hi[1] - lo[1]), int(hi[0] - lo[0])), dtype=np.float32)
+        width_px = width_m * K[0, 0] / float(np.median(cam[:, 2]))
+        thickness = max(1, round(width_px))
+        strength = min(1.0, width_px) if thickness == 1 else 1.0
+        pts = np.round((uv - lo) * 16).astype(np.int32).reshape(-1, 2, 2)
+        for p0, p1 in pts:
+            cv2.line(
+                ink, (int(p0[0]), int(p0[1])), (int(p1[0]), int(p1[1])), strength, thickness, cv2.LINE_AA, 4
+            )
+        ink *= (inputs.labels[box] == label).astype(np.float32)
+        region = img[box]
+        if darkness >= 0:
+            region *= (1.0 - np.float32(darkness) * ink)[:, :, None]
+        else:
+            region += (np.float32(0.9) - region) * (np.float32(-darkness) * ink)[:, :, None]
+
+
 def compose_color(
     inputs: ColorInputs,
     *,
@@ -169,7 +210,7 @@ def compose_color(
         faces, albedo=inputs.albedo, shiny=inputs.shiny, light=light, camera_center_world_m=camera_center
     )
     ambient_lut = (inputs.albedo[faces.parts] * light.ambient).astype(np.float32)
-    lit = vignette(light, width=w, height=h) * np.float32(light.intensity)
+    lit = vignette(light, width=w, height=h, gain=light.intensity)
     table_shade = np.float32(light.ambient + light.diffuse * max(0.0, float(light.direction[2])))
 
     # Table and markers: projected shadows and contact shadows.
@@ -183,8 +224,8 @@ def compose_color(
         on_table, np.float32(1.0) - np.minimum(darkening, np.float32(0.8)), np.float32(1.0)
     )
     table_lit = table_shade * lit
-    plate = table * table_lit[:, :, None]
-    img = table * (table_lit * table_factor)[:, :, None]
+    plate = _times(table, table_lit)
+    img = _times(table, table_lit * table_factor)
     flat_face = inputs.face.ravel()
     sel = np.flatnonzero(flat_face >= 0)
     if len(sel):
@@ -206,11 +247,13 @@ def compose_color(
             )
         # Object surfaces hidden from the lamp keep only the ambient light (flat markers
         # take the table's projected shadows instead).
-        depth_map, K_light, T_light = _shadow_map(faces, light, inputs.part_vertices)
-        s = _in_shadow(points, depth_map, K_light, T_light)
-        s *= (faces.labels[sel_face] <= inputs.n_graspable).astype(np.float32)
-        colors += (ambient_lut[sel_face] - colors) * s[:, None]
+        if inputs.object_shadows:
+            depth_map, K_light, T_light = _shadow_map(faces, light, inputs.part_vertices)
+            s = _in_shadow(points, depth_map, K_light, T_light)
+            s *= (faces.labels[sel_face] <= inputs.n_graspable).astype(np.float32)
+            colors += (ambient_lut[sel_face] - colors) * s[:, None]
         img.reshape(-1, 3)[sel] = colors * lit.ravel()[sel][:, None]
+    _draw_decals(img, inputs, K=K, T_camera_from_world=T_camera_from_world)
     balance = (float(white[0]), float(white[1]), float(white[2]), 0.0)
     img = np.asarray(cv2.multiply(img, balance), dtype=np.float32)
 

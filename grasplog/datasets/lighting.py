@@ -156,9 +156,15 @@ def shadow_mask(
     return mask
 
 
-def vignette(light: Light, *, width: int, height: int) -> F32Image:
-    """Illumination falloff across the image (1 at the lamp's centre)."""
-    u = (np.arange(width, dtype=np.float32) / max(width - 1, 1) - light.vignette_center[0])[None, :]
-    v = (np.arange(height, dtype=np.float32) / max(height - 1, 1) - light.vignette_center[1])[:, None]
-    r2 = u * u + v * v * np.float32((height / width) ** 2)
-    return (1.0 - np.float32(light.vignette_strength) * r2 * 2.0).astype(np.float32)
+def vignette(light: Light, *, width: int, height: int, gain: float = 1.0) -> F32Image:
+    """Illumination falloff across the image (``gain`` at the lamp's centre), a radial quadratic."""
+    u = np.arange(width, dtype=np.float32) / np.float32(max(width - 1, 1)) - np.float32(
+        light.vignette_center[0]
+    )
+    v = np.arange(height, dtype=np.float32) / np.float32(max(height - 1, 1)) - np.float32(
+        light.vignette_center[1]
+    )
+    k = np.float32(2.0 * light.vignette_strength * gain)
+    row = np.float32(gain) - k * u * u
+    col = k * np.float32((height / width) ** 2) * v * v
+    return np.asarray(row[None, :] - col[:, None], dtype=np.float32)

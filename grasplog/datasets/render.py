@@ -305,26 +305,22 @@ def _cylinder_depth(
     s0: float,
     s1: float,
     far: bool,
-    K: FloatArray,
-    box: tuple[int, int, int, int],
+    xn: npt.NDArray[np.float32],
+    yn: npt.NDArray[np.float32],
 ) -> npt.NDArray[np.float32]:
-    """Depth of the ray-cylinder hit at every pixel of ``box`` (u0, v0, w, h); +inf where none.
+    """Depth of the ray-cylinder hit for rays (xn, yn, 1) (any shape); +inf where none.
 
-    Ray p(t) = t·r with r = ((u - cx)/fx, (v - cy)/fy, 1), so t is the depth. With x⊥ the
-    part of x across the unit axis d and a⊥ the axis point's, |t·r⊥ - a⊥|² = R² reads
-    A t² - 2 B t + C = 0 with A = |r|² - (r·d)², B = r·a⊥ and C = |a⊥|² - R²; the hit's
-    position along the axis is s = t (r·d) - a·d.
+    Ray p(t) = t·r with r = (xn, yn, 1), so t is the depth. With x⊥ the part of x across
+    the unit axis d and a⊥ the axis point's, |t·r⊥ - a⊥|² = R² reads A t² - 2 B t + C = 0
+    with A = |r|² - (r·d)², B = r·a⊥ and C = |a⊥|² - R²; the hit's position along the
+    axis is s = t (r·d) - a·d.
     """
     f32 = np.float32
-    u0, v0, w, h = box
-    xn = (np.arange(u0, u0 + w, dtype=np.float32) - f32(K[0, 2])) * f32(1.0 / K[0, 0])
-    yn = (np.arange(v0, v0 + h, dtype=np.float32) - f32(K[1, 2])) * f32(1.0 / K[1, 1])
     a_dot_d = float(a_cam @ d_cam)
     a_perp = a_cam - a_dot_d * d_cam
-    rd = (f32(d_cam[0]) * xn)[None, :] + (f32(d_cam[1]) * yn + f32(d_cam[2]))[:, None]
-    A = (xn * xn)[None, :] + (yn * yn + f32(1.0))[:, None]
-    A -= rd * rd
-    B = (f32(a_perp[0]) * xn)[None, :] + (f32(a_perp[1]) * yn + f32(a_perp[2]))[:, None]
+    rd = f32(d_cam[0]) * xn + f32(d_cam[1]) * yn + f32(d_cam[2])
+    A = xn * xn + yn * yn + f32(1.0) - rd * rd
+    B = f32(a_perp[0]) * xn + f32(a_perp[1]) * yn + f32(a_perp[2])
     C = f32(float(a_perp @ a_perp) - radius * radius)
     with np.errstate(invalid="ignore", divide="ignore"):
         root = np.sqrt(B * B - A * C)  # NaN where the ray misses: every comparison below is False
@@ -390,6 +386,8 @@ def rasterize(
     b_all = n_cam[:, 1] / K[1, 1]
     c_all = n_cam[:, 2] - a_all * K[0, 2] - b_all * K[1, 2]
     face_labels = faces.labels.tolist()
+    xn_all = ((np.arange(width, dtype=np.float64) - K[0, 2]) / K[0, 0]).astype(np.float32)
+    yn_all = ((np.arange(height, dtype=np.float64) - K[1, 2]) / K[1, 1]).astype(np.float32)
     for i, uv, hole_uv, cyl in jobs:
         lo = np.floor(uv.min(axis=0))
         hi = np.ceil(uv.max(axis=0))
@@ -408,15 +406,18 @@ def rasterize(
         if cyl < 0:
             z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
         else:
-            z = _cylinder_depth(
+            # Only the pixels inside the bound: a lying cylinder fills little of its box.
+            rows, cols = np.nonzero(inside)
+            z = np.full((h, w), np.inf, dtype=np.float32)
+            z[rows, cols] = _cylinder_depth(
                 a_cam=R @ faces.axis_points[i] + t,
                 d_cam=R @ faces.axis_dirs[i],
                 radius=float(faces.radii[cyl]),
                 s0=float(faces.s0[cyl]),
                 s1=float(faces.s1[cyl]),
                 far=faces.smooth[i] < 0,
-                K=K,
-                box=(u_lo, v_lo, w, h),
+                xn=xn_all[cols + u_lo],
+                yn=yn_all[rows + v_lo],
             )
         zbuf = depth[v_lo:v_hi, u_lo:u_hi]
         if depth_only:

@@ -98,6 +98,9 @@ def simulate_depth(
         right_min = np.minimum.accumulate(u_other[:, :0:-1], axis=1)[:, ::-1]
         lost[:, :-1] |= u_other[:, :-1] > right_min + np.float32(0.5)
         valid &= ~lost
+        # Flying pixels: some surviving edge pixels mix the near and far surfaces.
+        flying = edge.view(np.bool_) & valid & (coin[1] >= np.uint8(200))
+        z = np.where(flying, cv2.blur(clean, (3, 3)), z)
     if hole_rate > 0:
         field = smooth_noise(rng, dh, dw, 10.0)
         # Lose a pixel where the unit Gaussian field is below Φ⁻¹(p), p = 2·hole_rate·loss:

@@ -13,6 +13,7 @@ closes on the object), never from the pipeline's grasp rules.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -25,6 +26,7 @@ __all__ = [
     "KINDS",
     "KIND_CLASSES",
     "MARKER_KINDS",
+    "Decal",
     "GraspSpec",
     "ObjectModel",
     "Prism",
@@ -94,13 +96,27 @@ class GraspSpec:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
+class Decal:
+    """Lines printed or engraved on an object's surface (object frame, m).
+
+    ``segments_m`` is N×2×3 (start and end of each line); ``darkness`` in [-1, 1] darkens
+    the surface (> 0) or lightens it towards white (< 0).
+    """
+
+    segments_m: FloatArray
+    width_m: float
+    darkness: float
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class ObjectModel:
-    """An object's parts, its height and its grasps (object frame, m)."""
+    """An object's parts, its height, its grasps and its decals (object frame, m)."""
 
     kind: str
     parts: tuple[Prism, ...]
     grasps: tuple[GraspSpec, ...]
     height_m: float
+    decals: tuple[Decal, ...] = ()
 
 
 # --------------------------------------------------------------------------- helpers
@@ -232,7 +248,8 @@ def _scaled(model: ObjectModel, scale: float) -> ObjectModel:
         )
         for g in model.grasps
     )
-    return ObjectModel(model.kind, tuple(parts), grasps, model.height_m * scale)
+    decals = tuple(Decal(d.segments_m * scale, d.width_m * scale, d.darkness) for d in model.decals)
+    return ObjectModel(model.kind, tuple(parts), grasps, model.height_m * scale, decals)
 
 
 _ACROSS = (0.0, 1.0)  # closing along object y: across a long axis on x
@@ -260,7 +277,13 @@ def _ruler(color: RGB) -> ObjectModel:
     h = 0.0025
     parts = (_vertical(_rect(-0.15, 0.15, -0.016, 0.016), 0.0, h, color, depth_loss=0.3),)
     grasps = (GraspSpec((0.0, 0.0, h / 2), h, _ACROSS, 0.032, "middle"),)
-    return ObjectModel("ruler", parts, grasps, h)
+    ticks = []
+    for k in range(-29, 30):  # graduations every 5 mm, longer every centimetre
+        x = k * 0.005
+        length = 0.007 if k % 2 == 0 else 0.0035
+        ticks.append(((x, -0.0155, h + 1e-4), (x, -0.0155 + length, h + 1e-4)))
+    decals = (Decal(np.array(ticks), 0.0006, 0.75),)
+    return ObjectModel("ruler", parts, grasps, h, decals)
 
 
 def _hex_key(color: RGB) -> ObjectModel:
@@ -322,6 +345,14 @@ def _washer(color: RGB) -> ObjectModel:
 _BOTTLE_R, _BOTTLE_BODY, _CAP_WHITE = 0.033, 0.150, _rgb((235, 235, 230))
 
 
+def _label_color(color: RGB) -> RGB:
+    """A bottle's label: white on coloured bottles, a deep blue on white ones, a fixed function of the colour."""
+    if min(color) > 0.85:
+        return _rgb((30, 60, 150))
+    choices = (_rgb((238, 238, 232)), _rgb((238, 238, 232)), _rgb((250, 220, 60)), _rgb((20, 20, 22)))
+    return choices[int(sum(color) * 1000) % len(choices)]
+
+
 def _bottle(color: RGB, *, lying: bool) -> ObjectModel:
     r = _BOTTLE_R
     # (radius, start, stop, colour, depth_loss) along the bottle's axis from its base.
@@ -331,7 +362,7 @@ def _bottle(color: RGB, *, lying: bool) -> ObjectModel:
         (0.0135, 0.170, 0.188, color, 0.7),
         (0.0155, 0.188, 0.205, _CAP_WHITE, 0.1),
     )
-    label = (0.0335, 0.045, 0.105, _rgb((238, 238, 232)), 0.1)
+    label = (0.0335, 0.045, 0.105, _label_color(color), 0.1)
     length = sections[-1][2]
     if lying:
         x_base = -length / 2
@@ -341,7 +372,16 @@ def _bottle(color: RGB, *, lying: bool) -> ObjectModel:
         )
         x_mid = x_base + _BOTTLE_BODY / 2
         grasps = (GraspSpec((x_mid, 0.0, r), 2 * r, _ACROSS, 2 * r, "body"),)
-        return ObjectModel("bottle", parts, grasps, 2 * r)
+        text = []
+        for row, (y, start, stop) in enumerate(
+            ((-0.009, 0.052, 0.098), (0.0, 0.056, 0.09), (0.009, 0.052, 0.08))
+        ):
+            z = r + math.sqrt(label[0] ** 2 - y**2) + 1e-4
+            width = 0.003 if row == 1 else 0.0015
+            text.append((((x_base + start, y, z), (x_base + stop, y, z)), width))
+        light_text = sum(label[3]) < 1.5
+        decals = tuple(Decal(np.array([seg]), w, -0.7 if light_text else 0.7) for seg, w in text)
+        return ObjectModel("bottle", parts, grasps, 2 * r, decals)
     parts = tuple(
         _vertical(_circle(rad, 36), a, b, col, shiny=0.7, depth_loss=loss)
         for rad, a, b, col, loss in (*sections, label)
@@ -420,7 +460,15 @@ def _screwdriver(color: RGB) -> ObjectModel:
         _lying_x(0.003, 0.012, 0.105, _STEEL, axis_z_m=r_h, sides=8, shiny=0.8, depth_loss=0.6),
     )
     grasps = (GraspSpec((-0.055, 0.0, r_h), 2 * r_h, _ACROSS, 2 * r_h, "handle"),)
-    return ObjectModel("screwdriver", parts, grasps, 2 * r_h)
+    ridges = [
+        (
+            (-0.102, r_h * math.sin(a), r_h + r_h * math.cos(a)),
+            (-0.012, r_h * math.sin(a), r_h + r_h * math.cos(a)),
+        )
+        for a in np.radians((-50.0, -25.0, 0.0, 25.0, 50.0))
+    ]
+    decals = (Decal(np.array(ridges), 0.0012, 0.35),)
+    return ObjectModel("screwdriver", parts, grasps, 2 * r_h, decals)
 
 
 def _wrench(color: RGB) -> ObjectModel:
@@ -483,7 +531,26 @@ _DEFAULT_COLORS: dict[str, tuple[int, int, int]] = {
 def build_object(
     kind: str, *, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float
 ) -> ObjectModel:
-    """The geometry and grasps of one ``kind`` in its object frame (m)."""
+    """The geometry and grasps of one ``kind`` in its object frame (m).
+
+    Models are cached and shared: their arrays are read-only.
+    """
+    color = None if color_rgb is None else (int(color_rgb[0]), int(color_rgb[1]), int(color_rgb[2]))
+    return _build_object(kind, color, bool(lying), float(scale))
+
+
+def _freeze(model: ObjectModel) -> ObjectModel:
+    for part in model.parts:
+        for array in (part.outline, part.hole, part.T_object_from_part):
+            if array is not None:
+                array.setflags(write=False)
+    for decal in model.decals:
+        decal.segments_m.setflags(write=False)
+    return model
+
+
+@functools.lru_cache(maxsize=512)
+def _build_object(kind: str, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float) -> ObjectModel:
     if kind not in _DEFAULT_COLORS:
         message = f"expected an object kind in {KINDS}, got {kind!r}; use one of those names"
         raise DatasetError(message)
@@ -497,7 +564,7 @@ def build_object(
         raise DatasetError(message)
     color = _rgb(color_rgb if color_rgb is not None else _DEFAULT_COLORS[kind])
     model = _bottle(color, lying=lying) if kind == "bottle" else _BUILDERS[kind](color)
-    return _scaled(model, scale)
+    return _freeze(_scaled(model, scale))
 
 
 _BUILDERS = {

@@ -176,18 +176,22 @@ def _merge_collinear(segs: FloatArray, *, angle_tol_rad: float, offset_px: float
     return np.array(merged, dtype=np.float64).reshape(-1, 4)
 
 
-def line_segments(mask_u8: Any, lsd: Any, *, merge: bool = True) -> FloatArray:
+def line_segments(mask_u8: Any, lsd: Any, *, merge: bool = True, max_merge: int = 64) -> FloatArray:
     """LSD segments (x0, y0, x1, y1) of a mask crop, longest first, shape (N, 4).
 
     With ``merge``, segments on one line (within 3° and 1.5 px) are joined first: LSD
-    cuts a slightly slanted edge into pieces at the steps of its pixel staircase.
+    cuts a slightly slanted edge into pieces at the steps of its pixel staircase. Only
+    the ``max_merge`` longest pieces are merged and returned.
     """
     lines = lsd.detect(mask_u8)[0]
     if lines is None:
         return np.zeros((0, 4), dtype=np.float64)
     segs = _longest_first(np.asarray(lines, dtype=np.float64).reshape(-1, 4))
     if merge:
-        segs = _longest_first(_merge_collinear(segs, angle_tol_rad=math.radians(3.0), offset_px=1.5))
+        # Only the longest pieces can make the longest edges; capping them bounds the cost.
+        segs = _longest_first(
+            _merge_collinear(segs[:max_merge], angle_tol_rad=math.radians(3.0), offset_px=1.5)
+        )
     return segs
 
 
@@ -317,18 +321,23 @@ def mug_handle(
     """Seed 000's mug rule: grasp the handle across, at π/2 from the body → handle line.
 
     The body is the mask opened with a disc of ``body_kernel_ratio`` × the mask's
-    largest inscribed diameter; the handle is the largest piece the opening removed. None
+    largest inscribed radius (by distance transforms, so any radius costs the same); the handle is the largest piece the opening removed. None
     when no piece of at least 2 % of the mask is left (the handle is hidden).
     """
     mask = view.mask_u8
     area = float(view.points_px.shape[0])
     # The body's width is its largest inscribed disc (an oblique mug is a disc and its side).
-    diameter = 2.0 * float(cv2.distanceTransform(mask, cv2.DIST_L2, 5).max())
-    k = max(3, round(body_kernel_ratio * diameter) | 1)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    body = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    if not body.any():
+    inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    radius = max(1.0, body_kernel_ratio * float(inside.max()))
+    # Opening by a disc of that radius, at any radius in O(pixels): erode = farther than
+    # the radius from the outside, dilate = within the radius of what is left.
+    core = np.where(inside > radius, 0, 255).astype(np.uint8)
+    if core.all():
         return None
+    body = np.where(cv2.distanceTransform(core, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= radius, 255, 0).astype(
+        np.uint8
+    )
+    body &= mask
     grown = cv2.dilate(body, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     rest = cv2.bitwise_and(mask, cv2.bitwise_not(grown))
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(rest, connectivity=8)

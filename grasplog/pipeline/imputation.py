@@ -94,7 +94,7 @@ class ImputationParams:
     """Share of the valid values cut from each end by trimmed_mean (0 ≤ t < 0.5)."""
     plane_inlier_m: float = 0.004
     """Smallest residual band of the plane fit's inliers (m); widened to 3 × the MAD."""
-    plane_max_points: int = 2000
+    plane_max_points: int = 1000
     """Most pixels the plane and surface fits use (a regular stride subsample)."""
 
     def validate(self) -> None:

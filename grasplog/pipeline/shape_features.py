@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from grasplog.pipeline.tableplane import fit_plane_lsq, signed_distances_m
+from grasplog.pipeline.tableplane import TablePlane, fit_plane_lsq, signed_distances_m
 from grasplog.types import BoolMask, CameraIntrinsics
 
 __all__ = ["ShapeFeatures", "shape_features"]
@@ -174,6 +174,30 @@ def _local_heights(
     return heights
 
 
+def _plane_heights(
+    mask: BoolMask,
+    depth_m: npt.NDArray[np.float32],
+    intrinsics: CameraIntrinsics,
+    plane: TablePlane,
+    *,
+    x0: int,
+    y0: int,
+    stride: int,
+) -> npt.NDArray[np.float32]:
+    """Heights (m) above the frame's table plane of a strided crop; NaN off the mask or depth."""
+    heights = np.full(depth_m.shape, np.nan, dtype=np.float32)
+    mv, mu = np.nonzero(mask & (depth_m > 0))
+    zm = depth_m[mv, mu].astype(np.float64)
+    nx, ny, nz = plane.normal
+    along = (
+        (mu * stride + x0 - intrinsics.cx) / intrinsics.fx * nx
+        + (mv * stride + y0 - intrinsics.cy) / intrinsics.fy * ny
+        + nz
+    )
+    heights[mv, mu] = (zm * along + plane.offset_m).astype(np.float32)
+    return heights
+
+
 def shape_features(
     mask: BoolMask,
     *,
@@ -181,10 +205,13 @@ def shape_features(
     intrinsics: CameraIntrinsics,
     color_rgb: npt.NDArray[np.uint8] | None = None,
     ring_px: int = 12,
+    plane: TablePlane | None = None,
 ) -> ShapeFeatures:
     """The features of one full-frame mask; ``depth_m`` is depth in colour pixels (0 = missing).
 
-    ``color_rgb`` is the colour frame (for the tone split), or None.
+    ``color_rgb`` is the colour frame (for the tone split), or None. ``plane`` is the
+    table plane of the frame; without it, heights are taken above a plane fitted to the
+    depth in a ring around the mask (wrong where the ring lies on other objects).
     """
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
@@ -201,14 +228,31 @@ def shape_features(
     stride = max(1, math.ceil(max(crop.shape) / _MAX_CROP_PX))
     if depth_m is not None:
         depth_crop = depth_m[y0:y1, x0:x1]
-        heights = _local_heights(
-            crop[::stride, ::stride],
-            np.ascontiguousarray(depth_crop[::stride, ::stride]),
-            intrinsics,
-            x0=x0,
-            y0=y0,
-            ring_px=ring_px,
-            stride=stride,
+        heights = (
+            _plane_heights(
+                crop[::stride, ::stride],
+                np.ascontiguousarray(depth_crop[::stride, ::stride]),
+                intrinsics,
+                plane,
+                x0=x0,
+                y0=y0,
+                stride=stride,
+            )
+            if plane is not None
+            else None
+        )
+        heights = (
+            heights
+            if heights is not None
+            else _local_heights(
+                crop[::stride, ::stride],
+                np.ascontiguousarray(depth_crop[::stride, ::stride]),
+                intrinsics,
+                x0=x0,
+                y0=y0,
+                ring_px=ring_px,
+                stride=stride,
+            )
         )
     m8 = crop.astype(np.uint8)
     if scale < 1.0:

@@ -37,6 +37,7 @@ __all__ = [
     "Placement",
     "SessionData",
     "Table",
+    "color_name",
     "grasp_summary",
     "grasp_table",
     "load_session",
@@ -67,7 +68,8 @@ class SessionData:
     """Everything the tables need from one session, decoded once (images are not decoded).
 
     Per-frame values are keyed by the colour frame's header stamp (ns); events and joint
-    states are (log time ns, value) in log-time order.
+    states are (log time ns, value) in log-time order. ``truth_colors`` names the colour
+    of each true object (``red``, ``light blue``) per frame, as seed 002 labels its rows.
     """
 
     path: Path
@@ -83,6 +85,7 @@ class SessionData:
     truth_grasps: dict[int, GraspArray] = field(default_factory=dict)
     timing: dict[str, str] = field(default_factory=dict)
     health: dict[str, TopicHealth] = field(default_factory=dict)
+    truth_colors: dict[int, dict[int, str]] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -104,7 +107,7 @@ def load_session(path: str | Path) -> SessionData:
     """Decode the topics the tables use from the session at ``path``.
 
     Joint states are kept only for an eye-in-hand camera (the tables need them to place
-    the camera); images are never decoded.
+    the camera); colour images only to name the colour of each true object.
     """
     from grasplog.replay.reader import SessionReader
 
@@ -120,16 +123,51 @@ def load_session(path: str | Path) -> SessionData:
         )
         present = set(reader.topics())
         want_joints = calibration is not None and calibration.mount == "hand"
-        extra = (topics.EVENTS, topics.JOINT_STATES) if want_joints else (topics.EVENTS,)
+        extra = [topics.EVENTS, *([topics.JOINT_STATES] if want_joints else [])]
+        if topics.ground_truth(topics.DETECTIONS) in present:
+            extra += [topics.COLOR_IMAGE, topics.COLOR_COMPRESSED]
         wanted = [t for t in (*_BY_STAMP, *extra) if t in present]
+        colors: dict[int, Any] = {}
         for msg in reader.messages(wanted):
-            if msg.topic == topics.EVENTS:
+            if msg.topic in (topics.COLOR_IMAGE, topics.COLOR_COMPRESSED):
+                colors[msg.value.stamp_ns] = msg.value
+            elif msg.topic == topics.EVENTS:
                 data.events.append((msg.log_time_ns, msg.value))
             elif msg.topic == topics.JOINT_STATES:
                 data.joint_states.append((msg.log_time_ns, msg.value))
             else:
                 getattr(data, _BY_STAMP[msg.topic])[msg.value.stamp_ns] = msg.value
+    for stamp, truth in data.truth_detections.items():
+        image = colors.get(stamp)
+        if image is not None and image.pixels.shape[:2] == (truth.height, truth.width):
+            rgb = image.rgb()
+            data.truth_colors[stamp] = {d.instance_id: color_name(rgb[d.mask]) for d in truth.detections}
     return data
+
+
+def color_name(rgb: np.ndarray[Any, Any]) -> str:
+    """A plain name (``red``, ``light blue``, ``white``) of the median colour of N×3 uint8 RGB pixels."""
+    import colorsys
+
+    if len(rgb) == 0:
+        return ""
+    r, g, b = (float(c) / 255.0 for c in np.median(rgb.reshape(-1, 3), axis=0))
+    hue, sat, val = colorsys.rgb_to_hsv(r, g, b)
+    if sat < 0.25 or val < 0.15:
+        return "black" if val < 0.25 else "white" if val > 0.75 else "grey"
+    deg = hue * 360.0
+    for upper, name in (
+        (15, "red"),
+        (40, "orange"),
+        (70, "yellow"),
+        (165, "green"),
+        (200, "light blue"),
+        (260, "blue"),
+        (340, "purple"),
+    ):
+        if deg < upper:
+            return name
+    return "red"
 
 
 # --------------------------------------------------------------------------- placements
@@ -372,7 +410,10 @@ class _GraspRecord:
         t, g = self.target, self.truth
         if t is None or g is None or t.pose_base is None or g.pose_base is None:
             return None
-        return (np.asarray(t.pose_base.position_m) - np.asarray(g.pose_base.position_m)) * 1000.0
+        err: np.ndarray[Any, Any] = (
+            np.asarray(t.pose_base.position_m) - np.asarray(g.pose_base.position_m)
+        ) * 1000.0
+        return err
 
     @property
     def grip(self) -> str:
@@ -407,7 +448,7 @@ def _grasp_records(data: SessionData) -> list[_GraspRecord]:
             hits += cornell_match_any(target, [g for g in truth_g.grasps if g.instance_id == gt_id])
         last = stamps[-1]
         target = data.grasps[last].target()
-        truth, label = None, p.objects[0] if len(p.objects) == 1 else "/".join(p.objects)
+        truth, label = None, "/".join(sorted(set(p.objects))) or "?"
         truth_g, truth_d, pred_d = (
             data.truth_grasps.get(last),
             data.truth_detections.get(last),

@@ -53,7 +53,11 @@ def _depth_records(data: SessionData) -> list[_DepthRecord]:
         pid = next((p for p, s, e in spans if s <= stamp <= e), -1)
         matches = match_truth(pred_d, truth_d)
         true_by_id = {o.instance_id: o.true_depth_m for o in truth.objects if math.isfinite(o.true_depth_m)}
-        labels = {d.instance_id: d.class_name or d.subcategory for d in truth_d.detections}
+        named = data.truth_colors.get(stamp, {})
+        labels = {
+            d.instance_id: f"{named.get(d.instance_id, '')} {d.class_name or d.subcategory}".strip()
+            for d in truth_d.detections
+        }
         grasps = data.grasps.get(stamp)
         for obj in depths.objects:
             gt = matches.get(obj.instance_id)
@@ -185,7 +189,7 @@ def imputation_method_summary(data: SessionData) -> Table:
         "method",
         "objects",
         "mean err %",
-        "mean |err| mm",
+        "mean abs err mm",
         "grasp point err mm",
         "max grasp point err mm",
     )
@@ -225,7 +229,8 @@ def _recognition(data: SessionData) -> tuple[dict[str, _ClassStats], dict[str, f
             i = owner.get(j, -1)
             if i >= 0 and pred.detections[i].category == t.category:
                 s.recognised += 1
-                assert s.scores is not None and s.ious is not None
+                assert s.scores is not None
+                assert s.ious is not None
                 s.scores.append(scores[i])
                 s.ious.append(float(iou[i, j]))
     aps: dict[str, float] = {}
@@ -322,16 +327,25 @@ def timing_table(sessions: Sequence[SessionData]) -> Table:
 
 
 def health_table(data: SessionData) -> Table:
-    """Messages received, written, dropped, and sequence gaps per topic (recorder counters)."""
-    rows = tuple(
-        (h.topic, h.received, h.written, h.dropped, h.gaps, round(h.max_gap_ns / 1e6, 1))
-        for h in sorted(data.health.values(), key=lambda h: h.topic)
-    )
-    dropped = sum(h.dropped for h in data.health.values())
-    title = f"Recorder health ({dropped} dropped)" if rows else "Recorder health"
+    """Messages received, written, dropped, and time gaps per topic (recorder counters), then the totals."""
+    health = sorted(data.health.values(), key=lambda h: h.topic)
+    rows: list[tuple[Any, ...]] = [
+        (h.topic, h.received, h.written, h.dropped, h.gaps, round(h.max_gap_ns / 1e6, 1)) for h in health
+    ]
+    if rows:
+        rows.append(
+            (
+                "all topics",
+                sum(h.received for h in health),
+                sum(h.written for h in health),
+                sum(h.dropped for h in health),
+                sum(h.gaps for h in health),
+                "",
+            )
+        )
     return Table(
-        title,
+        "Recorder health (drops and gaps per topic)",
         ("topic", "received", "written", "dropped", "gaps", "max gap ms"),
-        rows,
+        tuple(rows),
         "" if rows else "no grasplog.health metadata and no /diagnostics in this session",
     )

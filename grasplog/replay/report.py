@@ -102,14 +102,20 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def _cell(value: Any) -> str:
+    return _fmt(value).replace("|", "\\|")
+
+
 def _markdown(table: Table) -> str:
     lines = [f"### {table.title}", ""]
     if not table.rows:
         return "\n".join([*lines, f"_No data: {table.note}._", ""])
-    lines.append("| " + " | ".join(table.columns) + " |")
+    lines.append("| " + " | ".join(_cell(c) for c in table.columns) + " |")
     lines.append("|" + "---|" * len(table.columns))
     for r, row in enumerate(table.rows):
-        cells = [f"**{_fmt(v)}**" if (r, c) in table.bold and _fmt(v) else _fmt(v) for c, v in enumerate(row)]
+        cells = [
+            f"**{_cell(v)}**" if (r, c) in table.bold and _fmt(v) else _cell(v) for c, v in enumerate(row)
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join([*lines, ""])
 
@@ -166,6 +172,28 @@ def _plots(sections: Sequence[Section]) -> dict[str, list[tuple[str, bytes]]]:
         ax.set_title("Positioning error per touch point")
         ax.legend(fontsize=7)
         out.setdefault("Positioning", []).append(("positioning_error.png", _png(fig)))
+        fig, ax = plt.subplots(figsize=(5, 4), dpi=100)
+        placements = _column(pos, "placement")
+        for p in sorted(set(placements)):
+            idx = [i for i, q in enumerate(placements) if q == p]
+            cx, cy = (_column(pos, f"computed {a}") for a in "xy")
+            mx, my = (_column(pos, f"measured {a}") for a in "xy")
+            (line,) = ax.plot(
+                [cx[i] for i in idx], [cy[i] for i in idx], "o", mfc="none", label=f"P{p} computed"
+            )
+            ax.plot(
+                [mx[i] for i in idx],
+                [my[i] for i in idx],
+                "x",
+                color=line.get_color(),
+                label=f"P{p} measured",
+            )
+        ax.set_xlabel("x (mm, base_link)")
+        ax.set_ylabel("y (mm, base_link)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title("Touched points per placement")
+        ax.legend(fontsize=6, ncol=2)
+        out["Positioning"].append(("positioning_points.png", _png(fig)))
 
     grasps = by_title.get("Grasps per object (mm)")
     if grasps is not None and grasps.rows and _finite(_column(grasps, "mean err")):

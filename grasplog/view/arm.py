@@ -75,10 +75,10 @@ def urdf_visuals(urdf_text: str) -> tuple[LinkVisual, ...]:
     except ET.ParseError:
         return ()
     named: dict[str, tuple[float, ...]] = {}
-    for material in root.iter("material"):
-        color = material.find("color")
-        if material.get("name") and color is not None:
-            named[material.get("name", "")] = _floats(color.get("rgba"), _DEFAULT_RGBA)
+    for defined in root.iter("material"):
+        color = defined.find("color")
+        if defined.get("name") and color is not None:
+            named[defined.get("name", "")] = _floats(color.get("rgba"), _DEFAULT_RGBA)
     out = []
     for link in root.findall("link"):
         for k, visual in enumerate(link.findall("visual")):
@@ -94,10 +94,10 @@ def urdf_visuals(urdf_text: str) -> tuple[LinkVisual, ...]:
             material = visual.find("material")
             rgba: tuple[float, ...] = _DEFAULT_RGBA
             if material is not None:
-                color = material.find("color")
+                inline = material.find("color")
                 rgba = (
-                    _floats(color.get("rgba"), _DEFAULT_RGBA)
-                    if color is not None
+                    _floats(inline.get("rgba"), _DEFAULT_RGBA)
+                    if inline is not None
                     else named.get(material.get("name", ""), _DEFAULT_RGBA)
                 )
             sx, sy, sz = _floats(mesh.get("scale"), (1.0, 1.0, 1.0))

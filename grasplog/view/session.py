@@ -67,6 +67,8 @@ _VIEWED = (
     topics.JOINT_STATES,
     topics.EVENTS,
 )
+#: Frames whose depth-error inputs are awaited at once (inputs of a frame arrive together).
+_PENDING_FRAMES = 4
 #: What the depth-error series pairs per frame: predicted and true objects and depths.
 _DEPTH_ERROR_INPUTS = (
     topics.DETECTIONS,
@@ -149,16 +151,30 @@ class SessionLogger:
             static=static,
         )
 
-    def log_robot(self, urdf_text: str, *, robot_name: str) -> None:
-        """The arm from its URDF: packaged meshes under ``world/arm/<link>``, posed by FK."""
+    def log_robot(self, urdf_text: str, *, robot_name: str, log_time_ns: int) -> None:
+        """The arm from its URDF: packaged meshes under ``world/arm/<link>``, posed by FK.
+
+        A warning goes to the events (at ``log_time_ns``) when the arm cannot be drawn
+        or the recorded URDF is not the packaged one.
+        """
         from grasplog.pipeline.kinematics import load_robot
         from grasplog.view.arm import ArmLogger
 
+        rr = self._rr
+        self.rec.set_time(bp.TIMELINE, timestamp=np.datetime64(log_time_ns, "ns"))
         try:
             robot = load_robot(robot_name)
-        except GrasplogError:
+        except GrasplogError as err:
+            text = f"arm not drawn: {err}"
+            self.rec.log(self.p(bp.ENTITY_EVENTS), rr.TextLog(text, level="WARN"))
             return
         self.arm = ArmLogger(self.rec, robot=robot, urdf_text=urdf_text, entity=self.p(bp.ENTITY_ARM))
+        if urdf_text.strip() != robot.urdf_text.strip() or self.arm.missing:
+            text = (
+                f"/robot_description differs from the packaged {robot_name} model (or names meshes it lacks: "
+                f"{', '.join(self.arm.missing) or 'none'}); the arm is posed by the packaged model"
+            )
+            self.rec.log(self.p(bp.ENTITY_EVENTS), rr.TextLog(text, level="WARN"))
 
     # ------------------------------------------------------------------ messages
 
@@ -176,13 +192,13 @@ class SessionLogger:
             self._log_detections(value)
         elif topic == topics.ground_truth(topics.DETECTIONS) and isinstance(value, DetectionArray):
             self._log_boxes(bp.ENTITY_TRUTH_BOXES, value, truth=True)
-        if topic in _DEPTH_ERROR_INPUTS and isinstance(value, (DetectionArray, ObjectDepthArray)):
-            self._pending.setdefault(value.stamp_ns, {})[topic] = value
-            self._log_depth_error(value.stamp_ns)
         elif topic == topics.GRASP_CANDIDATES and isinstance(value, GraspArray):
             self._log_grasps(value)
         elif topic == topics.EVENTS and isinstance(value, Event):
             self._log_event(value)
+        if topic in _DEPTH_ERROR_INPUTS and isinstance(value, (DetectionArray, ObjectDepthArray)):
+            self._pending.setdefault(value.stamp_ns, {})[topic] = value
+            self._log_depth_error(value.stamp_ns)
 
     def _log_depth_error(self, stamp_ns: int) -> None:
         """Chosen depth − true depth (mm) per true object, once a frame's four inputs are in."""
@@ -190,6 +206,9 @@ class SessionLogger:
 
         frame = self._pending.get(stamp_ns, {})
         if len(frame) < len(_DEPTH_ERROR_INPUTS):
+            # Frames that never complete (a session without ground truth) are not kept for long.
+            while len(self._pending) > _PENDING_FRAMES:
+                del self._pending[min(self._pending)]
             return
         del self._pending[stamp_ns]
         pred_d, truth_d, depths, truth = (frame[t] for t in _DEPTH_ERROR_INPUTS)
@@ -375,7 +394,7 @@ def log_session(
         robot_name = str((reader.pipeline_config() or {}).get("pipeline", {}).get("robot", "tm5_900"))
         if topics.ROBOT_DESCRIPTION in summaries:
             for msg in reader.messages([topics.ROBOT_DESCRIPTION]):
-                logger.log_robot(str(msg.value), robot_name=robot_name)
+                logger.log_robot(str(msg.value), robot_name=robot_name, log_time_ns=msg.log_time_ns)
                 break
         wanted = [t for t in _VIEWED if t in summaries]
         total = sum(summaries[t].count for t in wanted)

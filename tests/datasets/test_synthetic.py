@@ -248,6 +248,11 @@ def test_ground_truth_helpers_agree_with_truth() -> None:
     assert target.instance_id == nearest.instance_id
     assert target.pose_camera is not None
     assert target.pose_base is not None
+    # The gripper sits between the fingertips, where the rectangle's centre looks.
+    K = scene.observation.calibration.color.K()
+    x, y, z = target.pose_camera.position_m
+    assert (K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]) == pytest.approx(target.center_px, abs=1e-6)
+    assert z == pytest.approx(target.depth_m)
     assert [g.instance_id for g in grasps.grasps] == [t.instance_id for t in visible]  # one each
     every = scene.ground_truth_grasps(all_grasps=True)
     assert len(every.grasps) == sum(len(t.grasps) for t in visible)

@@ -75,7 +75,7 @@ def test_every_method_per_object_and_the_nearest_is_the_target() -> None:
     assert out.target_id == 2
     first = out.objects[0]
     assert [name for name, _ in first.methods] == list(METHODS)
-    assert first.chosen_method == "eroded_median"
+    assert first.chosen_method == "valid_median"
     assert first.depth_m == pytest.approx(0.6, abs=1e-6)
     assert first.value("skip") == pytest.approx(0.6 * 0.75, abs=1e-6)
     assert first.value("delete") == first.value("mean")

@@ -228,3 +228,36 @@ def test_synthetic_isolated_scene_grasps_match_the_truth(seed: int) -> None:
             rects = [type(r)(r.center_px, grasp.angle_rad, r.width_px, r.jaw_px, r.width_m) for r in rects]
         assert any(cornell_match(grasp, r) for r in rects), (t.kind, grasp)
         assert grasp.feasible == (grasp.width_m <= 0.08)
+
+
+@pytest.mark.parametrize(
+    ("category", "subcategory"),
+    [
+        ("long", "long"),
+        ("circle", "hollow"),
+        ("circle", "solid"),
+        ("columnar", "plain"),
+        ("columnar", "with_handle"),
+        ("blade", "blade_with_grasp"),
+        ("blade", "round_grasp"),
+    ],
+)
+@pytest.mark.parametrize("shape", ["pixel", "line", "edge"])
+def test_degenerate_masks_still_give_a_normalised_grasp(
+    category: Category, subcategory: Subcategory, shape: str
+) -> None:
+    mask = np.zeros((H, W), bool)
+    if shape == "pixel":
+        mask[10, 10] = True
+    elif shape == "line":
+        mask[10, 5:40] = True
+    else:
+        mask[:, :3] = True  # a sliver along the image border
+    dets = DetectionArray(
+        stamp_ns=11, width=W, height=H, detections=(_detection(1, mask, category, subcategory),)
+    )
+    for method in ("rules", "rotation_search"):
+        (grasp,) = _stage(angle_method=method)(OBSERVATION, dets, _depths({1: 0.5}, target_id=1)).grasps
+        assert -math.pi / 2 <= grasp.angle_rad < math.pi / 2
+        assert math.isfinite(grasp.width_px)
+        assert grasp.width_px >= 1.0

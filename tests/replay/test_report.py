@@ -56,7 +56,8 @@ def test_html_is_self_contained(report: ReportResult) -> None:
     pngs = [p for p in report.files if p.suffix == ".png"]
     assert len(sources) == len(pngs) >= 3
     assert all(s.startswith("data:image/png;base64,") for s in sources)
-    assert "<link" not in page and "http" not in page
+    assert "<link" not in page
+    assert "http" not in page
     assert page.count("<table>") == sum(1 for t in report.tables if t.rows)
 
 
@@ -80,7 +81,8 @@ def test_sections_without_data_say_so(tmp_path_factory: pytest.TempPathFactory, 
     md = (tmp_path / "report.md").read_text(encoding="utf-8")
     page = (tmp_path / "report.html").read_text(encoding="utf-8")
     for t in empty:
-        assert t.note and f"_No data: {t.note}._" in md
+        assert t.note
+        assert f"_No data: {t.note}._" in md
         assert "No data:" in page
     assert analysis.load_session(hand).calibration is not None
     assert "no data for" in result.summary()

@@ -24,7 +24,8 @@ def diverging(tmp_path_factory: pytest.TempPathFactory) -> DiffReport:
     golden, _ = cell_session(tmp_path_factory, "fixed")
     candidate = cell_replay(tmp_path_factory, "fixed", "depth.method=skip")
     report = diff_sessions(golden, candidate)
-    assert not report.ok and report.first_divergence is not None
+    assert not report.ok
+    assert report.first_divergence is not None
     return report
 
 
@@ -32,6 +33,7 @@ def test_both_sessions_side_by_side_with_the_divergence_marked(diverging: DiffRe
     out = save_diff_view(diverging, tmp_path / "diff.rrd")
     done = subprocess.run(
         [str(Path(sys.executable).with_name("rerun")), "rrd", "verify", str(out)],
+        check=False,
         capture_output=True,
         timeout=60,
     )
@@ -51,7 +53,9 @@ def test_both_sessions_side_by_side_with_the_divergence_marked(diverging: DiffRe
         levels = rows(chunks[bp.prefixed(prefix, bp.ENTITY_EVENTS)], "TextLog:level")
         texts = rows(chunks[bp.prefixed(prefix, bp.ENTITY_EVENTS)], "TextLog:text")
         marked = [t for (lvl,), (t,) in zip(levels, texts, strict=True) if lvl == "ERROR"]
-        assert len(marked) == 1 and first.topic in marked[0] and first.field in marked[0]
+        assert len(marked) == 1
+        assert first.topic in marked[0]
+        assert first.field in marked[0]
         if first.pixel_uv is not None:
             (point,) = rows(chunks[bp.prefixed(prefix, bp.ENTITY_MARKER)], "Points2D:positions")[0]
             assert point == pytest.approx(list(first.pixel_uv))
@@ -62,7 +66,8 @@ def test_both_sessions_side_by_side_with_the_divergence_marked(diverging: DiffRe
 def test_identical_diff_has_no_marker(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path) -> None:
     golden, _ = cell_session(tmp_path_factory, "hand")
     report = diff_sessions(golden, golden)
-    assert report.identical and report.first_divergence is None
+    assert report.identical
+    assert report.first_divergence is None
     chunks = read_rrd(save_diff_view(report, tmp_path / "same.rrd"))
     assert not any(e.endswith(bp.ENTITY_MARKER) for e in chunks)
     assert bp.prefixed(GOLDEN_PREFIX, bp.ENTITY_COLOR) in chunks
@@ -77,4 +82,5 @@ def test_missing_session_is_an_input_error(diverging: DiffReport, tmp_path: Path
 def test_cli_diff_writes_the_view(diverging: DiffReport, tmp_path: Path) -> None:
     out = tmp_path / "cli.rrd"
     code = main(["diff", diverging.golden_path, diverging.candidate_path, "--rrd", str(out)])
-    assert code == 1 and out.is_file()
+    assert code == 1
+    assert out.is_file()

@@ -75,10 +75,20 @@ def fixed_rrd(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 def test_rrd_passes_rerun_verify(fixed_rrd: tuple[Path, Path]) -> None:
     _, rrd = fixed_rrd
-    done = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(rrd)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr
     printed = subprocess.run(
-        [str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=60
+        [str(RERUN), "rrd", "print", str(rrd)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert printed.returncode == 0
     assert "/world/camera/image/segmentation - data columns: [SegmentationImage:buffer" in printed.stdout
@@ -122,7 +132,8 @@ def test_rrd_holds_every_view_with_its_archetype(fixed_rrd: tuple[Path, Path]) -
     joints = rows(chunks[f"{bp.ENTITY_JOINTS}/shoulder_1_joint"], "Scalars:scalars")
     assert len(joints) == counts[topics.JOINT_STATES]
     pinhole = rows(chunks[bp.ENTITY_COLOR], "Pinhole:image_from_camera")[0][0]
-    assert pinhole[0] == pytest.approx(calib.color.fx) and pinhole[7] == pytest.approx(calib.color.cy)
+    assert pinhole[0] == pytest.approx(calib.color.fx)
+    assert pinhole[7] == pytest.approx(calib.color.cy)
     texts = rows(chunks[bp.ENTITY_EVENTS], "TextLog:text")
     assert len(texts) == counts[topics.EVENTS]
 
@@ -196,7 +207,8 @@ def test_grasp_rectangle_is_closed_with_the_grasp_sides(
 
 def test_urdf_visuals_keep_mesh_scale() -> None:
     visuals = urdf_visuals(load_robot("open_manipulator_p").urdf_text)
-    assert visuals and all(v.scale == (0.001, 0.001, 0.001) for v in visuals)
+    assert visuals
+    assert all(v.scale == (0.001, 0.001, 0.001) for v in visuals)
     assert urdf_visuals("<not xml") == ()
 
 
@@ -228,9 +240,9 @@ def test_serve_starts_and_stops_cleanly(
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
-        assert line.startswith("serving ") and f":{port}/proxy" in line, line + (
-            proc.stderr.read() if proc.stderr else ""
-        )
+        context = line + (proc.stderr.read() if proc.stderr and not line else "")
+        assert line.startswith("serving "), context
+        assert f":{port}/proxy" in line, context
         with socket.create_connection(("127.0.0.1", port), timeout=5):
             pass  # the gRPC server accepts connections
         t0 = time.monotonic()

@@ -45,6 +45,9 @@ class DecodeParams:
         nms_kernel_px: Peak suppression window (output pixels).
         max_instances: At most this many peaks, highest first.
         min_area_px: Instances smaller than this (frame pixels) are dropped.
+        vote_weight: Weight of the offset-vote density in the centre map (0 = the heatmap
+            alone): every foreground pixel votes at pixel + offset, the votes are blurred
+            (σ 1.5 output px) and normalised so that a compact object's centre scores ~1.
     """
 
     fg_threshold: float = 0.5
@@ -52,6 +55,7 @@ class DecodeParams:
     nms_kernel_px: int = 5
     max_instances: int = 48
     min_area_px: int = 80
+    vote_weight: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -101,6 +105,24 @@ def prepare_input(
     return out
 
 
+def _vote_density(fg: torch.Tensor, vote_y: torch.Tensor, vote_x: torch.Tensor) -> torch.Tensor:
+    """Blurred density of foreground votes (h×w), ~1 at the centre of a compact object."""
+    h, w = fg.shape
+    weight = fg.reshape(-1)
+    iy = torch.round(vote_y).long()
+    ix = torch.round(vote_x).long()
+    inside = (iy >= 0) & (iy < h) & (ix >= 0) & (ix < w) & (weight > 0.5)
+    counts = torch.zeros(h * w, dtype=torch.float32)
+    counts.index_add_(0, (iy * w + ix)[inside], weight[inside])
+    g = torch.exp(-(torch.arange(-4, 5, dtype=torch.float32) ** 2) / (2 * 1.5**2))
+    g = g / g.sum()
+    img = counts.reshape(1, 1, h, w)
+    img = F.conv2d(img, g.reshape(1, 1, 1, 9), padding=(0, 4))
+    img = F.conv2d(img, g.reshape(1, 1, 9, 1), padding=(4, 0))
+    # a compact blob of votes from an object of ~40 output pixels peaks near 40 * 0.07
+    return (img[0, 0] / 3.0).clamp(max=1.0)
+
+
 def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
     """(K, 2) integer (y, x) of the centre peaks, highest first."""
     k = params.nms_kernel_px
@@ -127,14 +149,16 @@ def decode_outputs(
     fg = torch.sigmoid(out["fg"][0, 0])
     heat = torch.sigmoid(out["center"][0, 0])
     h, w = fg.shape
-    peaks = _peaks(heat, params)
-    if peaks.shape[0] == 0:
-        return []
     ys = torch.arange(h, dtype=torch.float32)[:, None].expand(h, w)
     xs = torch.arange(w, dtype=torch.float32)[None, :].expand(h, w)
     offset = out["offset"][0] * spec.offset_scale
     vote_y = (ys + offset[1]).reshape(-1)
     vote_x = (xs + offset[0]).reshape(-1)
+    if params.vote_weight > 0:
+        heat = (heat + params.vote_weight * _vote_density(fg, vote_y, vote_x)) / (1.0 + params.vote_weight)
+    peaks = _peaks(heat, params)
+    if peaks.shape[0] == 0:
+        return []
     cy = peaks[:, 0].float()
     cx = peaks[:, 1].float()
     dist = (vote_y[:, None] - cy[None, :]) ** 2 + (vote_x[:, None] - cx[None, :]) ** 2

@@ -27,7 +27,11 @@ import numpy as np
 from grasplog.errors import ConfigError
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
+from grasplog.pipeline.tableplane import fit_table_plane, pixel_rays
 from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
+
+#: Stage index of classify in the chain; its plane fit uses ``default_rng((seed, 1))``.
+_STAGE_INDEX = 1
 
 __all__ = [
     "ClassifyConfig",
@@ -70,6 +74,8 @@ class ClassifyConfig:
     """Both ends this much wider than the middle make a round grasp (a spanner's heads)."""
     ring_px: int = 12
     """Width of the ring around a mask where the local table is fitted (px)."""
+    min_table_fraction: float = 0.3
+    """Heights are taken above the frame's table plane when it holds this share of the depth, else above a ring fit."""
 
     def validate(self) -> None:
         """Refuse thresholds that cannot be met."""
@@ -90,6 +96,7 @@ class ClassifyConfig:
                 ("short_max_mm", self.short_max_mm >= 0),
                 ("round_min_end_ratio", self.round_min_end_ratio >= 1),
                 ("ring_px", self.ring_px >= 2),
+                ("min_table_fraction", 0 <= self.min_table_fraction <= 1),
             )
             if not ok
         ]
@@ -158,9 +165,29 @@ class ShapeClassifier:
         depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
         intr = observation.calibration.color
         rgb = np.ascontiguousarray(observation.color.rgb())
+        plane = None
+        if depth_m is not None and detections.detections:
+            step = 4
+            ray_x, ray_y = pixel_rays(intr, height=depth_m.shape[0], width=depth_m.shape[1], step=step)
+            plane = fit_table_plane(
+                np.ascontiguousarray(depth_m[::step, ::step]),
+                ray_x,
+                ray_y,
+                rng=np.random.default_rng((self.context.seed, _STAGE_INDEX)),
+                iterations=48,
+                inlier_m=0.006,
+                max_samples=800,
+            )
+            if plane is not None and plane.inlier_fraction < self.config.min_table_fraction:
+                plane = None
         return tuple(
             shape_features(
-                det.mask, depth_m=depth_m, intrinsics=intr, color_rgb=rgb, ring_px=self.config.ring_px
+                det.mask,
+                depth_m=depth_m,
+                intrinsics=intr,
+                color_rgb=rgb,
+                ring_px=self.config.ring_px,
+                plane=plane,
             )
             for det in detections.detections
         )

@@ -35,7 +35,7 @@ __all__ = ["ImputationDepthConfig", "ImputationDepthStage", "object_depths_from_
 class ImputationDepthConfig:
     """Parameters of ``depth.imputation``."""
 
-    method: ImputationMethod = "eroded_median"
+    method: ImputationMethod = "valid_median"
     """Method whose value is each object's depth_m: skip, delete, mean, median, mode (seed 002), valid_median, eroded_median, trimmed_mean, plane_fit, nearest_fill, surface_fill."""
     mode_bin_m: float = 0.001
     """Bin width of the mode on float depths (m)."""
@@ -45,7 +45,7 @@ class ImputationDepthConfig:
     """Share of valid depths cut from each end by trimmed_mean."""
     plane_inlier_m: float = 0.004
     """Smallest inlier band of the robust fits of plane_fit and surface_fill (m)."""
-    plane_max_points: int = 2000
+    plane_max_points: int = 1000
     """Most pixels plane_fit and surface_fill fit to (a regular subsample)."""
 
     def params(self) -> ImputationParams:
@@ -99,7 +99,7 @@ def object_depths_from_map(
 
 @register("depth", "imputation", ImputationDepthConfig)
 class ImputationDepthStage:
-    """Per-object depth by seed 002's five imputation methods and four hole-free ones; nearest object is the target."""
+    """Per-object depth by seed 002's five imputation methods and six hole-free ones; nearest object is the target."""
 
     def __init__(self, config: ImputationDepthConfig, context: StageContext) -> None:
         self.config = config

@@ -69,7 +69,7 @@ class RulesGraspConfig:
     lsd_min_length_ratio: float = 0.3
     """LSD rules need a segment at least this share of the object's diagonal, else fall back."""
     mug_body_kernel_ratio: float = 0.5
-    """Opening disc (share of the mug's equivalent diameter) that removes the handle."""
+    """Radius of the opening that removes a mug's handle, as a share of the mask's largest inscribed radius."""
     blade_grasp_part: BladeGraspPart = "wider"
     """Which half of a blade object is its grasp part: wider or narrower."""
     blade_part_width_ratio: float = 0.6

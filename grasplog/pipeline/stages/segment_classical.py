@@ -10,7 +10,7 @@ The frame is sampled every ``step`` pixels (``work_width_px`` wide). On that gri
    object separates from the one below it; connected pieces are the first instances; a
    piece enclosed by a higher one (the inside of a mug seen over its rim) joins it;
 4. each piece whose distance transform has several cores (touching objects with a neck)
-   is split by a watershed on the colour image seeded by those cores;
+   is split by a watershed on the distance transform seeded by those cores;
 5. pixels with no depth whose colour is rare on the table are filled into the adjacent
    instance (the depth shadow beside an object);
 6. each instance is upsampled to the full frame within its box.
@@ -90,12 +90,20 @@ class ClassicalSegmentConfig:
     """A distance-transform core is where the distance is at least this fraction of the peak."""
     min_core_px: float = 6.0
     """A core must be at least this far from the instance's edge to seed a split (full-res px)."""
-    split_neck_ratio: float = 0.3
+    split_neck_ratio: float = 0.45
     """A split needs a neck narrower than this fraction of the part's own width."""
     split_min_part: float = 0.25
     """A split part must hold at least this share of the piece it was cut from."""
     merge_enclosed_fraction: float = 0.7
     """A piece whose rim is at least this share of one other piece joins it."""
+    merge_end_contact: float = 1.3
+    """Level neighbours join when their border is 0.6-this × the narrower one's width (end to end)."""
+    color_edges: bool = True
+    """Cut pieces along colour edges too (objects meeting without a depth step)."""
+    canny_low: int = 60
+    """Lower Canny threshold of the colour edges (grey levels)."""
+    canny_high: int = 150
+    """Upper Canny threshold of the colour edges (grey levels)."""
     merge_fragment_fraction: float = 0.35
     """A piece at most this share of its neighbour's size joins it when their heights agree at the border."""
     merge_color_delta: float = 8.0
@@ -128,6 +136,7 @@ class ClassicalSegmentConfig:
             ("merge_enclosed_fraction", 0 < self.merge_enclosed_fraction <= 1),
             ("merge_color_delta", self.merge_color_delta >= 0),
             ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
+            ("canny_low", 0 <= self.canny_low <= self.canny_high),
             ("max_instances", self.max_instances >= 1),
         ]
         bad = [name for name, ok in checks if not ok]
@@ -271,6 +280,39 @@ def _merge_pieces(
     fragment_fraction: float,
     lab: npt.NDArray[np.uint8],
     color_delta: float,
+    end_contact: float,
+    passes: int = 2,
+) -> I32:
+    """Apply :func:`_merge_once` until nothing changes (pieces grown by a merge are judged again)."""
+    for _ in range(passes):
+        n_before = len(np.unique(labels))
+        labels = _merge_once(
+            labels,
+            heights_m,
+            fg,
+            step_m=step_m,
+            enclosed_fraction=enclosed_fraction,
+            fragment_fraction=fragment_fraction,
+            lab=lab,
+            color_delta=color_delta,
+            end_contact=end_contact,
+        )
+        if len(np.unique(labels)) == n_before:
+            break
+    return labels
+
+
+def _merge_once(
+    labels: I32,
+    heights_m: F32,
+    fg: Mask,
+    *,
+    step_m: float,
+    enclosed_fraction: float,
+    fragment_fraction: float,
+    lab: npt.NDArray[np.uint8],
+    color_delta: float,
+    end_contact: float,
 ) -> I32:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
@@ -282,7 +324,8 @@ def _merge_pieces(
     least ``enclosed_fraction`` one larger piece joins it (the inside of a mug, a
     bottle's cap ringed by its shoulder); neighbours whose mean colours differ by less
     than ``color_delta`` (CIELAB ΔE) join whatever their heights (a mug's inside seen over
-    its rim, in the mug's own colour). A stacked object stands far above the one below
+    its rim, in the mug's own colour); level neighbours meeting end to end across a
+    border 0.6 to ``end_contact`` times as long as the narrower piece is wide join (a bottle's label band). A stacked object stands far above the one below
     it and differs in colour, so the two stay apart. Unlabelled foreground on a rim (a
     band of missing depth) counts for neither side. The cost is a few whole-grid passes.
     """
@@ -294,7 +337,8 @@ def _merge_pieces(
     areas = np.bincount(flat, minlength=n + 1)
     safe = np.maximum(areas, 1).astype(np.float64)
     means = np.stack(
-        [np.bincount(flat, weights=lab_f[:, :, c].reshape(-1), minlength=n + 1) / safe for c in range(3)], axis=1
+        [np.bincount(flat, weights=lab_f[:, :, c].reshape(-1), minlength=n + 1) / safe for c in range(3)],
+        axis=1,
     )
     # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
     code = np.where(labels > 0, labels, np.where(fg, -1, 0)).astype(np.int64)
@@ -323,6 +367,13 @@ def _merge_pieces(
     h_sum = h_sum.reshape(n + 1, width)
     h_cnt = h_cnt.reshape(n + 1, width)
     rim = counts[:, 1:].sum(axis=1)  # table and pieces, not the neutral band
+    # Each piece's largest inscribed radius: pixels next to another label count as edge.
+    edge = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)) != cv2.erode(
+        labels.astype(np.float32), np.ones((3, 3), np.uint8)
+    )
+    inner = cv2.distanceTransform(((labels > 0) & ~edge).astype(np.uint8), cv2.DIST_L2, 3) + np.float32(1.0)
+    half_width = np.zeros(n + 1, dtype=np.float64)
+    np.maximum.at(half_width, flat, inner.reshape(-1).astype(np.float64))
     parent = list(range(n + 1))
     for a_label, b_col in zip(*np.nonzero(counts[:, 2:]), strict=True):
         a, b = int(a_label), int(b_col) + 1
@@ -333,12 +384,18 @@ def _merge_pieces(
         small, big = (a, b) if areas[a] <= areas[b] else (b, a)
         if not joined and rim[small] > 0:
             joined = counts[small, big + 1] / rim[small] >= enclosed_fraction
+        n_ab, n_ba = h_cnt[a, b + 1], h_cnt[b, a + 1]
+        level = abs(h_sum[a, b + 1] / n_ab - h_sum[b, a + 1] / n_ba) if n_ab >= 2 and n_ba >= 2 else np.inf
         if not joined and areas[small] <= fragment_fraction * areas[big]:
-            n_ab, n_ba = h_cnt[a, b + 1], h_cnt[b, a + 1]
             # A crumb (a tenth of its neighbour or less) may sit three steps off: a handle.
-            tolerance = step_m * (3.0 if areas[small] <= 0.1 * areas[big] else 1.0)
-            if n_ab >= 2 and n_ba >= 2:
-                joined = abs(h_sum[a, b + 1] / n_ab - h_sum[b, a + 1] / n_ba) <= tolerance
+            joined = level <= step_m * (3.0 if areas[small] <= 0.1 * areas[big] else 1.0)
+        if not joined and level <= step_m:
+            # Level pieces meeting end to end, across a short border (a bottle's label band,
+            # a knife's blade and handle); side by side they share a long one. Each border
+            # pixel counts about three times over the four neighbour directions.
+            border_px = counts[a, b + 1] / 3.0
+            width_px = 2.0 * float(min(half_width[a], half_width[b]))
+            joined = 0.6 * width_px <= border_px <= end_contact * width_px
         if joined:
             parent[_find(parent, b)] = _find(parent, a)
     remap = np.array([_find(parent, i) for i in range(n + 1)], dtype=np.int32)
@@ -347,14 +404,13 @@ def _merge_pieces(
 
 def _split_by_cores(
     labels: I32,
-    color: npt.NDArray[np.uint8],
     *,
     core_fraction: float,
     min_core_px: float,
     min_part: float,
     neck_ratio: float,
 ) -> I32:
-    """Split every piece with several distance-transform cores by a watershed.
+    """Split every piece with several distance-transform cores by a watershed on the distance.
 
     Only regions holding at least ``min_part`` of the piece become instances; smaller
     ones (a spanner's head, a hex key's short arm) stay with the first large region, and
@@ -375,21 +431,17 @@ def _split_by_cores(
         n_cores, core_labels = cv2.connectedComponents(cores, connectivity=8)
         if n_cores <= 2:  # background + one core
             continue
-        markers = core_labels.astype(np.int32)
-        markers[sub == 0] = n_cores  # everything outside the piece floods as one basin
-        # Flood the inverted distance, so the line between two cores runs along the neck;
-        # the colour edges steer it where the distance is flat.
-        relief = (255.0 * (1.0 - dist / peak)).astype(np.float32)
-        grey = cv2.cvtColor(np.ascontiguousarray(color[y0:y1, x0:x1]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-        edges = cv2.magnitude(cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1))
-        mixed = np.clip(0.7 * relief + 0.3 * np.minimum(edges, np.float32(255.0)), 0, 255).astype(np.uint8)
-        cv2.watershed(cv2.cvtColor(mixed, cv2.COLOR_GRAY2BGR), markers)
-        region = out[y0:y1, x0:x1]
         inside = sub.astype(np.bool_)
-        line = (markers == -1) & inside
+        # Flood down the distance transform level by level (a watershed on it): the
+        # fronts of two cores meet along the neck between them.
+        grown = core_labels.astype(np.int32)
+        top = max(min_core_px, core_fraction * peak)
+        for level in np.linspace(top, 0.0, 10)[1:]:
+            grown = _propagate(grown, inside & (dist >= level), 4 * max(1, round(peak)))
+        grown = _propagate(grown, inside, 4)
+        markers = grown
+        region = out[y0:y1, x0:x1]
         ring3 = np.ones((3, 3), dtype=np.uint8)
-        # Watershed lines (-1) inside the piece go to their largest neighbouring core later.
-        markers[line] = 0
         areas = np.bincount(markers[inside].reshape(-1), minlength=n_cores + 1)
         total = float(np.count_nonzero(inside))
         big = [k for k in range(1, n_cores) if areas[k] >= min_part * total]
@@ -398,19 +450,14 @@ def _split_by_cores(
         narrow = []
         for k in big:
             region_k = markers == k
-            rest = inside & (markers > 0) & (markers != k) & (markers != n_cores)
-            touching = (
-                line
-                & (cv2.dilate(region_k.astype(np.uint8), ring3) > 0)
-                & (cv2.dilate(rest.astype(np.uint8), ring3) > 0)
-            )
+            rest = inside & (markers > 0) & (markers != k)
+            touching = region_k & (cv2.dilate(rest.astype(np.uint8), ring3) > 0)
             neck = float(dist[touching].max()) if np.any(touching) else 0.0
             if neck < neck_ratio * float(dist[region_k].max()):
                 narrow.append(k)
         big = [k for k in big if k in narrow or k == big[0]] if len(narrow) >= 1 else big[:1]
         if len(big) < 2:
             continue  # a knob or a head, not a second object
-        markers[line] = big[0]
         for k in range(1, n_cores):
             if k == big[0] or k not in big:
                 continue
@@ -491,6 +538,10 @@ def segment_table_scene(
     fg = high | thin
     cuts = _depth_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
     cuts |= _gap_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel, window=5)
+    if config.color_edges:
+        # Colour edges part objects that meet without a depth step (bottles side by side);
+        # the pieces of one object they cut apart are joined again by _merge_pieces.
+        cuts |= cv2.Canny(color, config.canny_low, config.canny_high) > 0
     _, cc = cv2.connectedComponents((fg & ~cuts).astype(np.uint8), connectivity=4)
     labels: I32 = np.asarray(cc, dtype=np.int32)
     min_area_work = max(1, config.min_area_px // (step * step))
@@ -508,10 +559,10 @@ def segment_table_scene(
         fragment_fraction=config.merge_fragment_fraction,
         lab=lab,
         color_delta=config.merge_color_delta,
+        end_contact=config.merge_end_contact,
     )
     labels = _split_by_cores(
         labels,
-        color,
         core_fraction=config.core_fraction,
         min_core_px=config.min_core_px / step,
         min_part=config.split_min_part,
@@ -576,7 +627,7 @@ def _drop_small(labels: I32, min_area: int) -> I32:
 
 @register("segment", "classical", ClassicalSegmentConfig)
 class ClassicalSegmenter:
-    """Model-free instances: table plane from depth, height, depth jumps, colour watershed."""
+    """Model-free instances: table plane from depth, height, depth jumps, colour, watershed."""
 
     name = "classical"
 

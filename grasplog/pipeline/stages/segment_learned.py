@@ -44,6 +44,8 @@ class LearnedSegmentConfig:
     """Smallest instance kept (colour-frame pixels)."""
     max_instances: int = 48
     """At most this many instances per frame."""
+    vote_weight: float = 0.0
+    """Weight of the offset-vote density beside the centre heatmap when finding instances (0 = heatmap only)."""
 
     def validate(self) -> None:
         for name in ("score_threshold", "fg_threshold", "center_threshold"):
@@ -111,6 +113,7 @@ class LearnedSegmenter:
             center_threshold=config.center_threshold,
             min_area_px=config.min_area_px,
             max_instances=config.max_instances,
+            vote_weight=config.vote_weight,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
