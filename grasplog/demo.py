@@ -20,8 +20,9 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, scenario: Any = None, show_p
     """Record the demo scenario, replay and diff it, write the report and the .rrd.
 
     ``scenario`` (a :class:`grasplog.recorder.scenario.Scenario`) replaces the full demo
-    scenario of ``seed``, for a quick run. A diff that is not identical also gets a
-    side-by-side ``diff.rrd``. Returns the lines that tell the user where each artefact is.
+    scenario of ``seed``, for a quick run. A diff out of tolerance also gets a
+    side-by-side ``diff.rrd`` with the first divergence marked. Returns the lines that
+    tell the user where each artefact is.
     """
     from grasplog.pipeline.config import default_config
     from grasplog.recorder.live import record_scenario
@@ -50,10 +51,16 @@ def run_demo(out_dir: str | Path, *, seed: int = 0, scenario: Any = None, show_p
     diff = diff_sessions(session, replay)
     verdict = "identical" if diff.identical else "within tolerance" if diff.ok else "OUT OF TOLERANCE"
     lines.append(f"  diff      {verdict}  (grasplog diff {session} {replay})")
-    if not diff.identical:
+    if not diff.ok:
         lines.append(f"  diff view {save_diff_view(diff, out / 'diff.rrd')}  (first divergence marked)")
         if diff.first_divergence is not None:
             lines.append(f"            {diff.first_divergence.describe()}")
+    drifted = [t for t in diff.topics if t.drifted and not t.ignored]
+    if drifted:
+        lines.append(
+            "            bytes differ within tolerance on "
+            + ", ".join(f"{t.topic} ({t.drifted} of {t.matched})" for t in drifted)
+        )
     report = write_report(session, [replay], out_dir=report_dir, show_progress=show_progress)
     lines.append(
         f"  report    {report_dir / 'report.html'}  ({report.summary().splitlines()[0].split(';')[0]})"

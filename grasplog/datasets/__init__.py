@@ -1,4 +1,12 @@
-"""grasplog.datasets: synthetic scenes with ground truth, augmentation, dataset export."""
+"""grasplog.datasets: synthetic scenes with ground truth, augmentation, dataset export.
+
+Modules: ``spec`` (ObjectSpec, SceneSpec, default poses), ``camera`` (L515/D435 presets,
+colour → depth affine), ``shapes`` (object geometry, classes, grasps), ``render``
+(z-buffer), ``compose`` (light, shadows, table), ``backgrounds``, ``lighting``,
+``sensor`` (depth and colour sensor models), ``noise``, ``scene`` (Scene and its truth),
+``synthetic`` (render_scene, make_scene), ``presets`` (named scene mixes, bench-v1),
+``augment`` (seed 000 §II.A), ``export`` (folder layout and COCO JSON).
+"""
 
 from __future__ import annotations
 

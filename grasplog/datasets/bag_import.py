@@ -89,8 +89,8 @@ class ImportReport:
         source_format: ``rosbag1``, ``rosbag2-mcap`` or ``rosbag2-sqlite3``.
         topics: Per bag topic, in name order.
         calibration_from: Where the session calibration came from ('' = none).
-        restored_metadata: ``grasplog.*`` records restored from the bag's custom data.
         write: The session writer's summary.
+        restored_metadata: ``grasplog.*`` records restored from the bag's custom data.
     """
 
     source: str
@@ -98,8 +98,8 @@ class ImportReport:
     source_format: SourceFormat
     topics: tuple[TopicImport, ...]
     calibration_from: str
+    write: WriteSummary = field(compare=False)
     restored_metadata: tuple[str, ...] = ()
-    write: WriteSummary | None = field(default=None, compare=False)
 
     def counts(self) -> dict[str, int]:
         """Messages written per session topic."""

@@ -26,7 +26,7 @@ from grasplog.types import FloatArray, Matrix4
 __all__ = ["ColorInputs", "compose_color"]
 
 F32Image = npt.NDArray[np.float32]
-_SHADOW_MAP_PX = 256
+_SHADOW_MAP_PX = 192
 _SHADOW_BIAS_M = 0.0025
 
 
@@ -224,6 +224,8 @@ def compose_color(
         on_table, np.float32(1.0) - np.minimum(darkening, np.float32(0.8)), np.float32(1.0)
     )
     table_lit = table_shade * lit
+    balance = (float(white[0]), float(white[1]), float(white[2]), 0.0)
+    table = np.asarray(cv2.multiply(table, balance), dtype=np.float32)
     plate = _times(table, table_lit)
     img = _times(table, table_lit * table_factor)
     flat_face = inputs.face.ravel()
@@ -252,10 +254,9 @@ def compose_color(
             s = _in_shadow(points, depth_map, K_light, T_light)
             s *= (faces.labels[sel_face] <= inputs.n_graspable).astype(np.float32)
             colors += (ambient_lut[sel_face] - colors) * s[:, None]
+        colors *= white
         img.reshape(-1, 3)[sel] = colors * lit.ravel()[sel][:, None]
     _draw_decals(img, inputs, K=K, T_camera_from_world=T_camera_from_world)
-    balance = (float(white[0]), float(white[1]), float(white[2]), 0.0)
-    img = np.asarray(cv2.multiply(img, balance), dtype=np.float32)
 
     # Background plate: the table and the flat markers, no objects, no shadows.
     is_marker = np.arange(int(faces.labels.max(initial=0)) + 1) > inputs.n_graspable
@@ -265,6 +266,5 @@ def compose_color(
         m_hit = m_raster.face >= 0
         if m_hit.any():
             plate = plate.copy()
-            plate[m_hit] = lut[marker_idx[m_raster.face[m_hit]]] * lit[m_hit][:, None]
-    plate = np.asarray(cv2.multiply(plate, balance), dtype=np.float32)
+            plate[m_hit] = lut[marker_idx[m_raster.face[m_hit]]] * white * lit[m_hit][:, None]
     return img, plate

@@ -16,6 +16,7 @@ and stacking. The table is the plane z = 0 of the world frame, behind everything
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -138,6 +139,90 @@ def _cap_loop(loop: FloatArray, *, outside: bool) -> FloatArray:
     return np.stack([cx + r * np.cos(angles), cy + r * np.sin(angles)], axis=1)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class _LocalPrism:
+    """A prism's surfaces in its own frame, computed once per prism (models are cached)."""
+
+    quads: FloatArray
+    quad_normals: FloatArray
+    caps: tuple[tuple[FloatArray, FloatArray | None, FloatArray], ...]
+    cylinders: tuple[tuple[FloatArray, FloatArray, FloatArray, float, float, float, int], ...]
+
+
+def _local_side(
+    prism: Prism, loop: FloatArray, outward: float
+) -> tuple[FloatArray, FloatArray] | tuple[FloatArray, FloatArray, FloatArray, float, float, float, int]:
+    round_ = _round_center(loop)
+    if round_ is not None:
+        (cx, cy), radius = round_
+        # Bound the true circle (outside the inscribed polygon) for the candidate pixels.
+        grow = 1.0 / math.cos(math.pi / len(loop))
+        ring = (loop - (cx, cy)) * grow + (cx, cy)
+        hull = np.concatenate(
+            [
+                np.concatenate([ring, np.full((len(ring), 1), prism.z0)], axis=1),
+                np.concatenate([ring, np.full((len(ring), 1), prism.z1)], axis=1),
+            ]
+        )
+        return (
+            hull,
+            np.array([cx, cy, 0.0]),
+            np.array([0.0, 0.0, 1.0]),
+            radius,
+            prism.z0,
+            prism.z1,
+            int(outward),
+        )
+    nxt = np.roll(loop, -1, axis=0)
+    edge = nxt - loop
+    n_xy = outward * np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+    length = np.linalg.norm(n_xy, axis=1)
+    ok = length > 0
+    n = len(loop)
+    z0 = np.full((n, 1), prism.z0)
+    z1 = np.full((n, 1), prism.z1)
+    quads = np.stack(
+        [
+            np.concatenate([loop, z0], axis=1),
+            np.concatenate([nxt, z0], axis=1),
+            np.concatenate([nxt, z1], axis=1),
+            np.concatenate([loop, z1], axis=1),
+        ],
+        axis=1,
+    )[ok]
+    normals = np.concatenate([n_xy[ok] / length[ok, None], np.zeros((int(ok.sum()), 1))], axis=1)
+    return quads, normals
+
+
+@functools.lru_cache(maxsize=4096)
+def _local_prism(prism: Prism) -> _LocalPrism:
+    quads, normals = [], []
+    cylinders = []
+    loops = [(prism.outline, 1.0)] if prism.hole is None else [(prism.outline, 1.0), (prism.hole, -1.0)]
+    for loop, outward in loops:
+        side = _local_side(prism, loop, outward)
+        if len(side) == 2:
+            quads.append(side[0])
+            normals.append(side[1])
+        else:
+            cylinders.append(side)
+    outline = _cap_loop(prism.outline, outside=True)
+    hole_loop = None if prism.hole is None else _cap_loop(prism.hole, outside=False)
+    caps = []
+    for z, sign, order in ((prism.z1, 1.0, slice(None)), (prism.z0, -1.0, slice(None, None, -1))):
+        pts = np.concatenate([outline[order], np.full((len(outline), 1), z)], axis=1)
+        hole = None
+        if hole_loop is not None:
+            hole = np.concatenate([hole_loop[order], np.full((len(hole_loop), 1), z)], axis=1)
+        caps.append((pts, hole, np.array([0.0, 0.0, sign])))
+    return _LocalPrism(
+        quads=np.concatenate(quads) if quads else np.zeros((0, 4, 3)),
+        quad_normals=np.concatenate(normals) if normals else np.zeros((0, 3)),
+        caps=tuple(caps),
+        cylinders=tuple(cylinders),
+    )
+
+
 class _Builder:
     def __init__(self) -> None:
         self.quads: list[FloatArray] = []
@@ -152,64 +237,22 @@ class _Builder:
         self.hulls: list[FloatArray] = []
         self.cyl: list[tuple[FloatArray, FloatArray, float, float, float, int, int, int]] = []
 
-    def side(
-        self, prism: Prism, loop: FloatArray, *, outward: float, T: Matrix4, label: int, part: int
-    ) -> None:
+    def add(self, prism: Prism, T: Matrix4, label: int, part: int) -> None:
+        local = _local_prism(prism)
         R, t = T[:3, :3], T[:3, 3]
-        round_ = _round_center(loop)
-        if round_ is not None:
-            (cx, cy), radius = round_
-            # Bound the true circle (outside the inscribed polygon) for the candidate pixels.
-            grow = 1.0 / math.cos(math.pi / len(loop))
-            ring = (loop - (cx, cy)) * grow + (cx, cy)
-            local = np.concatenate(
-                [
-                    np.concatenate([ring, np.full((len(ring), 1), prism.z0)], axis=1),
-                    np.concatenate([ring, np.full((len(ring), 1), prism.z1)], axis=1),
-                ]
-            )
-            self.hulls.append(local @ R.T + t)
-            axis_point = R @ np.array([cx, cy, 0.0]) + t
-            self.cyl.append(
-                (axis_point, R[:, 2].copy(), radius, prism.z0, prism.z1, int(outward), label, part)
-            )
-            return
-        nxt = np.roll(loop, -1, axis=0)
-        edge = nxt - loop
-        n_xy = outward * np.stack([edge[:, 1], -edge[:, 0]], axis=1)
-        length = np.linalg.norm(n_xy, axis=1)
-        ok = length > 0
-        n = len(loop)
-        z0 = np.full((n, 1), prism.z0)
-        z1 = np.full((n, 1), prism.z1)
-        local = np.stack(
-            [
-                np.concatenate([loop, z0], axis=1),
-                np.concatenate([nxt, z0], axis=1),
-                np.concatenate([nxt, z1], axis=1),
-                np.concatenate([loop, z1], axis=1),
-            ],
-            axis=1,
-        )[ok]
-        self.quads.append(local @ R.T + t)
-        normal = np.concatenate([n_xy[ok] / length[ok, None], np.zeros((int(ok.sum()), 1))], axis=1)
-        self.q_normals.append(normal @ R.T)
-        self.q_labels.extend([label] * int(ok.sum()))
-        self.q_parts.extend([part] * int(ok.sum()))
-
-    def caps_of(self, prism: Prism, T: Matrix4, label: int, part: int) -> None:
-        R, t = T[:3, :3], T[:3, 3]
-        outline = _cap_loop(prism.outline, outside=True)
-        hole_loop = None if prism.hole is None else _cap_loop(prism.hole, outside=False)
-        for z, sign, order in ((prism.z1, 1.0, slice(None)), (prism.z0, -1.0, slice(None, None, -1))):
-            pts = np.concatenate([outline[order], np.full((len(outline), 1), z)], axis=1)
+        n_q = len(local.quads)
+        if n_q:
+            self.quads.append(local.quads @ R.T + t)
+            self.q_normals.append(local.quad_normals @ R.T)
+            self.q_labels.extend([label] * n_q)
+            self.q_parts.extend([part] * n_q)
+        for hull, axis_point, axis_dir, radius, s0, s1, sign in local.cylinders:
+            self.hulls.append(hull @ R.T + t)
+            self.cyl.append((R @ axis_point + t, R @ axis_dir, radius, s0, s1, sign, label, part))
+        for pts, hole, normal in local.caps:
             self.caps.append(pts @ R.T + t)
-            if hole_loop is None:
-                self.holes.append(None)
-            else:
-                hole = np.concatenate([hole_loop[order], np.full((len(hole_loop), 1), z)], axis=1)
-                self.holes.append(hole @ R.T + t)
-            self.c_normals.append(sign * R[:, 2])
+            self.holes.append(None if hole is None else hole @ R.T + t)
+            self.c_normals.append(R @ normal)
             self.c_labels.append(label)
             self.c_parts.append(part)
 
@@ -257,10 +300,7 @@ def build_faces(items: list[tuple[Prism, Matrix4, int, int]]) -> FaceSet:
     """Surfaces of every ``(prism, T_world_from_part, label, part index)``."""
     builder = _Builder()
     for prism, T, label, part in items:
-        builder.side(prism, prism.outline, outward=1.0, T=T, label=label, part=part)
-        if prism.hole is not None:
-            builder.side(prism, prism.hole, outward=-1.0, T=T, label=label, part=part)
-        builder.caps_of(prism, T, label, part)
+        builder.add(prism, T, label, part)
     return builder.build()
 
 
@@ -388,52 +428,72 @@ def rasterize(
     face_labels = faces.labels.tolist()
     xn_all = ((np.arange(width, dtype=np.float64) - K[0, 2]) / K[0, 0]).astype(np.float32)
     yn_all = ((np.arange(height, dtype=np.float64) - K[1, 2]) / K[1, 1]).astype(np.float32)
-    for i, uv, hole_uv, cyl in jobs:
+    # Boxes of every job, then jobs grouped by label: each object is z-buffered on its own
+    # box first and merged into the frame once.
+    boxes = []
+    for job in jobs:
+        uv = job[1]
         lo = np.floor(uv.min(axis=0))
         hi = np.ceil(uv.max(axis=0))
         u_lo, v_lo = max(int(lo[0]), 0), max(int(lo[1]), 0)
         u_hi, v_hi = min(int(hi[0]) + 1, width), min(int(hi[1]) + 1, height)
-        if u_hi <= u_lo or v_hi <= v_lo:
-            continue
-        w, h = u_hi - u_lo, v_hi - v_lo
-        mask = np.zeros((h, w), dtype=np.uint8)
-        origin = np.array([u_lo, v_lo], dtype=np.float64)
-        cv2.fillPoly(mask, [np.round((uv - origin) * _SUBPIXEL).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
-        if hole_uv is not None:
-            hole_px = np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)
-            cv2.fillPoly(mask, [hole_px], 0, cv2.LINE_8, _SHIFT)
-        inside = mask.view(np.bool_)
-        if cyl < 0:
-            z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
-        else:
-            # Only the pixels inside the bound: a lying cylinder fills little of its box.
-            rows, cols = np.nonzero(inside)
-            z = np.full((h, w), np.inf, dtype=np.float32)
-            z[rows, cols] = _cylinder_depth(
-                a_cam=R @ faces.axis_points[i] + t,
-                d_cam=R @ faces.axis_dirs[i],
-                radius=float(faces.radii[cyl]),
-                s0=float(faces.s0[cyl]),
-                s1=float(faces.s1[cyl]),
-                far=faces.smooth[i] < 0,
-                xn=xn_all[cols + u_lo],
-                yn=yn_all[rows + v_lo],
-            )
-        zbuf = depth[v_lo:v_hi, u_lo:u_hi]
+        boxes.append((u_lo, v_lo, u_hi, v_hi))
+    by_label: dict[int, list[int]] = {}
+    for k, job in enumerate(jobs):
+        u_lo, v_lo, u_hi, v_hi = boxes[k]
+        if u_hi > u_lo and v_hi > v_lo:
+            by_label.setdefault(face_labels[job[0]], []).append(k)
+    for label, members in by_label.items():
+        U0 = min(boxes[k][0] for k in members)
+        V0 = min(boxes[k][1] for k in members)
+        U1 = max(boxes[k][2] for k in members)
+        V1 = max(boxes[k][3] for k in members)
+        z_obj = np.full((V1 - V0, U1 - U0), np.inf, dtype=np.float32)
+        f_obj = np.full((V1 - V0, U1 - U0), -1, dtype=np.int32)
+        for k in members:
+            i, uv, hole_uv, cyl = jobs[k]
+            u_lo, v_lo, u_hi, v_hi = boxes[k]
+            w, h = u_hi - u_lo, v_hi - v_lo
+            mask = np.zeros((h, w), dtype=np.uint8)
+            origin = np.array([u_lo, v_lo], dtype=np.float64)
+            cv2.fillPoly(mask, [np.round((uv - origin) * _SUBPIXEL).astype(np.int32)], 1, cv2.LINE_8, _SHIFT)
+            if hole_uv is not None:
+                hole_px = np.round((hole_uv - origin) * _SUBPIXEL).astype(np.int32)
+                cv2.fillPoly(mask, [hole_px], 0, cv2.LINE_8, _SHIFT)
+            inside = mask.view(np.bool_)
+            if cyl < 0:
+                z = _plane_depth((a_all[i], b_all[i], c_all[i]), float(d_all[i]), u0=u_lo, v0=v_lo, w=w, h=h)
+            else:
+                # Only the pixels inside the bound: a lying cylinder fills little of its box.
+                rows, cols = np.nonzero(inside)
+                z = np.full((h, w), np.inf, dtype=np.float32)
+                z[rows, cols] = _cylinder_depth(
+                    a_cam=R @ faces.axis_points[i] + t,
+                    d_cam=R @ faces.axis_dirs[i],
+                    radius=float(faces.radii[cyl]),
+                    s0=float(faces.s0[cyl]),
+                    s1=float(faces.s1[cyl]),
+                    far=faces.smooth[i] < 0,
+                    xn=xn_all[cols + u_lo],
+                    yn=yn_all[rows + v_lo],
+                )
+            box = (slice(v_lo - V0, v_hi - V0), slice(u_lo - U0, u_hi - U0))
+            z_view = z_obj[box]
+            upd = inside & (z > 0) & (z < z_view)
+            np.copyto(z_view, z, where=upd)
+            if not depth_only:
+                np.copyto(f_obj[box], np.int32(i), where=upd)
+        zbuf = depth[V0:V1, U0:U1]
         if depth_only:
-            np.minimum(zbuf, np.where(inside & (z > 0), z, np.float32(np.inf)), out=zbuf)
+            np.minimum(zbuf, z_obj, out=zbuf)
             continue
         # Fill-rule pixels just outside a face extrapolate its plane: below the table they are not the face.
-        inside &= (z > 0) & (z < table[v_lo:v_hi, u_lo:u_hi])
-        win = inside & (z < zbuf)
-        label = face_labels[i]
-        amo = amodal.get(label)
-        if amo is None:
-            amo = np.zeros((height, width), dtype=np.bool_)
-            amodal[label] = amo
-        amo_view = amo[v_lo:v_hi, u_lo:u_hi]
-        np.logical_or(amo_view, inside, out=amo_view)
-        np.copyto(zbuf, z, where=win)
-        np.copyto(labels[v_lo:v_hi, u_lo:u_hi], np.uint16(label), where=win)
-        np.copyto(face_idx[v_lo:v_hi, u_lo:u_hi], np.int32(i), where=win)
+        seen = z_obj < table[V0:V1, U0:U1]
+        amo = np.zeros((height, width), dtype=np.bool_)
+        amo[V0:V1, U0:U1] = seen
+        amodal[label] = amo
+        win = seen & (z_obj < zbuf)
+        np.copyto(zbuf, z_obj, where=win)
+        np.copyto(labels[V0:V1, U0:U1], np.uint16(label), where=win)
+        np.copyto(face_idx[V0:V1, U0:U1], f_obj, where=win)
     return Raster(depth_m=depth, labels=labels, face=face_idx, amodal=amodal)

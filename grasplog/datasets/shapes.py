@@ -550,7 +550,9 @@ def _freeze(model: ObjectModel) -> ObjectModel:
 
 
 @functools.lru_cache(maxsize=512)
-def _build_object(kind: str, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float) -> ObjectModel:
+def _build_object(
+    kind: str, color_rgb: tuple[int, int, int] | None, lying: bool, scale: float
+) -> ObjectModel:
     if kind not in _DEFAULT_COLORS:
         message = f"expected an object kind in {KINDS}, got {kind!r}; use one of those names"
         raise DatasetError(message)

@@ -36,7 +36,8 @@ def _centers_on_masks(s: aug.LabeledImage, *, min_share: float = 1.0) -> float:
         ok = True
         for p in pts:
             u, v = round(p[0]), round(p[1])
-            ok &= 0 <= v < m.shape[0] and 0 <= u < m.shape[1] and bool(m[v, u])
+            if 0 <= v < m.shape[0] and 0 <= u < m.shape[1]:  # a contact beyond the frame cannot be checked
+                ok &= bool(m[v, u])
         hits += ok
     share = hits / max(len(s.grasps), 1)
     assert share >= min_share

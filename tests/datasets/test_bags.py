@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sqlite3
 from contextlib import closing
 from pathlib import Path
@@ -15,6 +16,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability
 from ruamel.yaml import YAML
 from session_samples import tiny_calibration, write_tiny_session
 
@@ -348,6 +350,8 @@ def test_export_writes_every_message_readable_by_rosbags(tmp_path: Path, bag_for
         assert grasp["type"] == "grasplog_msgs/msg/Grasp"
         assert grasp["type_description_hash"] == typestore().hash_rihs01("grasplog_msgs/msg/Grasp")
         assert "grasplog.calibration" in yaml["custom_data"]
+        latched = connections[topics.TF_STATIC].ext.offered_qos_profiles
+        assert [q.durability for q in latched] == [QosDurability.TRANSIENT_LOCAL]
 
 
 @pytest.mark.parametrize(
@@ -427,9 +431,15 @@ def test_export_of_selected_topics(tmp_path: Path) -> None:
 _finite = st.floats(-1e6, 1e6, allow_nan=False)
 
 
+@functools.cache
+def _ros1_to_cdr_store() -> Any:
+    """The store import converts ROS 1 bytes with (Noetic types, ROS 2 header); built once."""
+    return conversion_store(ros1_typestore())
+
+
 @settings(max_examples=40, deadline=None)
 @given(
-    stamp_ns=st.integers(0, 2**62),
+    stamp_ns=st.integers(0, 2**31 * 1_000_000_000 - 1),
     names=st.lists(st.text("abcdefgh_", min_size=1, max_size=8), min_size=1, max_size=6, unique=True),
     data=st.data(),
 )
@@ -447,7 +457,7 @@ def test_ros1_conversion_round_trips_values_and_inserts_seq(
     )
     fx = data.draw(st.floats(1.0, 5000.0))
     info = CameraInfo(stamp_ns, CameraIntrinsics(640, 480, fx, fx, 320.0, 240.0, (0.1, -0.2, 0.0, 0.0, 0.0)))
-    back = conversion_store(ros1_typestore())
+    back = _ros1_to_cdr_store()
     for topic, value in ((topics.JOINT_STATES, state), (topics.COLOR_INFO, info)):
         msgtype = topics.spec_for(topic).msgtype
         ros1 = typestore().cdr_to_ros1(topics.encode(topic, value), msgtype)

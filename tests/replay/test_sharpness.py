@@ -13,8 +13,10 @@ from pathlib import Path
 import pytest
 
 from grasplog import topics
+from grasplog.pipeline.config import apply_overrides
 from grasplog.replay.diff import diff_messages, diff_sessions
 from grasplog.replay.engine import ReplayEngine, ReplayResult
+from grasplog.replay.reader import SessionReader
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
 UPSTREAM_OF_REFINE = (topics.INSTANCES, topics.DETECTIONS)
@@ -23,6 +25,16 @@ UPSTREAM_OF_DEPTH = (topics.INSTANCES, topics.DETECTIONS, topics.REFINED)
 
 def _run(session: Path, out: Path, *assignments: str) -> ReplayResult:
     with ReplayEngine(session, assignments=assignments) as engine:
+        return engine.run(out, keep_messages=True)
+
+
+def _run_current(session: Path, out: Path, *assignments: str) -> ReplayResult:
+    """Replay with today's stage defaults (the session's run settings kept), so the test
+    is about the one change and not about a golden made before a stage's keys changed."""
+    with SessionReader(session) as reader:
+        stored = reader.pipeline_config() or {}
+    config = apply_overrides({"pipeline": stored.get("pipeline", {})}, assignments=assignments)
+    with ReplayEngine(session, config=config) as engine:
         return engine.run(out, keep_messages=True)
 
 
@@ -116,17 +128,28 @@ REAL_CHANGES = (
 )
 
 
+@pytest.fixture(scope="module")
+def baselines() -> dict[Path, Path]:
+    """One baseline replay per golden, shared by the changes tried on it."""
+    return {}
+
+
 @pytest.mark.parametrize("golden", GOLDENS, ids=[p.parent.name for p in GOLDENS])
 @pytest.mark.parametrize("change", REAL_CHANGES, ids=["refine-kernel", "depth-imputation"])
-def test_real_stages_diverge_where_they_changed(golden: Path, tmp_path: Path, change: Change) -> None:
+def test_real_stages_diverge_where_they_changed(
+    golden: Path, tmp_path: Path, change: Change, baselines: dict[Path, Path]
+) -> None:
     # Diff against a fresh replay of the golden's input, so that the test is about the
     # change alone (test_goldens.py is the one that compares with the accepted outputs).
-    _run(golden, tmp_path / "base.mcap")
-    _run(golden, tmp_path / "r.mcap", change.assignment)
+    base = baselines.get(golden)
+    if base is None:
+        base = baselines[golden] = tmp_path / "base.mcap"
+        _run_current(golden, base)
+    _run_current(golden, tmp_path / "r.mcap", change.assignment)
     # Under the defaults the change may stay within tolerance at its own stage (a wider
     # kernel barely moves a bottle's mask) and surface downstream: the divergence then
     # still names the changed stage as the first that differed, and nothing upstream moved.
-    report = diff_sessions(tmp_path / "base.mcap", tmp_path / "r.mcap")
+    report = diff_sessions(base, tmp_path / "r.mcap")
     assert report.first_divergence is not None, report.table()
     assert report.first_divergence.upstream_stage == change.stage, report.table()
     counts = {t.topic: t for t in report.topics}
@@ -135,7 +158,7 @@ def test_real_stages_diverge_where_they_changed(golden: Path, tmp_path: Path, ch
     # With the changed stage's own topic held exact, the first divergence is that stage.
     strict = tmp_path / "strict.toml"
     strict.write_text(f'[topic."{change.topic}"]\n{change.strict_rule}\n')
-    strict_report = diff_sessions(tmp_path / "base.mcap", tmp_path / "r.mcap", tolerances=strict)
+    strict_report = diff_sessions(base, tmp_path / "r.mcap", tolerances=strict)
     _assert_only_from(strict_report, change.stage, change.untouched)
 
 
