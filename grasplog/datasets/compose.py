@@ -97,8 +97,10 @@ def _shadow_map(
     f = (_SHADOW_MAP_PX / 2) * (distance - radius) / radius
     c = (_SHADOW_MAP_PX - 1) / 2
     K = np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
+    # Parts within a few millimetres of the table cannot hide anything beyond the bias.
+    casters, _ = faces.subset(faces.centers[:, 2] > _SHADOW_BIAS_M)
     raster = rasterize(
-        faces,
+        casters,
         K=K,
         T_camera_from_world=T_light_from_world,
         width=_SHADOW_MAP_PX,

@@ -71,8 +71,12 @@ class FaceSet:
 
     def subset_labels(self, keep: npt.NDArray[np.bool_]) -> tuple[FaceSet, IntArray]:
         """The surfaces whose label is in ``keep`` (a bool per label) and their indices here."""
+        return self.subset(keep[self.labels])
+
+    def subset(self, keep: npt.NDArray[np.bool_]) -> tuple[FaceSet, IntArray]:
+        """The surfaces where ``keep`` (a bool per surface) holds, and their indices here."""
         n_quads, n_planar = len(self.quads), self.n_planar
-        idx = np.flatnonzero(keep[self.labels])
+        idx = np.flatnonzero(keep)
         q = idx[idx < n_quads]
         c = idx[(idx >= n_quads) & (idx < n_planar)] - n_quads
         y = idx[idx >= n_planar] - n_planar

@@ -324,7 +324,12 @@ def mug_handle(
     largest inscribed radius (by distance transforms, so any radius costs the same); the handle is the largest piece the opening removed. None
     when no piece of at least 2 % of the mask is left (the handle is hidden).
     """
-    mask = view.mask_u8
+    # Close hairline gaps first (a rim's edge drawn through the mask would cut a ring off
+    # the body, and the ring would pass for the handle).
+    mask = np.asarray(
+        cv2.morphologyEx(view.mask_u8, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))),
+        dtype=np.uint8,
+    )
     area = float(view.points_px.shape[0])
     # The body's width is its largest inscribed disc (an oblique mug is a disc and its side).
     inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)

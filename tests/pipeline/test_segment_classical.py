@@ -276,3 +276,23 @@ def test_plane_fit_recovers_a_tilted_table(
     heights = plane_heights_m(depth, ray_x, ray_y, plane)
     assert np.nanmax(np.abs(heights[40:, 50:])) < 1e-4
     assert np.all(heights[:30, :40] > 0)
+
+
+def test_depth_on_the_work_grid_equals_the_sliced_full_map() -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.pipeline.depthmap import depth_on_color_grid
+
+    obs = make_scene(seed=930, preset="isolated").observation  # a non-identity colour → depth affine
+    for step in (1, 2, 3):
+        np.testing.assert_array_equal(
+            depth_on_color_grid(obs, step=step), depth_in_color_frame(obs)[::step, ::step]
+        )
+
+
+def test_synthetic_scene_segmentation_is_deterministic() -> None:
+    from grasplog import topics
+    from grasplog.datasets.synthetic import make_scene
+
+    obs = make_scene(seed=931, preset="touching").observation
+    a, b = (_segmenter().segment(obs) for _ in range(2))
+    assert bytes(topics.encode(topics.DETECTIONS, a)) == bytes(topics.encode(topics.DETECTIONS, b))

@@ -210,5 +210,7 @@ def test_shipped_segmenter_finds_every_isolated_object() -> None:
         dets = seg.segment(scene.observation)
         iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
         best = iou.max(axis=0) if len(dets) else np.zeros(len(scene.truth))
-        missed += [(seed, t.kind, round(float(b), 2)) for t, b in zip(scene.truth, best, strict=True) if b < 0.5]
+        missed += [
+            (seed, t.kind, round(float(b), 2)) for t, b in zip(scene.truth, best, strict=True) if b < 0.5
+        ]
     assert missed == []

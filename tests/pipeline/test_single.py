@@ -215,3 +215,10 @@ def test_same_inputs_give_byte_identical_outputs() -> None:
     assert json.dumps(first, sort_keys=True) == json.dumps(
         plan_frame(**_inputs("cheezit"), config=default_config()), sort_keys=True
     )
+
+
+def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.CaptureFixture[str]) -> None:
+    inputs = _inputs("blue_mug")
+    args = ["plan", "--rgb", inputs["rgb_path"], "--depth", inputs["depth_path"], "--camera", str(CAMERA)]
+    assert main([*args, "--segmenter", "classical"]) == 0
+    assert json.loads(capsys.readouterr().out)["objects"][0]["category"] == "columnar"
