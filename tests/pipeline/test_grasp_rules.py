@@ -149,6 +149,19 @@ def test_mug_rule_grasps_the_handle_across(radial_deg: float) -> None:
     assert found.width_px == pytest.approx(10.0, abs=3.0)
 
 
+def test_mug_rule_is_not_fooled_by_a_hairline_rim() -> None:
+    # A rim edge drawn through the mask cuts a thin ring off the body; the ring is larger
+    # than the handle, yet the handle is what gets grasped.
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.circle(img, (240, 180), 60, 1, -1)
+    cv2.circle(img, (240, 180), 55, 0, 1)
+    _box(img, (240.0 + 70.0, 180.0), (24.0, 10.0), 0.0)
+    found = mug_handle(_view(img))
+    assert found is not None
+    assert math.dist(found.center_px, (312.0, 180.0)) <= 5.0
+    assert _axis_error_deg(found.angle_rad, math.pi / 2) <= 4.0
+
+
 def test_mug_without_a_visible_handle_falls_back() -> None:
     img = np.zeros(SHAPE, np.uint8)
     cv2.circle(img, (240, 180), 50, 1, -1)
