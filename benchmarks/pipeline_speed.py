@@ -85,7 +85,7 @@ def measure(width: int, height: int, *, scenes: int, runs: int, first_seed: int)
                 samples[slot].append(ns / 1e6)
                 total += ns / 1e6
             samples["total"].append(total)
-            # Same-run comparison of the grasp step on the refined detections it saw.
+            # Same-run comparison of both grasp steps on the same (classified) detections.
             detections = out.detections
             if detections is not None and out.object_depths is not None:
                 start = time.thread_time_ns()
