@@ -148,7 +148,9 @@ def _color_name(truth: Any) -> str:
     return "other"
 
 
-def build_segmenter(flag: str, *, threads: int) -> tuple[Segment, tuple[tuple[str, str], ...]]:
+def build_segmenter(
+    flag: str, *, threads: int, sets: Sequence[str] = ()
+) -> tuple[Segment, tuple[tuple[str, str], ...]]:
     """A callable scene → detections for ``classical`` (+ shape classifier) or a weights file/name."""
     if flag == "classical":
         config = apply_overrides(assignments=[f"pipeline.threads={threads}"])
@@ -163,7 +165,8 @@ def build_segmenter(flag: str, *, threads: int) -> tuple[Segment, tuple[tuple[st
 
         return run_classical, ()
     config = apply_overrides(
-        segmenter="learned", assignments=[f"pipeline.threads={threads}", f'segment.weights="{flag}"']
+        segmenter="learned",
+        assignments=[f"pipeline.threads={threads}", f'segment.weights="{flag}"', *sets],
     )
     stage = config.stage("segment")
     learned = get_stage("segment", "learned").factory(stage.params, config.context)
@@ -238,14 +241,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--ablation", nargs="*", default=[], metavar="W.pt", help="extra weights to compare")
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
+    )
     args = parser.parse_args(argv)
 
     segmenters: dict[str, Segment] = {}
     models: dict[str, Any] = {}
-    segmenters["learned"], models["learned"] = build_segmenter(args.weights, threads=args.threads)
+    segmenters["learned"], models["learned"] = build_segmenter(
+        args.weights, threads=args.threads, sets=args.set
+    )
     for path in args.ablation:
         label = f"ablation:{path.rsplit('/', 1)[-1]}"
-        segmenters[label], models[label] = build_segmenter(path, threads=args.threads)
+        segmenters[label], models[label] = build_segmenter(path, threads=args.threads, sets=args.set)
     if not args.no_baseline:
         segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
     seeds = eval_seeds(args.scenes)

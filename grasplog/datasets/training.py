@@ -69,7 +69,7 @@ TRAIN_BACKGROUNDS: Final[tuple[Background, ...]] = ("wood", "plain", "black", "m
 HELD_OUT_BACKGROUNDS: Final[tuple[Background, ...]] = ("cloth", "clutter")
 
 #: Synthetic presets cycled through by training scene index.
-TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools", "stacked", "tools")
+TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools")
 
 
 @dataclass(frozen=True, slots=True, eq=False)

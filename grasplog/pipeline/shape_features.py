@@ -48,6 +48,9 @@ class ShapeFeatures:
             NaN without depth.
         height_ratio: Along the long axis, the mean height of the higher half over the
             lower half's (1 when unknown).
+        height_fill: The median height over the mask over ``height_m``: near 1 for a
+            solid top (a lying bottle), about 0.5 or less for an open one seen from above
+            (a mug's inside); 1 without depth.
         length_m: The rectangle's long side at the object's depth (m); NaN without depth.
     """
 
@@ -65,6 +68,7 @@ class ShapeFeatures:
     height_m: float
     height_ratio: float
     length_m: float
+    height_fill: float = 1.0
 
 
 def _largest_contour(
@@ -317,11 +321,14 @@ def shape_features(
     if lab is not None:
         _, _, tone_split, _ = _axis_profiles(m8.astype(np.bool_), None, lab, angle_rad)
     height_m = math.nan
+    height_fill = 1.0
     length_m = math.nan
     if heights is not None:
         valid_h = heights[np.isfinite(heights)]
         if valid_h.size >= 5:
             height_m = float(np.percentile(valid_h, 95))
+            if height_m > 0:
+                height_fill = float(np.median(valid_h)) / height_m
     if depth_crop is not None:
         dsub = depth_crop[::stride, ::stride]
         z = dsub[crop[::stride, ::stride] & (dsub > 0)]
@@ -342,4 +349,5 @@ def shape_features(
         height_m=height_m,
         height_ratio=float(height_ratio),
         length_m=length_m,
+        height_fill=height_fill,
     )

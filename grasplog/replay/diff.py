@@ -138,8 +138,8 @@ def _compare(
                         field="bytes",
                         metric="exact",
                         measure=1.0,
-                        expected=f"{g.size} bytes",
-                        actual=f"{c.size} bytes",
+                        expected=f"{g.size} bytes, sha256 {g.digest.hex()[:12]}",
+                        actual=f"{c.size} bytes, sha256 {c.digest.hex()[:12]}",
                     )
                 )
                 continue

@@ -13,10 +13,11 @@ or a file ``NAME.mcap`` with ``NAME.golden.json`` (and ``NAME.tolerances.toml``)
 
 Because a replay copies its inputs, the golden session is also the input its next replay
 starts from: ``check_golden`` replays it and diffs the result against it, and
-``update_golden`` (``pytest --update-goldens``) replays it and accepts the result. Both
-go through :func:`accept_golden`, which shows the diff first and refuses to overwrite a
-golden whose recorded input hash differs from the new one unless forced, so a golden is
-never regenerated from a different input by accident.
+``update_golden`` (``pytest --update-goldens``) replays it and accepts the result
+through :func:`accept_golden`, the path ``grasplog golden accept`` takes too: it shows
+the diff first and refuses to overwrite a golden whose recorded input hash differs from
+the new one unless forced, so a golden is never regenerated from a different input by
+accident.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ __all__ = [
     "GoldenRecord",
     "accept_golden",
     "check_golden",
+    "golden_name",
     "golden_paths",
     "read_record",
     "session_record",
@@ -83,6 +85,11 @@ class GoldenPaths:
     def policy(self) -> Path | None:
         """The golden's own tolerance policy, when it has one."""
         return self.tolerances if self.tolerances.is_file() else None
+
+
+def golden_name(paths: GoldenPaths) -> str:
+    """A golden's name: its folder's (``tests/golden/NAME/``) or its file's stem (``NAME.mcap``)."""
+    return paths.session.parent.name if paths.session.name == GOLDEN_SESSION else paths.session.stem
 
 
 def golden_paths(golden: str | Path) -> GoldenPaths:
@@ -186,6 +193,8 @@ class AcceptResult:
     previous: GoldenRecord | None
     diff: DiffReport | None
     forced: bool = False
+    #: True when the golden already held these messages, input and config (nothing written).
+    unchanged: bool = False
 
     @property
     def replaced(self) -> bool:
@@ -208,6 +217,11 @@ class AcceptResult:
                     f"input changed ({self.previous.input_sha256[:12]} -> {self.record.input_sha256[:12]}), accepted with --force"
                 )
         total = sum(self.record.messages.values())
+        if self.unchanged:
+            lines.append(
+                f"golden {self.golden.session} already holds these outputs ({total} messages); left unchanged"
+            )
+            return "\n".join(lines)
         lines.append(
             f"accepted {self.record.source} as {self.golden.session} ({total} messages; "
             f"input {self.record.input_sha256[:12]}, config {self.record.config_sha256[:12] or 'none'}); "
@@ -249,6 +263,16 @@ def accept_golden(
             "pass --force (pytest --force-goldens) if the new input is intended"
         )
         raise GoldenError(msg)
+    if (
+        previous is not None
+        and diff is not None
+        and diff.identical
+        and paths.record.is_file()
+        and (previous.input_sha256, previous.config_sha256) == (record.input_sha256, record.config_sha256)
+    ):
+        # Same messages, input and config: keep the files (their bytes differ only in
+        # grasplog.timing), so re-accepting never churns a repository.
+        return AcceptResult(golden=paths, record=previous, previous=previous, diff=diff, unchanged=True)
     paths.session.parent.mkdir(parents=True, exist_ok=True)
     try:
         _atomic_copy(source, paths.session)
@@ -324,7 +348,7 @@ def update_golden(golden: str | Path, *, force: bool = False) -> AcceptResult:
         msg = f"golden {paths.session} does not exist; make one with `grasplog golden accept REPLAY --as {golden}`"
         raise GoldenError(msg)
     with tempfile.TemporaryDirectory(prefix="grasplog-golden-") as tmp:
-        out = Path(tmp) / f"{paths.session.stem}.replay.mcap"
+        out = Path(tmp) / f"{golden_name(paths)}.replay.mcap"
         with ReplayEngine(paths.session, compression=GOLDEN_COMPRESSION) as engine:
             engine.run(out)
         return accept_golden(out, golden, force=force)

@@ -86,14 +86,14 @@ def assert_replay_matches(
     """
     from grasplog.replay.diff import diff_sessions, session_path
     from grasplog.replay.engine import ReplayEngine
-    from grasplog.replay.golden import GOLDEN_COMPRESSION, accept_golden, golden_paths
+    from grasplog.replay.golden import GOLDEN_COMPRESSION, accept_golden, golden_name, golden_paths
 
     target = Path(golden) if golden is not None else Path(session)
     paths = golden_paths(target)
     policy = tolerances if tolerances is not None else paths.policy()
     source = session_path(session)
     with tempfile.TemporaryDirectory(prefix="grasplog-replay-") as tmp:
-        out = Path(tmp) / f"{source.stem}.replay.mcap"
+        out = Path(tmp) / f"{golden_name(golden_paths(source))}.replay.mcap"
         with ReplayEngine(source, compression=GOLDEN_COMPRESSION if update else None) as engine:
             engine.run(out)
         if update:

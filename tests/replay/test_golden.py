@@ -87,13 +87,14 @@ def test_check_and_update_replay_the_golden_itself(session: Path, tmp_path: Path
     accept_golden(_replay(session, tmp_path / "a.mcap"), golden)
     assert check_golden(golden).identical
     record_before = (golden / "golden.json").read_text()
+    session_before = (golden / "golden.mcap").read_bytes()
     result = update_golden(golden)
     assert result.diff is not None
     assert result.diff.identical
-    assert (
-        json.loads((golden / "golden.json").read_text())["input_sha256"]
-        == json.loads(record_before)["input_sha256"]
-    )
+    assert result.unchanged  # same outputs, input and config: nothing rewritten, no churn
+    assert "left unchanged" in result.summary()
+    assert (golden / "golden.json").read_text() == record_before
+    assert (golden / "golden.mcap").read_bytes() == session_before
 
 
 def test_a_hand_replaced_golden_session_is_detected(

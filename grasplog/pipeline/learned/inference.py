@@ -17,6 +17,7 @@ peak height × class confidence. Instance labels are then upsampled to the frame
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -48,6 +49,11 @@ class DecodeParams:
         vote_weight: Weight of the offset-vote density in the centre map (0 = the heatmap
             alone): every foreground pixel votes at pixel + offset, the votes are blurred
             (σ 1.5 output px) and normalised so that a compact object's centre scores ~1.
+        grouping: ``centers``: every foreground pixel joins the peak its vote is nearest
+            to; ``components``: connected foreground regions are the instances, split only
+            where their pixels vote for different peaks.
+        merge_fraction: With ``components``, pieces below this share of their region
+            rejoin its largest piece.
     """
 
     fg_threshold: float = 0.5
@@ -56,6 +62,8 @@ class DecodeParams:
     max_instances: int = 48
     min_area_px: int = 80
     vote_weight: float = 0.0
+    grouping: Literal["centers", "components"] = "centers"
+    merge_fraction: float = 0.2
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -123,6 +131,54 @@ def _vote_density(fg: torch.Tensor, vote_y: torch.Tensor, vote_x: torch.Tensor) 
     return (img[0, 0] / 3.0).clamp(max=1.0)
 
 
+def _nearest_peak(
+    peaks: torch.Tensor, vote_y: torch.Tensor, vote_x: torch.Tensor, h: int, w: int
+) -> torch.Tensor:
+    """h×w index of the peak nearest to every pixel's vote."""
+    cy = peaks[:, 0].float()
+    cx = peaks[:, 1].float()
+    dist = (vote_y[:, None] - cy[None, :]) ** 2 + (vote_x[:, None] - cx[None, :]) ** 2
+    return torch.argmin(dist, dim=1).reshape(h, w)
+
+
+def _component_labels(
+    fg_pixels: torch.Tensor,
+    peaks: torch.Tensor,
+    vote_y: torch.Tensor,
+    vote_x: torch.Tensor,
+    merge_fraction: float,
+) -> torch.Tensor:
+    """Instances = foreground components, split where their pixels vote for different peaks.
+
+    A piece holding less than ``merge_fraction`` of its component joins the component's
+    largest piece, so a weak second peak never shaves a sliver off an object.
+    """
+    h, w = fg_pixels.shape
+    n_cc, cc = cv2.connectedComponents(fg_pixels.numpy().astype(np.uint8), connectivity=8)
+    cc_t = torch.from_numpy(cc.astype(np.int64))
+    if peaks.shape[0] == 0:
+        return cc_t
+    nearest = _nearest_peak(peaks, vote_y, vote_x, h, w)
+    n_peaks = peaks.shape[0]
+    pair = torch.where(cc_t > 0, cc_t * (n_peaks + 1) + nearest + 1, 0).reshape(-1)
+    keys, inverse, counts = torch.unique(pair, return_inverse=True, return_counts=True)
+    # piece index -> its component; merge small pieces into the largest of the component
+    piece_cc = keys // (n_peaks + 1)
+    cc_area = torch.bincount(cc_t.reshape(-1), minlength=n_cc)
+    target = torch.arange(keys.numel())
+    for c in range(1, n_cc):
+        members = torch.nonzero(piece_cc == c)[:, 0]
+        if members.numel() <= 1:
+            continue
+        largest = members[torch.argmax(counts[members])]
+        small = members[counts[members] < merge_fraction * cc_area[c]]
+        target[small] = largest
+    relabel = torch.zeros(keys.numel(), dtype=torch.long)
+    kept = torch.unique(target[keys > 0])
+    relabel[kept] = torch.arange(1, kept.numel() + 1)
+    return relabel[target[inverse]].reshape(h, w)
+
+
 def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
     """(K, 2) integer (y, x) of the centre peaks, highest first."""
     k = params.nms_kernel_px
@@ -157,16 +213,17 @@ def decode_outputs(
     if params.vote_weight > 0:
         heat = (heat + params.vote_weight * _vote_density(fg, vote_y, vote_x)) / (1.0 + params.vote_weight)
     peaks = _peaks(heat, params)
-    if peaks.shape[0] == 0:
-        return []
-    cy = peaks[:, 0].float()
-    cx = peaks[:, 1].float()
-    dist = (vote_y[:, None] - cy[None, :]) ** 2 + (vote_x[:, None] - cx[None, :]) ** 2
-    nearest = torch.argmin(dist, dim=1).reshape(h, w)
     fg_pixels = fg > params.fg_threshold
-    labels = torch.where(fg_pixels, nearest + 1, torch.zeros_like(nearest))
-    n = peaks.shape[0]
+    if params.grouping == "centers":
+        if peaks.shape[0] == 0:
+            return []
+        labels = torch.where(fg_pixels, _nearest_peak(peaks, vote_y, vote_x, h, w) + 1, 0)
+    else:
+        labels = _component_labels(fg_pixels, peaks, vote_y, vote_x, params.merge_fraction)
     flat = labels.reshape(-1)
+    n = int(flat.max())
+    if n == 0:
+        return []
     area = torch.bincount(flat, minlength=n + 1)[1:].float()
     sub_prob = torch.softmax(out["subcategory"][0], dim=0).reshape(len(spec.subcategories), -1)
     kind_prob = torch.softmax(out["kind"][0], dim=0).reshape(len(spec.kinds), -1)
@@ -176,7 +233,10 @@ def decode_outputs(
     denom = area.clamp(min=1.0)[:, None]
     sub_mean = onehot @ sub_prob.T / denom
     kind_mean = onehot @ kind_prob.T / denom
-    peak_height = heat[peaks[:, 0], peaks[:, 1]]
+    if params.grouping == "centers":
+        confidence = heat[peaks[:, 0], peaks[:, 1]]
+    else:  # mean foreground probability of the instance
+        confidence = (onehot @ fg.reshape(-1)) / denom[:, 0]
 
     label_np = labels.numpy().astype(np.uint16)
     grown = cv2.dilate(label_np, np.ones((3, 3), np.uint8))
@@ -215,7 +275,7 @@ def decode_outputs(
             RawInstance(
                 mask=mask,
                 bbox_px=bbox,
-                score=float(peak_height[k]) * float(sub_p),
+                score=float(confidence[k]) * float(sub_p),
                 subcategory_index=int(sub_i),
                 subcategory_prob=float(sub_p),
                 kind_index=int(kind_i),

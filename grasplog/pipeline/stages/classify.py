@@ -60,6 +60,10 @@ class ClassifyConfig:
     """A flat round object at most this long is a nut or a washer (its hole is a few px)."""
     handle_min_defect: float = 0.25
     """A convexity defect this deep (over the equivalent radius) is a handle's gap."""
+    handle_max_fill: float = 0.6
+    """A handle needs an open top: the median height at most this share of the object's height."""
+    open_max_fill: float = 0.35
+    """A tall object this hollow from above (median over top height) is a mug, handle seen or not (< 0: never)."""
     long_min_elongation: float = 2.5
     """Long and blade objects are at least this elongated ..."""
     long_max_thinness: float = 0.3
@@ -88,6 +92,8 @@ class ClassifyConfig:
                 ("circle_max_elongation", self.circle_max_elongation >= 1),
                 ("circle_min_circularity", 0 < self.circle_min_circularity <= 1),
                 ("handle_min_defect", self.handle_min_defect > 0),
+                ("handle_max_fill", 0 < self.handle_max_fill <= 1),
+                ("open_max_fill", self.open_max_fill <= self.handle_max_fill),
                 ("long_min_elongation", self.long_min_elongation >= 1),
                 ("long_max_thinness", 0 < self.long_max_thinness <= 1),
                 ("blade_min_width_ratio", self.blade_min_width_ratio >= 1),
@@ -118,9 +124,17 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
         return "circle", "hollow"
     tall = math.isfinite(features.height_m) and features.height_m * 1000.0 >= config.columnar_min_height_mm
     if tall:
-        handle = (has_hole and not centred_hole) or (
-            features.defect_depth >= config.handle_min_defect
-            and features.elongation < config.long_min_elongation
+        # A mug seen from above shows its inside, far below its rim; a lying bottle's top is
+        # solid (its median height near its highest). Stacked bottles' occluded outlines have
+        # deep notches and holes, so the outline alone would call them mugs.
+        open_top = features.height_fill <= config.handle_max_fill
+        handle = open_top and (
+            features.height_fill <= config.open_max_fill
+            or (has_hole and not centred_hole)
+            or (
+                features.defect_depth >= config.handle_min_defect
+                and features.elongation < config.long_min_elongation
+            )
         )
         return ("columnar", "with_handle") if handle else ("columnar", "plain")
     if round_outline:

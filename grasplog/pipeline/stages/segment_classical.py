@@ -34,11 +34,13 @@ from grasplog.pipeline.pieces import (
     depth_cuts,
     drop_small,
     gap_cuts,
+    join_bands,
     keep_contrasting,
     merge_pieces,
     plate_foreground,
     propagate,
     split_by_cores,
+    split_by_height_edges,
     table_color_rare,
 )
 from grasplog.pipeline.registry import StageContext, register
@@ -121,6 +123,16 @@ class ClassicalSegmentConfig:
     """Neighbouring pieces whose mean colours differ by less than this join (CIELAB ΔE; 0 = never)."""
     max_instances: int = 64
     """At most this many instances (the largest are kept)."""
+    height_slope_mm: float = 2.5
+    """With ``crowd_split``: a height slope steeper than this (mm per work pixel) cuts a piece."""
+    crowd_min_part: float = 0.08
+    """With ``crowd_split``: a part cut off by slopes must hold this share of its piece."""
+    merge_band_fill: float = 0.72
+    """With ``crowd_split``: level neighbours filling this share of their joint rotated rectangle,
+    meeting across its short side, join (the bands of one lying bottle)."""
+    crowd_split: bool = True
+    """Split crowds further: colour clusters inside a piece, watershed on the height map (False = the
+    first version, kept as the benchmark's baseline)."""
 
     def validate(self) -> None:
         """Refuse values no frame could work with."""
@@ -149,6 +161,9 @@ class ClassicalSegmentConfig:
             ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
             ("canny_low", 0 <= self.canny_low <= self.canny_high),
             ("max_instances", self.max_instances >= 1),
+            ("height_slope_mm", self.height_slope_mm > 0),
+            ("crowd_min_part", 0 <= self.crowd_min_part < 0.5),
+            ("merge_band_fill", 0 < self.merge_band_fill <= 1),
         ]
         bad = [name for name, ok in checks if not ok]
         if bad:
@@ -267,7 +282,16 @@ def segment_table_scene(
         lab=lab,
         color_delta=config.merge_color_delta,
         end_contact=config.merge_end_contact,
+        one_home=config.crowd_split,
     )
+    if config.crowd_split:
+        labels = split_by_height_edges(
+            labels,
+            h,
+            slope_m_per_px=config.height_slope_mm / 1000.0,
+            min_area=max(2, min_area_work // 2),
+            min_part=config.crowd_min_part,
+        )
     labels = split_by_cores(
         labels,
         core_fraction=config.core_fraction,
@@ -279,6 +303,8 @@ def segment_table_scene(
         labels = keep_contrasting(labels, high=high, lab=lab, min_contrast=config.flat_min_contrast)
     # Pixels the opening removed (speckle between depth holes) rejoin their instance too.
     labels = propagate(labels, fill | fg | high_raw, max(0, round(config.hole_fill_px / step)))
+    if config.crowd_split:
+        labels = join_bands(labels, h, step_m=config.depth_jump_mm / 1000.0, fill=config.merge_band_fill)
     labels = drop_small(labels, min_area_work)
     return TableSegmentation(labels=labels, heights_m=h, plane=plane, step=step)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.registry import StageContext, register
@@ -34,18 +34,22 @@ class LearnedSegmentConfig:
 
     weights: str = "segmenter-v1"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
-    score_threshold: float = 0.3
+    score_threshold: float = 0.05
     """Detections scoring below this (peak height × class confidence) are dropped."""
     fg_threshold: float = 0.5
     """Foreground probability above which a pixel belongs to an object."""
-    center_threshold: float = 0.25
+    center_threshold: float = 0.1
     """Smallest object-centre heatmap peak that starts an instance."""
     min_area_px: int = 80
     """Smallest instance kept (colour-frame pixels)."""
     max_instances: int = 48
     """At most this many instances per frame."""
-    vote_weight: float = 0.0
+    vote_weight: float = 1.0
     """Weight of the offset-vote density beside the centre heatmap when finding instances (0 = heatmap only)."""
+    grouping: Literal["centers", "components"] = "centers"
+    """centers: pixels join the centre they vote for; components: connected foreground regions, split by votes."""
+    merge_fraction: float = 0.2
+    """With components: a piece below this share of its region rejoins the region's largest piece."""
 
     def validate(self) -> None:
         for name in ("score_threshold", "fg_threshold", "center_threshold"):
@@ -114,6 +118,8 @@ class LearnedSegmenter:
             min_area_px=config.min_area_px,
             max_instances=config.max_instances,
             vote_weight=config.vote_weight,
+            grouping=config.grouping,
+            merge_fraction=config.merge_fraction,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
