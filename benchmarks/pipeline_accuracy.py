@@ -162,6 +162,10 @@ class Tally:
         default_factory=lambda: defaultdict(lambda: defaultdict(list))
     )
     target_hits: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    # variant → |predicted opening - truth opening| (mm) and feasibility agreement.
+    width_err_mm: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    feasible_agree: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    centre_mm_by: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
 
 
 def _grasp_variants() -> dict[str, Any]:
@@ -170,7 +174,17 @@ def _grasp_variants() -> dict[str, Any]:
     return {
         "rules": info.factory(info.config_cls(), context),
         "rotation_search": info.factory(info.config_cls(angle_method="rotation_search"), context),
+        "rules_pinhole": info.factory(info.config_cls(opening="pinhole"), context),
     }
+
+
+#: Variant labels in the report; rotation_search is seed 002's baseline, rules_pinhole the
+#: opening measured as image width × z / f (before metric openings).
+VARIANTS = {
+    "rules": "rules",
+    "rotation_search": "rotation_search (baseline)",
+    "rules_pinhole": "rules, pinhole opening",
+}
 
 
 def evaluate(args: argparse.Namespace) -> Tally:
@@ -232,6 +246,18 @@ def evaluate(args: argparse.Namespace) -> Tally:
                         )
                     )
                     ok = any(cornell_match(pred_rect, r) for r in truth_rectangles(truth, pred))
+                    nearest = min(
+                        truth.grasps,
+                        key=lambda g: abs(normalize_angle_rad(g.angle_rad - pred.angle_rad)),
+                    )
+                    z_truth = nearest.depth_m if math.isfinite(nearest.depth_m) else truth.true_depth_m
+                    tally.centre_mm_by[name].append(
+                        min(math.dist(pred.center_px, g.center_px) for g in truth.grasps) * z_truth / fx * 1000.0
+                    )
+                    if math.isfinite(pred.width_m) and math.isfinite(nearest.width_m):
+                        tally.width_err_mm[name].append(abs(pred.width_m - nearest.width_m) * 1000.0)
+                        truth_ok = any(g.width_m <= 0.08 for g in truth.grasps)
+                        tally.feasible_agree[name].append(pred.feasible == truth_ok)
                     if name == "rules":
                         tally.cornell_raw[scenario].append(
                             any(cornell_match(pred_rect, g) for g in truth.grasps)
@@ -276,11 +302,11 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
         "Cornell success (%), by scenario          " + "".join(f"{s:>10}" for s in SCENARIOS) + "       all"
     )
     for subset in ("all", "visible", "target"):
-        for name in ("rules", "rotation_search"):
+        for name, variant_label in VARIANTS.items():
             per = tally.cornell[name, subset]
             cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
             everything = [v for s in SCENARIOS for v in per[s]]
-            label = f"{subset}: {name}{' (baseline)' if name == 'rotation_search' else ''}"
+            label = f"{subset}: {variant_label}"
             print(f"  {label:<40}{cells}{_pct(_rate(everything)):>10}")
         counts = "".join(f"{len(tally.cornell['rules', subset][s]):>10}" for s in SCENARIOS)
         print(f"  {subset + ': objects':<40}{counts}")
@@ -297,6 +323,16 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
             f"grasp centre error (mm): median {statistics.median(centre):.1f}, mean {statistics.fmean(centre):.1f}, "
             f"p90 {centre[int(0.9 * (len(centre) - 1))]:.1f}"
         )
+    print("opening and centre per grasp variant (against the truth grasp of the nearest axis):")
+    for name, variant_label in VARIANTS.items():
+        errs = sorted(tally.width_err_mm[name])
+        cents = sorted(tally.centre_mm_by[name])
+        if errs:
+            print(
+                f"  {variant_label:<30} opening error median {statistics.median(errs):5.1f} mm, "
+                f"mean {statistics.fmean(errs):5.1f} mm; feasible as the truth {_pct(_rate(tally.feasible_agree[name]))} %; "
+                f"centre error median {statistics.median(cents):5.1f} mm, mean {statistics.fmean(cents):5.1f} mm"
+            )
     print()
     print(
         "Depth per object (cm) and error (%), seed 002 Table 5 layout (rows: object kinds; mean over objects)"
@@ -351,6 +387,14 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
         "best_imputation_error_pct": round(avg[best], 4),
         "skip_imputation_error_pct": round(avg["skip"], 4),
         "imputation_error_target_pct": 0.3,
+        "opening_error_mm_median": round(statistics.median(tally.width_err_mm["rules"]), 2)
+        if tally.width_err_mm["rules"]
+        else None,
+        "opening_error_mm_median_pinhole": round(statistics.median(tally.width_err_mm["rules_pinhole"]), 2)
+        if tally.width_err_mm["rules_pinhole"]
+        else None,
+        "feasible_agreement": round(_rate(tally.feasible_agree["rules"]), 4),
+        "feasible_agreement_pinhole": round(_rate(tally.feasible_agree["rules_pinhole"]), 4),
         "scenes": args.scenes,
     }
 

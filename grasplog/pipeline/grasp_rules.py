@@ -154,26 +154,39 @@ def _finish(view: ObjectView, center: tuple[float, float], angle_rad: float, rul
 
 
 def _merge_collinear(segs: FloatArray, *, angle_tol_rad: float, offset_px: float) -> FloatArray:
-    """Join segments on one line (a slanted edge's pixel staircase splits it) into one each."""
-    merged: list[FloatArray] = []
-    for seg in segs:
-        p, q = seg[:2], seg[2:]
-        direction = math.atan2(q[1] - p[1], q[0] - p[0])
-        for i, group in enumerate(merged):
-            a, b = group[:2], group[2:]
-            g_dir = math.atan2(b[1] - a[1], b[0] - a[0])
+    """Join segments on one line (a slanted edge's pixel staircase splits it) into one each.
+
+    Plain float arithmetic on Python lists: the segments are few and numpy's per-call cost
+    on 2-vectors would dominate.
+    """
+    # Each group: [ax, ay, bx, by, direction, unit_x, unit_y].
+    groups: list[list[float]] = []
+
+    def group_of(ax: float, ay: float, bx: float, by: float) -> list[float]:
+        dx, dy = bx - ax, by - ay
+        norm = max(1e-9, math.hypot(dx, dy))
+        return [ax, ay, bx, by, math.atan2(dy, dx), dx / norm, dy / norm]
+
+    for px, py, qx, qy in np.asarray(segs, dtype=np.float64).reshape(-1, 4).tolist():
+        direction = math.atan2(qy - py, qx - px)
+        for i, (ax, ay, bx, by, g_dir, ux, uy) in enumerate(groups):
             if abs(normalize_angle_rad(direction - g_dir)) > angle_tol_rad:
                 continue
-            unit = (b - a) / max(1e-9, float(np.hypot(*(b - a))))
-            normal = np.array([-unit[1], unit[0]])
-            if max(abs(float((p - a) @ normal)), abs(float((q - a) @ normal))) > offset_px:
+            # Offsets of p and q from the group's line (its normal is (-uy, ux)).
+            if max(abs(-(px - ax) * uy + (py - ay) * ux), abs(-(qx - ax) * uy + (qy - ay) * ux)) > offset_px:
                 continue
-            along = [0.0, float((b - a) @ unit), float((p - a) @ unit), float((q - a) @ unit)]
-            merged[i] = np.concatenate([a + min(along) * unit, a + max(along) * unit])
+            along = (
+                0.0,
+                (bx - ax) * ux + (by - ay) * uy,
+                (px - ax) * ux + (py - ay) * uy,
+                (qx - ax) * ux + (qy - ay) * uy,
+            )
+            low, high = min(along), max(along)
+            groups[i] = group_of(ax + low * ux, ay + low * uy, ax + high * ux, ay + high * uy)
             break
         else:
-            merged.append(np.asarray(seg, dtype=np.float64))
-    return np.array(merged, dtype=np.float64).reshape(-1, 4)
+            groups.append(group_of(px, py, qx, qy))
+    return np.array([g[:4] for g in groups], dtype=np.float64).reshape(-1, 4)
 
 
 def line_segments(mask_u8: Any, lsd: Any, *, merge: bool = True, max_merge: int = 64) -> FloatArray:

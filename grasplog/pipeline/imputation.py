@@ -96,6 +96,8 @@ class ImputationParams:
     """Smallest residual band of the plane fit's inliers (m); widened to 3 × the MAD."""
     plane_max_points: int = 1000
     """Most pixels the plane and surface fits use (a regular stride subsample)."""
+    fit_iterations: int = 2
+    """Least-squares passes of the robust plane and surface fits (each after the first refits the inliers)."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is outside its range."""
@@ -110,6 +112,8 @@ class ImputationParams:
             problems.append(f"plane_inlier_m must be > 0 m, got {self.plane_inlier_m}")
         if self.plane_max_points < 3:
             problems.append(f"plane_max_points must be >= 3, got {self.plane_max_points}")
+        if self.fit_iterations < 1:
+            problems.append(f"fit_iterations must be >= 1, got {self.fit_iterations}")
         if problems:
             msg = "invalid depth imputation parameters: " + "; ".join(problems) + "; fix them in [depth]"
             raise ConfigError(msg)
@@ -136,17 +140,31 @@ def seed_estimates(values_m: FloatArray, *, mode_bin_m: float) -> dict[Imputatio
     when the mask has no valid pixel.
     """
     values = np.asarray(values_m, dtype=np.float64)
-    valid_mask = values > 0
-    valid = values[valid_mask]
+    valid = values[values > 0]
     if valid.size == 0:
         return dict.fromkeys(SEED_METHODS, math.nan)
-    n_total = values.size  # eq. 11's denominator: n_i + z_i
+    return _seed_from(valid, np.sort(valid), n_total=values.size, mode_bin_m=mode_bin_m)
+
+
+def _sorted_median(ordered: FloatArray) -> float:
+    """The median of an ascending array (as ``np.median``: the mean of the two middle values)."""
+    n = ordered.size
+    mid = n // 2
+    if n % 2:
+        return float(ordered[mid])
+    return float(np.mean(ordered[mid - 1 : mid + 1]))
+
+
+def _seed_from(
+    valid: FloatArray, ordered: FloatArray, *, n_total: int, mode_bin_m: float
+) -> dict[ImputationMethod, float]:
+    """Seed 002's five methods from the valid values (row-major) and the same values sorted."""
     fills = {
         "mean": float(valid.mean()),
-        "median": float(np.median(valid)),
-        "mode": mode_value(valid, bin_m=mode_bin_m),
+        "median": _sorted_median(ordered),
+        "mode": mode_value(ordered, bin_m=mode_bin_m),
     }
-    holes = n_total - valid.size
+    holes = n_total - valid.size  # eq. 11's denominator is n_i + z_i = n_total
     valid_sum = float(valid.sum())
     out: dict[ImputationMethod, float] = {
         "skip": valid_sum / n_total,  # eqs. 5, 11: zeros averaged in
@@ -193,7 +211,7 @@ def _plane_at(
     design = np.column_stack((u - u0, v - v0, np.ones_like(z)))
     keep = np.ones(z.size, dtype=bool)
     coeffs = np.array([0.0, 0.0, float(np.median(z))])
-    for _ in range(3):
+    for _ in range(params.fit_iterations):
         if int(keep.sum()) < 3:
             break
         coeffs = _least_squares(design[keep], z[keep])
@@ -234,7 +252,7 @@ def _surface_fill(
     a = design(fu, fv)
     keep = np.ones(fz.size, dtype=bool)
     coeffs: FloatArray = np.zeros(6)
-    for _ in range(3):
+    for _ in range(params.fit_iterations):
         coeffs = _least_squares(a[keep], fz[keep])
         residual = np.abs(a @ coeffs - fz)
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(np.median(residual[keep])))
@@ -242,10 +260,13 @@ def _surface_fill(
         if int(new_keep.sum()) < 12 or np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    filled = design(hole_u, hole_v) @ coeffs
+    # The holes' sum from a regular subsample of them (a smooth fit varies slowly).
+    hole_stride = max(1, -(-hole_u.size // params.plane_max_points))
+    filled = design(hole_u[::hole_stride], hole_v[::hole_stride]) @ coeffs
     # A fit is only trusted inside the range it was fitted on.
     low, high = float(fz[keep].min()), float(fz[keep].max())
-    return (float(z.sum()) + float(np.clip(filled, low, high).sum())) / n_total
+    hole_sum = float(np.clip(filled, low, high).mean()) * hole_u.size
+    return (float(z.sum()) + hole_sum) / n_total
 
 
 def _nearest_fill(mask_crop: BoolMask, depth_crop: npt.NDArray[np.float32]) -> float:
@@ -303,26 +324,30 @@ def object_depth_estimates(
         return nan_result, 0.0
     values = depth_crop[rows, cols].astype(np.float64)
     valid_mask = values > 0
-    n_valid = int(valid_mask.sum())
+    valid = values[valid_mask]
+    n_valid = valid.size
     valid_fraction = n_valid / values.size
     if n_valid == 0:
         return nan_result, valid_fraction
-    estimates: dict[ImputationMethod, float] = seed_estimates(values, mode_bin_m=params.mode_bin_m)
-    valid = values[valid_mask]
-    estimates["valid_median"] = float(np.median(valid))
-    if params.trim_fraction > 0 and valid.size > 2:
-        low, high = np.quantile(valid, [params.trim_fraction, 1.0 - params.trim_fraction])
-        kept = valid[(valid >= low) & (valid <= high)]
-        estimates["trimmed_mean"] = float(kept.mean()) if kept.size else estimates["valid_median"]
+    # One sort serves every order statistic: the medians, the mode's bins, the trim.
+    ordered = np.sort(valid)
+    estimates = _seed_from(valid, ordered, n_total=values.size, mode_bin_m=params.mode_bin_m)
+    estimates["valid_median"] = _sorted_median(ordered)
+    if params.trim_fraction > 0 and n_valid > 2:
+        low, high = np.quantile(ordered, [params.trim_fraction, 1.0 - params.trim_fraction])
+        start = int(np.searchsorted(ordered, low, side="left"))
+        stop = int(np.searchsorted(ordered, high, side="right"))
+        estimates["trimmed_mean"] = (
+            float(ordered[start:stop].mean()) if stop > start else estimates["valid_median"]
+        )
     else:
         estimates["trimmed_mean"] = float(valid.mean())
     u_all, v_all = cols.astype(np.float64), rows.astype(np.float64)
     centroid = (float(u_all.mean()), float(v_all.mean()))
 
-    # The eroded interior; a mask thinner than the erosion falls back to the whole mask.
-    pad = params.erode_px
-    padded = np.pad(mask_crop, pad).astype(np.uint8)
-    interior = _erode(padded, params.erode_px)[pad : pad + mask_crop.shape[0], pad : pad + mask_crop.shape[1]]
+    # The eroded interior (the border counts as outside); a mask thinner than the
+    # erosion falls back to the whole mask.
+    interior = _erode(np.ascontiguousarray(mask_crop).view(np.uint8), params.erode_px)
     inside = (interior[rows, cols] > 0) & valid_mask
     if not inside.any():
         inside = valid_mask

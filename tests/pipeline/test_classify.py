@@ -45,10 +45,6 @@ BLUE, STEEL, BLACK = (40, 80, 170), (175, 178, 182), (30, 30, 32)
         (Prism(disc(320, 240, 38), 0.025, BLACK), ("circle", "solid")),  # puck
         (Prism(disc(320, 240, 33), 0.205, (40, 150, 70)), ("columnar", "plain")),  # standing bottle
         (Prism(rect(320, 240, 200, 66, 20), 0.066, (40, 150, 70)), ("columnar", "plain")),  # lying bottle
-        (
-            Prism(union(disc(300, 240, 41), rect(356, 240, 34, 12, 0)), 0.095, (190, 40, 40)),
-            ("columnar", "with_handle"),
-        ),  # mug from above
         (Prism(rect(320, 240, 140, 11, 35), 0.012, BLUE), ("long", "long")),  # pen
         (Prism(rect(320, 240, 300, 32, -10), 0.0025, (230, 232, 220)), ("long", "long")),  # ruler
         (Prism(rect(320, 240, 44, 7, 0), 0.010, STEEL), ("blade", "round_grasp")),  # screw
@@ -64,6 +60,56 @@ BLUE, STEEL, BLACK = (40, 80, 170), (175, 178, 182), (30, 30, 32)
 )
 def test_single_colour_shapes(prism: Prism, expected: tuple[str, str]) -> None:
     assert _classify([prism]) == [expected]
+
+
+RED = (190, 40, 40)
+
+
+def _mug(*, handle: bool) -> list[Prism]:
+    """A mug from above: rim and handle 95 mm high, its inside down to an 8 mm floor."""
+    outline = union(disc(300, 240, 41), rect(356, 240, 34, 12, 0)) if handle else disc(300, 240, 41)
+    return [Prism(outline, 0.095, RED), Prism(disc(300, 240, 36), 0.008, (150, 30, 30))]
+
+
+@pytest.mark.parametrize("handle", [True, False])
+def test_mug_is_told_by_its_open_top(handle: bool) -> None:
+    # Seen or hidden, the handle does not decide: the inside far below the rim does.
+    obs, truth = draw_scene(_mug(handle=handle))
+    out = ShapeClassifier(ClassifyConfig(), StageContext())(obs, _detections(obs, [truth[0] | truth[1]]))
+    assert (out.detections[0].category, out.detections[0].subcategory) == ("columnar", "with_handle")
+
+
+def test_notched_lying_bottle_with_a_solid_top_is_no_mug() -> None:
+    # A lying bottle half hidden by another across it: a deep notch in its outline, but its
+    # top is solid, so it is no mug (the outline-only rule called it one).
+    bottle = Prism(rect(320, 240, 130, 66, 0), 0.066, (40, 150, 70))
+    across = Prism(rect(320, 200, 50, 80, 0), 0.132, BLUE)
+    obs, truth = draw_scene([bottle, across])
+    feats = ShapeClassifier(ClassifyConfig(), StageContext()).features(obs, _detections(obs, [truth[0]]))
+    assert feats[0].height_fill > 0.8
+    outline_only = ClassifyConfig(handle_max_fill=1.0, open_max_fill=-1.0)
+    assert (
+        ShapeClassifier(outline_only, StageContext())(obs, _detections(obs, [truth[0]]))
+        .detections[0]
+        .subcategory
+        == "with_handle"
+    )
+    out = ShapeClassifier(ClassifyConfig(), StageContext())(obs, _detections(obs, [truth[0]]))
+    assert (out.detections[0].category, out.detections[0].subcategory) == ("columnar", "plain")
+
+
+def test_synthetic_stacked_bottles_are_plain_columnar() -> None:
+    from grasplog.datasets.synthetic import make_scene
+
+    classifier = ShapeClassifier(ClassifyConfig(), StageContext())
+    right = total = 0
+    for seed in range(940, 944):
+        scene = make_scene(seed=seed, preset="stacked")
+        dets = _detections(scene.observation, [t.mask for t in scene.truth])
+        for det in classifier(scene.observation, dets):
+            total += 1
+            right += (det.category, det.subcategory) == ("columnar", "plain")
+    assert right / total >= 0.8, (right, total)
 
 
 def test_two_tone_knife_is_a_blade_with_grasp_part() -> None:

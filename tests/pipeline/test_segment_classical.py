@@ -296,3 +296,85 @@ def test_synthetic_scene_segmentation_is_deterministic() -> None:
     obs = make_scene(seed=931, preset="touching").observation
     a, b = (_segmenter().segment(obs) for _ in range(2))
     assert bytes(topics.encode(topics.DETECTIONS, a)) == bytes(topics.encode(topics.DETECTIONS, b))
+
+
+def test_bands_of_one_lying_bottle_join_but_a_bottle_beside_it_stays_apart() -> None:
+    from grasplog.pipeline.crowd import join_bands
+
+    # Work grid: bottle A along x cut by colour edges into cap | body | label | body
+    # (labels 1-4), bottle B side by side below it (label 5), all level at 66 mm.
+    labels = np.zeros((60, 120), dtype=np.int32)
+    labels[10:30, 10:20] = 1
+    labels[10:30, 20:55] = 2
+    labels[10:30, 55:65] = 3
+    labels[10:30, 65:100] = 4
+    labels[30:50, 10:100] = 5
+    heights = np.where(labels > 0, np.float32(0.066), np.float32(0.0)).astype(np.float32)
+    out = join_bands(labels, heights, step_m=0.012, fill=0.72)
+    assert len({int(v) for v in np.unique(out[10:30, 10:100])}) == 1
+    assert int(out[40, 50]) != int(out[20, 50])
+    # A piece 40 mm higher is another object, however well the rectangle fits.
+    heights[10:30, 55:65] = np.float32(0.106)
+    out = join_bands(labels, heights, step_m=0.012, fill=0.72)
+    assert int(out[20, 60]) != int(out[20, 30])
+
+
+def test_a_crumb_between_two_stacked_bottles_joins_only_one() -> None:
+    from grasplog.pipeline.pieces import merge_pieces
+
+    # A top bottle (130 mm) lying on a lower one (66 mm); a crumb of the top bottle's
+    # edge (100 mm) touches both. Joining it to both chains the two bottles.
+    labels = np.zeros((60, 120), dtype=np.int32)
+    labels[5:25, 10:110] = 1
+    labels[30:55, 10:110] = 2
+    labels[25:30, 50:56] = 3
+    heights = np.zeros(labels.shape, dtype=np.float32)
+    heights[labels == 1] = 0.130
+    heights[labels == 2] = 0.066
+    heights[labels == 3] = 0.100
+    lab = np.zeros((*labels.shape, 3), dtype=np.uint8)
+    lab[labels == 1] = (200, 100, 180)
+    lab[labels == 2] = (120, 190, 160)
+    lab[labels == 3] = (60, 128, 128)
+    kwargs: dict[str, float] = {
+        "step_m": 0.012,
+        "enclosed_fraction": 0.7,
+        "fragment_fraction": 0.35,
+        "color_delta": 8.0,
+        "end_contact": 1.3,
+    }
+    fg = labels > 0
+    chained = merge_pieces(labels, heights, fg, lab=lab, one_home=False, **kwargs)  # type: ignore[arg-type]
+    assert chained[10, 50] == chained[40, 50]
+    homed = merge_pieces(labels, heights, fg, lab=lab, one_home=True, **kwargs)  # type: ignore[arg-type]
+    assert homed[10, 50] != homed[40, 50]
+    assert homed[27, 52] == homed[10, 50]
+
+
+def test_three_bottle_stacks_are_split_into_their_bottles() -> None:
+    from grasplog.datasets.synthetic import make_scene
+
+    def found(seed: int, **overrides: object) -> int:
+        scene = make_scene(seed=seed, preset="stacked", n_objects=3)
+        dets = _segmenter(**overrides).segment(scene.observation)
+        return sum(max((iou(d.mask, t.mask) for d in dets), default=0.0) >= 0.5 for t in scene.truth)
+
+    # Seed 110: all three bottles, each with IoU ≥ 0.5.
+    assert found(110) == 3
+    # Seeds where the crowd handling matters (the first version found 5 of these 9).
+    crowd = sum(found(seed) for seed in (101, 103, 111))
+    assert crowd >= 6, crowd
+
+
+def test_two_touching_bottles_of_different_colours_are_two_instances() -> None:
+    # Lying side by side at the same height: only the colour parts them.
+    obs, truth = draw_scene(
+        [
+            Prism(rect(320, 207, 200, 66, 0), 0.066, (40, 150, 70)),
+            Prism(rect(320, 273, 200, 66, 0), 0.066, (190, 40, 40)),
+        ]
+    )
+    dets = _segmenter().segment(obs)
+    assert len(dets) == 2
+    for t in truth:
+        assert max(iou(d.mask, t) for d in dets) >= 0.9

@@ -71,20 +71,7 @@ def test_real_capture_object_and_grasp_on_it(name: str, tmp_path: Path) -> None:
     assert grasp["position_camera_m"][2] == pytest.approx(obj["depth_m"], rel=0.05)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "blue_mug",
-        pytest.param(
-            "cheezit",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="seen from the side the box is ~115 mm wide in the image plane; the image-plane grasp "
-                "rules cannot find its 60 mm thickness, so the grasp is (rightly) marked infeasible",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
 def test_real_capture_grasp_is_feasible(name: str) -> None:
     result = plan_frame(**_inputs(name), config=default_config())
     assert result["objects"][0]["grasp"]["feasible"] is True

@@ -60,7 +60,7 @@ class ClassifyConfig:
     """A flat round object at most this long is a nut or a washer (its hole is a few px)."""
     handle_min_defect: float = 0.25
     """A convexity defect this deep (over the equivalent radius) is a handle's gap."""
-    handle_max_fill: float = 0.6
+    handle_max_fill: float = 0.78
     """A handle needs an open top: the median height at most this share of the object's height."""
     open_max_fill: float = 0.35
     """A tall object this hollow from above (median over top height) is a mug, handle seen or not (< 0: never)."""

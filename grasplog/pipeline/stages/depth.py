@@ -1,7 +1,8 @@
 """The depth stage ``depth.imputation``: per-object depth by every method, nearest target.
 
 Depth is first resampled onto the colour grid through the calibration's colour → depth
-affine (seed 002 eq. 2, :func:`grasplog.pipeline.depthmap.depth_in_color_frame`); then
+affine (seed 002 eq. 2, :func:`grasplog.pipeline.depthmap.depth_in_color_frame`, once per
+observation: :func:`grasplog.pipeline.frame_cache.color_depth_m`); then
 every object's mask is scored by all the methods of :mod:`grasplog.pipeline.imputation`
 (kept in ``ObjectDepth.methods`` in :data:`~grasplog.pipeline.imputation.METHODS` order),
 the configured one is the object's ``depth_m``, and the nearest object is the target
@@ -17,7 +18,7 @@ import numpy.typing as npt
 
 from grasplog.errors import ConfigError
 from grasplog.pipeline.base import StageSkipped
-from grasplog.pipeline.depthmap import depth_in_color_frame
+from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.imputation import (
     METHODS,
     ImputationMethod,
@@ -47,6 +48,8 @@ class ImputationDepthConfig:
     """Smallest inlier band of the robust fits of plane_fit and surface_fill (m)."""
     plane_max_points: int = 1000
     """Most pixels plane_fit and surface_fill fit to (a regular subsample)."""
+    fit_iterations: int = 2
+    """Least-squares passes of the robust fits of plane_fit and surface_fill."""
 
     def params(self) -> ImputationParams:
         """The estimator parameters of this config."""
@@ -56,6 +59,7 @@ class ImputationDepthConfig:
             trim_fraction=self.trim_fraction,
             plane_inlier_m=self.plane_inlier_m,
             plane_max_points=self.plane_max_points,
+            fit_iterations=self.fit_iterations,
         )
 
     def validate(self) -> None:
@@ -110,7 +114,7 @@ class ImputationDepthStage:
         if observation.depth is None:
             msg = "the frame has no depth image"
             raise StageSkipped(msg)
-        depth_m = depth_in_color_frame(observation)
+        depth_m = color_depth_m(observation)
         return object_depths_from_map(
             depth_m=depth_m, detections=detections, method=self.config.method, params=self._params
         )

@@ -2,9 +2,16 @@
 
 Each object's category picks its seed 000 rule (:mod:`grasplog.pipeline.grasp_rules`);
 the angle comes from that rule or, configured per category or globally, from seed 002's
-rotation search. The opening in metres follows from the pinhole model at the object's
-depth; a grasp wider than the gripper's opening limit is kept with ``feasible=False``.
-The candidates' ``target_id`` is the depth stage's target.
+rotation search. The opening in metres is measured on the object's 3-D points
+(``opening = "metric"``, :mod:`grasplog.pipeline.grasp_metric`): the points standing on
+the table plane, projected onto it, within the jaws' band along the closing axis. When
+the rule leaves the axis free (a plain columnar object, a rotation-search fallback) and
+its axis needs more than the gripper opens, the axis of the smallest metric opening is
+taken instead (a box seen obliquely is wide in the image but thin along the line of
+sight); a columnar object still too wide is tried at its handle. Without a table plane or
+enough points above it, the opening follows from the pinhole model at the object's depth
+(``opening = "pinhole"`` always does). A grasp wider than the gripper's opening limit is
+kept with ``feasible=False``. The candidates' ``target_id`` is the depth stage's target.
 """
 
 from __future__ import annotations
@@ -14,8 +21,20 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import cv2
+import numpy as np
+import numpy.typing as npt
 
 from grasplog.errors import ConfigError
+from grasplog.pipeline.frame_cache import color_depth_m, table_plane
+from grasplog.pipeline.grasp_metric import (
+    Footprint,
+    band_extent_m,
+    image_angle_rad,
+    narrowest_direction,
+    object_footprint,
+    plane_direction,
+    plane_point,
+)
 from grasplog.pipeline.grasp_rules import (
     BladeGraspPart,
     ObjectView,
@@ -25,9 +44,11 @@ from grasplog.pipeline.grasp_rules import (
     long_lsd,
     mug_handle,
     object_view,
+    opening_along,
     rotation_search_rule,
 )
 from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.tableplane import TablePlane
 from grasplog.types import (
     CameraIntrinsics,
     Detection,
@@ -42,6 +63,10 @@ __all__ = ["RulesGraspConfig", "RulesGraspStage", "metres_per_pixel"]
 
 AngleMethod = Literal["rules", "rotation_search"]
 CategoryAngle = Literal["global", "rules", "rotation_search"]
+OpeningMethod = Literal["metric", "pinhole"]
+
+#: Stage index of grasp in the chain; its table-plane RANSAC uses ``default_rng((seed, 4))``.
+_STAGE_INDEX = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +99,16 @@ class RulesGraspConfig:
     """Which half of a blade object is its grasp part: wider or narrower."""
     blade_part_width_ratio: float = 0.6
     """The grasp part is the run of slices at least this share of its half's widest slice."""
+    opening: OpeningMethod = "metric"
+    """How the opening is measured: metric (the object's 3-D points on the table plane) or pinhole (image width × z / f)."""
+    free_axis_narrowest: bool = True
+    """With metric openings: a free-axis rule (plain columnar, rotation search) too wide for the gripper takes the narrowest axis."""
+    handle_fallback: bool = True
+    """With metric openings: a columnar object too wide for the gripper is grasped at its handle when one is found."""
+    min_height_mm: float = 4.0
+    """Metric openings: object points lower than this above the table plane are ignored (mm)."""
+    footprint_erode_px: int = 2
+    """Metric openings: the mask is eroded by this radius before back-projection (mixed silhouette depths) (px)."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is out of range."""
@@ -92,6 +127,12 @@ class RulesGraspConfig:
             problems.append(f"mug_body_kernel_ratio must be in (0, 1), got {self.mug_body_kernel_ratio}")
         if not 0 < self.blade_part_width_ratio <= 1:
             problems.append(f"blade_part_width_ratio must be in (0, 1], got {self.blade_part_width_ratio}")
+        if self.opening not in ("metric", "pinhole"):
+            problems.append(f"opening must be metric or pinhole, got {self.opening!r}")
+        if not self.min_height_mm >= 0:
+            problems.append(f"min_height_mm must be >= 0 mm, got {self.min_height_mm}")
+        if self.footprint_erode_px < 0:
+            problems.append(f"footprint_erode_px must be >= 0, got {self.footprint_erode_px}")
         if problems:
             msg = "invalid [grasp] parameters: " + "; ".join(problems)
             raise ConfigError(msg)
@@ -157,12 +198,92 @@ class RulesGraspStage:
             )
         return found
 
+    def _metric(
+        self,
+        found: RuleGrasp,
+        *,
+        footprint: Footprint,
+        view: ObjectView,
+        det: Detection,
+        depth_m: float,
+        intrinsics: CameraIntrinsics,
+    ) -> tuple[RuleGrasp, float] | None:
+        """The grasp with its metric opening (m); the axis may change (see the module doc)."""
+        cfg = self.config
+        center_m = plane_point(footprint, intrinsics, center_px=found.center_px, depth_m=depth_m)
+        direction = plane_direction(
+            footprint, intrinsics, center_px=found.center_px, depth_m=depth_m, angle_rad=found.angle_rad
+        )
+        width = band_extent_m(footprint, center_m=center_m, direction=direction, jaw_m=cfg.jaw_m)
+        at_handle_rule = found.rule.startswith("columnar.handle")
+        free = not at_handle_rule and (
+            (det.category == "columnar" and det.subcategory != "with_handle")
+            or found.rule.endswith("rotation_search")
+        )
+        if free and cfg.free_axis_narrowest and (width is None or width > cfg.max_opening_m):
+            narrow, narrow_m, _ = narrowest_direction(footprint, step_deg=cfg.rotation_step_deg)
+            if width is None or narrow_m < width:
+                angle = image_angle_rad(
+                    footprint, intrinsics, center_px=found.center_px, depth_m=depth_m, direction=narrow
+                )
+                center_crop = (found.center_px[0] - view.origin_px[0], found.center_px[1] - view.origin_px[1])
+                _, width_px = opening_along(
+                    view.points_px, center_px=center_crop, angle_rad=angle, jaw_px=view.jaw_px
+                )
+                found = RuleGrasp(
+                    center_px=found.center_px,
+                    angle_rad=angle,
+                    width_px=width_px,
+                    rule=found.rule + "+narrowest",
+                    quality=found.quality,
+                )
+                width = narrow_m
+        if (
+            det.category == "columnar"
+            and cfg.handle_fallback
+            and not at_handle_rule
+            and (width is None or width > cfg.max_opening_m)
+        ):
+            handle = mug_handle(view, body_kernel_ratio=cfg.mug_body_kernel_ratio)
+            if handle is not None:
+                at_handle = self._metric(
+                    handle, footprint=footprint, view=view, det=det, depth_m=depth_m, intrinsics=intrinsics
+                )
+                if at_handle is not None and at_handle[1] <= cfg.max_opening_m:
+                    return at_handle
+        if width is None:
+            return None
+        return found, width
+
+    def _footprint(
+        self,
+        det: Detection,
+        *,
+        depth_map: npt.NDArray[np.float32] | None,
+        plane: TablePlane | None,
+        intrinsics: CameraIntrinsics,
+    ) -> Footprint | None:
+        if plane is None or depth_map is None:
+            return None
+        return object_footprint(
+            depth_m=depth_map,
+            mask=det.mask,
+            bbox_px=det.bbox_px,
+            intrinsics=intrinsics,
+            plane=plane,
+            min_height_m=self.config.min_height_mm / 1000.0,
+            erode_px=self.config.footprint_erode_px,
+        )
+
     def __call__(
         self, observation: Observation, detections: DetectionArray, depths: ObjectDepthArray
     ) -> GraspArray:
         cfg = self.config
         intrinsics = observation.calibration.color
         depth_of = {obj.instance_id: obj.depth_m for obj in depths.objects}
+        metric = cfg.opening == "metric" and observation.depth is not None and bool(detections.detections)
+        depth_map = color_depth_m(observation) if metric else None
+        plane = table_plane(observation, seed=self.context.seed, stage_index=_STAGE_INDEX) if metric else None
         grasps = []
         for det in detections.detections:
             depth_m = depth_of.get(det.instance_id, math.nan)
@@ -175,9 +296,18 @@ class RulesGraspStage:
                 continue
             found = self.rule_grasp(view, det)
             if has_depth:
-                width_m = found.width_px * metres_per_pixel(
-                    intrinsics, depth_m=depth_m, angle_rad=found.angle_rad
-                )
+                measured = None
+                footprint = self._footprint(det, depth_map=depth_map, plane=plane, intrinsics=intrinsics)
+                if footprint is not None:
+                    measured = self._metric(
+                        found, footprint=footprint, view=view, det=det, depth_m=depth_m, intrinsics=intrinsics
+                    )
+                if measured is not None:
+                    found, width_m = measured
+                else:
+                    width_m = found.width_px * metres_per_pixel(
+                        intrinsics, depth_m=depth_m, angle_rad=found.angle_rad
+                    )
                 feasible = width_m <= cfg.max_opening_m
             else:
                 width_m, feasible = math.nan, False

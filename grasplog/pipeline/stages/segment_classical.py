@@ -13,7 +13,11 @@ The frame is sampled every ``step`` pixels (``work_width_px`` wide). On that gri
    is split by a watershed on the distance transform seeded by those cores;
 5. pixels with no depth whose colour is rare on the table are filled into the adjacent
    instance (the depth shadow beside an object);
-6. each instance is upsampled to the full frame within its box.
+6. with ``crowd_split`` (default): a fragment joins one object only, not every level
+   neighbour (no chains across a stack); the colour bands of one lying bottle (cap,
+   label, body) join when together they fill one rotated rectangle end to end; an
+   optional cut along steep height slopes (``height_slope_mm`` > 0, off by default);
+7. each instance is upsampled to the full frame within its box.
 
 Instances are numbered 1..n by box top-left. The score is ``0.5 + 0.5 ×`` the share of
 the mask that is measured above the table (depth support).
@@ -28,19 +32,18 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError
+from grasplog.pipeline.crowd import join_bands, split_by_height_edges
 from grasplog.pipeline.depthmap import depth_on_color_grid
 from grasplog.pipeline.masks import bbox_of_mask, label_boxes, ordered_detections, upsample_label_crop
 from grasplog.pipeline.pieces import (
     depth_cuts,
     drop_small,
     gap_cuts,
-    join_bands,
     keep_contrasting,
     merge_pieces,
     plate_foreground,
     propagate,
     split_by_cores,
-    split_by_height_edges,
     table_color_rare,
 )
 from grasplog.pipeline.registry import StageContext, register
@@ -123,16 +126,16 @@ class ClassicalSegmentConfig:
     """Neighbouring pieces whose mean colours differ by less than this join (CIELAB ΔE; 0 = never)."""
     max_instances: int = 64
     """At most this many instances (the largest are kept)."""
-    height_slope_mm: float = 2.5
-    """With ``crowd_split``: a height slope steeper than this (mm per work pixel) cuts a piece."""
+    height_slope_mm: float = 0.0
+    """With ``crowd_split``: a height slope steeper than this (mm per work pixel) cuts a piece (0 = no cut)."""
     crowd_min_part: float = 0.08
     """With ``crowd_split``: a part cut off by slopes must hold this share of its piece."""
     merge_band_fill: float = 0.72
     """With ``crowd_split``: level neighbours filling this share of their joint rotated rectangle,
     meeting across its short side, join (the bands of one lying bottle)."""
     crowd_split: bool = True
-    """Split crowds further: colour clusters inside a piece, watershed on the height map (False = the
-    first version, kept as the benchmark's baseline)."""
+    """Crowd handling: a fragment joins one object only, a lying bottle's colour bands join, and the
+    optional slope cut (False = the first version, the benchmark's baseline)."""
 
     def validate(self) -> None:
         """Refuse values no frame could work with."""
@@ -161,7 +164,7 @@ class ClassicalSegmentConfig:
             ("merge_fragment_fraction", 0 <= self.merge_fragment_fraction <= 1),
             ("canny_low", 0 <= self.canny_low <= self.canny_high),
             ("max_instances", self.max_instances >= 1),
-            ("height_slope_mm", self.height_slope_mm > 0),
+            ("height_slope_mm", self.height_slope_mm >= 0),
             ("crowd_min_part", 0 <= self.crowd_min_part < 0.5),
             ("merge_band_fill", 0 < self.merge_band_fill <= 1),
         ]
@@ -284,7 +287,7 @@ def segment_table_scene(
         end_contact=config.merge_end_contact,
         one_home=config.crowd_split,
     )
-    if config.crowd_split:
+    if config.crowd_split and config.height_slope_mm > 0:
         labels = split_by_height_edges(
             labels,
             h,
