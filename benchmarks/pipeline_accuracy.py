@@ -252,7 +252,10 @@ def evaluate(args: argparse.Namespace) -> Tally:
                     )
                     z_truth = nearest.depth_m if math.isfinite(nearest.depth_m) else truth.true_depth_m
                     tally.centre_mm_by[name].append(
-                        min(math.dist(pred.center_px, g.center_px) for g in truth.grasps) * z_truth / fx * 1000.0
+                        min(math.dist(pred.center_px, g.center_px) for g in truth.grasps)
+                        * z_truth
+                        / fx
+                        * 1000.0
                     )
                     if math.isfinite(pred.width_m) and math.isfinite(nearest.width_m):
                         tally.width_err_mm[name].append(abs(pred.width_m - nearest.width_m) * 1000.0)

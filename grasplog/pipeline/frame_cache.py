@@ -90,7 +90,9 @@ def table_plane(observation: Observation, *, seed: int, stage_index: int) -> Tab
             return hit
     depth = color_depth_m(observation)
     step = PLANE_STEP_PX
-    ray_x, ray_y = pixel_rays(observation.calibration.color, height=depth.shape[0], width=depth.shape[1], step=step)
+    ray_x, ray_y = pixel_rays(
+        observation.calibration.color, height=depth.shape[0], width=depth.shape[1], step=step
+    )
     plane = fit_table_plane(
         np.ascontiguousarray(depth[::step, ::step]),
         ray_x,

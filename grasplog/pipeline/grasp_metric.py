@@ -104,7 +104,9 @@ def object_footprint(
     crop = np.ascontiguousarray(mask[y0:y1, x0:x1], dtype=np.uint8)
     if erode_px > 0:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * erode_px + 1, 2 * erode_px + 1))
-        eroded = cv2.erode(crop, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        eroded = np.asarray(
+            cv2.erode(crop, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0), dtype=np.uint8
+        )
         if np.count_nonzero(eroded) >= min_points:
             crop = eroded
     depth_crop = depth_m[y0:y1, x0:x1]
@@ -212,7 +214,9 @@ def band_extent_m(
     return float(values.max() - values.min())
 
 
-def narrowest_direction(footprint: Footprint, *, step_deg: float = 1.0) -> tuple[FloatArray, float, FloatArray]:
+def narrowest_direction(
+    footprint: Footprint, *, step_deg: float = 1.0
+) -> tuple[FloatArray, float, FloatArray]:
     """The plane direction needing the smallest opening: (unit direction, opening m, box centre m).
 
     Seed 002's rotation search (eqs. 17-22) on the footprint's convex hull, in metres.

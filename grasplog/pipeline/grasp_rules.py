@@ -59,6 +59,8 @@ __all__ = [
 
 BladeGraspPart = Literal["wider", "narrower"]
 
+_HALF_PI = math.pi / 2
+
 
 @dataclass(frozen=True, slots=True)
 class RuleGrasp:
@@ -170,7 +172,9 @@ def _merge_collinear(segs: FloatArray, *, angle_tol_rad: float, offset_px: float
     for px, py, qx, qy in np.asarray(segs, dtype=np.float64).reshape(-1, 4).tolist():
         direction = math.atan2(qy - py, qx - px)
         for i, (ax, ay, bx, by, g_dir, ux, uy) in enumerate(groups):
-            if abs(normalize_angle_rad(direction - g_dir)) > angle_tol_rad:
+            # |normalize_angle_rad(direction - g_dir)| > tol, inlined (the hot loop).
+            wrapped = math.fmod(direction - g_dir + _HALF_PI, math.pi)
+            if abs((wrapped + math.pi if wrapped < 0 else wrapped) - _HALF_PI) > angle_tol_rad:
                 continue
             # Offsets of p and q from the group's line (its normal is (-uy, ux)).
             if max(abs(-(px - ax) * uy + (py - ay) * ux), abs(-(qx - ax) * uy + (qy - ay) * ux)) > offset_px:
