@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from grasplog.datasets.synthetic import ObjectTruth, Scene, make_scene
 from grasplog.pipeline.config import resolve_config
 from grasplog.pipeline.core import Pipeline
-from grasplog.pipeline.cornell import GraspRectangle, as_rectangle, cornell_match
+from grasplog.pipeline.cornell import GraspRectangle, cornell_match
 from grasplog.pipeline.imputation import METHODS, SEED_METHODS
 from grasplog.pipeline.registry import StageContext, get_stage
 from grasplog.types import DetectionArray, Grasp, PipelineOutput, normalize_angle_rad
@@ -166,6 +166,7 @@ class Tally:
     width_err_mm: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
     feasible_agree: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
     centre_mm_by: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    standing_cornell: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
 
 
 def _grasp_variants() -> dict[str, Any]:
@@ -175,6 +176,8 @@ def _grasp_variants() -> dict[str, Any]:
         "rules": info.factory(info.config_cls(), context),
         "rotation_search": info.factory(info.config_cls(angle_method="rotation_search"), context),
         "rules_pinhole": info.factory(info.config_cls(opening="pinhole"), context),
+        "rules_lsd08": info.factory(info.config_cls(lsd_scale=0.8), context),
+        "rules_silhouette_centre": info.factory(info.config_cls(columnar_center="rule"), context),
     }
 
 
@@ -184,6 +187,8 @@ VARIANTS = {
     "rules": "rules",
     "rotation_search": "rotation_search (baseline)",
     "rules_pinhole": "rules, pinhole opening",
+    "rules_lsd08": "rules, LSD at scale 0.8",
+    "rules_silhouette_centre": "rules, silhouette centre",
 }
 
 
@@ -238,13 +243,14 @@ def evaluate(args: argparse.Namespace) -> Tally:
                 if pred is None or not truth.grasps:
                     ok = False
                 else:
-                    pred_rect = (
-                        as_rectangle(pred)
-                        if math.isfinite(pred.width_m) and pred.width_m > 0
-                        else GraspRectangle(
-                            pred.center_px, pred.angle_rad, pred.width_px, truth.grasps[0].jaw_px
-                        )
+                    # The jaw's height in pixels at the grasp's depth (a metric opening's
+                    # width_px / width_m is not the image scale, so as_rectangle is not used).
+                    jaw_px = (
+                        pred.jaw_m * fx / pred.depth_m
+                        if math.isfinite(pred.depth_m) and pred.depth_m > 0
+                        else truth.grasps[0].jaw_px
                     )
+                    pred_rect = GraspRectangle(pred.center_px, pred.angle_rad, pred.width_px, jaw_px)
                     ok = any(cornell_match(pred_rect, r) for r in truth_rectangles(truth, pred))
                     nearest = min(
                         truth.grasps,
@@ -279,6 +285,9 @@ def evaluate(args: argparse.Namespace) -> Tally:
                     tally.cornell[name, "target"][scenario].append(ok)
                 if name == "rules":
                     tally.by_kind_cornell[truth.kind].append(ok)
+                standing = truth.kind == "bottle" and truth.spec is not None and not truth.spec.lying
+                if standing:
+                    tally.standing_cornell[name].append(ok)
         if args.verbose and (i + 1) % 20 == 0:
             print(f"  {i + 1}/{args.scenes} scenes", file=sys.stderr)
     return tally
@@ -310,7 +319,7 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
             cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
             everything = [v for s in SCENARIOS for v in per[s]]
             label = f"{subset}: {variant_label}"
-            print(f"  {label:<40}{cells}{_pct(_rate(everything)):>10}")
+            print(f"  {label:<42}{cells}{_pct(_rate(everything)):>10}")
         counts = "".join(f"{len(tally.cornell['rules', subset][s]):>10}" for s in SCENARIOS)
         print(f"  {subset + ': objects':<40}{counts}")
     raw = "".join(f"{_pct(_rate(tally.cornell_raw[s])):>10}" for s in SCENARIOS)
@@ -334,7 +343,8 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
             print(
                 f"  {variant_label:<30} opening error median {statistics.median(errs):5.1f} mm, "
                 f"mean {statistics.fmean(errs):5.1f} mm; feasible as the truth {_pct(_rate(tally.feasible_agree[name]))} %; "
-                f"centre error median {statistics.median(cents):5.1f} mm, mean {statistics.fmean(cents):5.1f} mm"
+                f"centre error median {statistics.median(cents):5.1f} mm, mean {statistics.fmean(cents):5.1f} mm; "
+                f"standing bottles {_pct(_rate(tally.standing_cornell[name]))} % (n={len(tally.standing_cornell[name])})"
             )
     print()
     print(

@@ -63,7 +63,9 @@ def as_rectangle(grasp: Any) -> GraspRectangle:
     Accepted: a GraspRectangle; anything with ``center_px``, ``angle_rad``, ``width_px``
     and ``jaw_px`` (a synthetic scene's ``GraspRect``); a :class:`grasplog.types.Grasp`,
     whose jaw height in pixels is ``jaw_m`` scaled by its own px/m ratio ``width_px /
-    width_m``.
+    width_m``. That ratio is the image scale only for pinhole openings; a grasp whose
+    opening was measured in 3-D (``grasp.opening = "metric"``) should be passed as a
+    GraspRectangle with ``height_px = jaw_m · f / depth_m``.
     """
     if isinstance(grasp, GraspRectangle):
         return grasp

@@ -12,7 +12,10 @@ in a 2-D basis of the plane. A top-down grasp closes along a direction of that p
 - :func:`band_extent_m` is the opening along a plane direction within the jaws' band;
 - :func:`narrowest_direction` is the direction needing the smallest opening (seed 002's
   rotation search on the footprint's hull, in metres);
-- :func:`image_angle_rad` maps a plane direction back to the image's closing axis.
+- :func:`image_angle_rad` maps a plane direction back to the image's closing axis;
+- :func:`top_center_px` is a depth-aware grasp centre: on the axis of the object's top,
+  a set distance below it (a standing bottle is held near its top, not at the middle of
+  its silhouette).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ __all__ = [
     "object_footprint",
     "plane_direction",
     "plane_point",
+    "silhouette_pad_m",
+    "top_center_px",
 ]
 
 
@@ -52,6 +57,9 @@ class Footprint:
         points_camera_m: (N, 3) the points themselves (camera frame, m).
         hull_m: (M, 2) convex hull of ``points_m``, counter-clockwise: the solid's footprint
             as far as the camera sees it (the hidden far side of a box is closed by it).
+        eroded_px: The erosion radius the mask was shrunk by (px): extents measured on the
+            points miss about ``2 · eroded_px + 1`` pixels of the silhouette (see
+            :func:`silhouette_pad_m`).
     """
 
     points_m: FloatArray
@@ -61,6 +69,7 @@ class Footprint:
     top_m: FloatArray
     points_camera_m: FloatArray
     hull_m: FloatArray
+    eroded_px: int = 0
 
 
 def _basis(normal: FloatArray) -> FloatArray:
@@ -109,6 +118,8 @@ def object_footprint(
         )
         if np.count_nonzero(eroded) >= min_points:
             crop = eroded
+        else:
+            erode_px = 0
     depth_crop = depth_m[y0:y1, x0:x1]
     measured = (crop > 0) & (depth_crop > 0)
     # A regular grid subsample of at most about max_points pixels (every step-th row and column).
@@ -142,7 +153,20 @@ def object_footprint(
         top_m=heights[keep],
         points_camera_m=points,
         hull_m=cv2.convexHull(flat.astype(np.float32)).reshape(-1, 2).astype(np.float64),
+        eroded_px=max(0, erode_px),
     )
+
+
+def silhouette_pad_m(footprint: Footprint, intrinsics: CameraIntrinsics, *, depth_m: float) -> float:
+    """What an extent between pixel centres of the eroded mask misses of the silhouette (m).
+
+    Erosion takes ``eroded_px`` pixels off each side, and an extent between the outermost
+    pixel centres misses half a pixel on each side (a pixel is a unit square, as in
+    :func:`grasplog.pipeline.grasp_rules.opening_along`): ``(2 · eroded_px + 1)`` pixels
+    at the object's depth.
+    """
+    f_mean = (intrinsics.fx + intrinsics.fy) / 2.0
+    return (2 * footprint.eroded_px + 1) * depth_m / f_mean
 
 
 def _ray(intrinsics: CameraIntrinsics, u: float, v: float) -> FloatArray:
@@ -241,3 +265,31 @@ def image_angle_rad(
     du = intrinsics.fx * (ahead[0] / ahead[2] - behind[0] / behind[2])
     dv = intrinsics.fy * (ahead[1] / ahead[2] - behind[1] / behind[2])
     return normalize_angle_rad(math.atan2(dv, du))
+
+
+def top_center_px(
+    footprint: Footprint,
+    intrinsics: CameraIntrinsics,
+    *,
+    below_top_m: float,
+) -> tuple[tuple[float, float], FloatArray] | None:
+    """The image pixel of the grasp point ``below_top_m`` under the object's top, on its axis.
+
+    The axis is the centre of the footprint hull's narrowest box (a standing bottle's
+    circle, a box's rectangle); the top is the 99th percentile of the points' heights (a
+    stray pixel does not count). The point on the axis at ``top - below_top_m`` above the
+    table is projected into the image (pinhole, no distortion). Returns that pixel and the
+    axis's plane coordinates (m); None when the point falls behind the camera.
+    """
+    top = float(np.quantile(footprint.top_m, 0.99))
+    _, _, axis = narrowest_direction(footprint)
+    height = max(0.0, top - below_top_m)
+    point = axis[0] * footprint.basis[0] + axis[1] * footprint.basis[1]
+    point = point + (height - footprint.offset_m) * footprint.normal
+    if point[2] <= 1e-6:
+        return None
+    pixel = (
+        float(intrinsics.fx * point[0] / point[2] + intrinsics.cx),
+        float(intrinsics.fy * point[1] / point[2] + intrinsics.cy),
+    )
+    return pixel, np.asarray(axis, dtype=np.float64)

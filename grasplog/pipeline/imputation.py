@@ -20,7 +20,8 @@ a median including the holes gives 499 mm where the truth is 548 mm):
 - ``plane_fit``: a robust plane ``z = a·u + b·v + c`` fitted to the eroded interior,
   evaluated at the mask's centroid: the depth of the object's top surface at its centre;
 - ``nearest_fill``: every hole takes the depth of the nearest valid pixel of the mask
-  (an imputation that follows steps, rims and curved sides), then the mask is averaged;
+  (an imputation that follows steps, rims and curved sides), then the mask is averaged
+  (on a regular sample of at most about ``fill_max_pixels`` pixels);
 - ``surface_fill``: every hole takes the value of a robust quadratic surface
   ``z(u, v)`` fitted to the valid pixels, then the mask is averaged: the mean distance
   over the object's visible surface, with the holes filled by its local shape.
@@ -98,6 +99,8 @@ class ImputationParams:
     """Most pixels the plane and surface fits use (a regular stride subsample)."""
     fit_iterations: int = 2
     """Least-squares passes of the robust plane and surface fits (each after the first refits the inliers)."""
+    fill_max_pixels: int = 4000
+    """nearest_fill works on every k-th row and column of a mask larger than this (px)."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is outside its range."""
@@ -114,6 +117,8 @@ class ImputationParams:
             problems.append(f"plane_max_points must be >= 3, got {self.plane_max_points}")
         if self.fit_iterations < 1:
             problems.append(f"fit_iterations must be >= 1, got {self.fit_iterations}")
+        if self.fill_max_pixels < 1:
+            problems.append(f"fill_max_pixels must be >= 1, got {self.fill_max_pixels}")
         if problems:
             msg = "invalid depth imputation parameters: " + "; ".join(problems) + "; fix them in [depth]"
             raise ConfigError(msg)
@@ -269,9 +274,20 @@ def _surface_fill(
     return (float(z.sum()) + hole_sum) / n_total
 
 
-def _nearest_fill(mask_crop: BoolMask, depth_crop: npt.NDArray[np.float32]) -> float:
-    """Mean over the mask with every hole given the depth of its nearest valid mask pixel (m)."""
+def _nearest_fill(mask_crop: BoolMask, depth_crop: npt.NDArray[np.float32], *, max_pixels: int) -> float:
+    """Mean over the mask with every hole given the depth of its nearest valid mask pixel (m).
+
+    A mask of more than ``max_pixels`` pixels is sampled every k-th row and column first
+    (the distance transform is the estimator's cost; the mean of a regular sample is the
+    mean of the whole to far below a millimetre).
+    """
+    n_mask = int(np.count_nonzero(mask_crop))
+    step = max(1, math.ceil(math.sqrt(n_mask / max_pixels)))
+    if step > 1:
+        mask_crop, depth_crop = mask_crop[::step, ::step], depth_crop[::step, ::step]
     valid = mask_crop & (depth_crop > 0)
+    if not valid.any():  # the sample missed every valid pixel: a mean over the valid ones
+        return math.nan
     holes = mask_crop & ~valid
     values = depth_crop[valid].astype(np.float64)
     if not holes.any():
@@ -354,7 +370,9 @@ def object_depth_estimates(
     z_inside = values[inside]
     estimates["eroded_median"] = float(np.median(z_inside))
     estimates["plane_fit"] = _plane_at(u_all[inside], v_all[inside], z_inside, at_uv=centroid, params=params)
-    estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop)
+    estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop, max_pixels=params.fill_max_pixels)
+    if not math.isfinite(estimates["nearest_fill"]):
+        estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop, max_pixels=values.size)
     holes = ~valid_mask
     estimates["surface_fill"] = _surface_fill(
         u_all[valid_mask], v_all[valid_mask], valid, u_all[holes], v_all[holes], params=params

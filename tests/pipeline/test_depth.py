@@ -146,6 +146,7 @@ def test_outputs_are_deterministic() -> None:
         ({"method": "average"}, "depth.method"),
         ({"erode_px": -1}, "erode_px"),
         ({"mode_bin_m": 0.0}, "mode_bin_m"),
+        ({"fit_iterations": 0}, "fit_iterations"),
     ],
 )
 def test_config_is_validated(params: dict[str, object], match: str) -> None:

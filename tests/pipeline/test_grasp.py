@@ -195,6 +195,11 @@ def test_outputs_are_deterministic() -> None:
         ({"max_opening_m": -1.0}, "max_opening_m"),
         ({"rotation_step_deg": 0.0}, "rotation_step_deg"),
         ({"mug_body_kernel_ratio": 1.5}, "mug_body_kernel_ratio"),
+        ({"opening": "laser"}, "opening"),
+        ({"columnar_center": "middle"}, "columnar_center"),
+        ({"below_top_mm": -1.0}, "below_top_mm"),
+        ({"min_height_mm": -1.0}, "min_height_mm"),
+        ({"footprint_erode_px": -1}, "footprint_erode_px"),
     ],
 )
 def test_config_is_validated(params: dict[str, object], match: str) -> None:

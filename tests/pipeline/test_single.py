@@ -73,8 +73,12 @@ def test_real_capture_object_and_grasp_on_it(name: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
 def test_real_capture_grasp_is_feasible(name: str) -> None:
+    # The opening is measured on the object's 3-D points: seen obliquely the cereal box is
+    # ~115 mm wide in the image plane but 60 mm thick; the mug is held at its handle.
     result = plan_frame(**_inputs(name), config=default_config())
-    assert result["objects"][0]["grasp"]["feasible"] is True
+    grasp = result["objects"][0]["grasp"]
+    assert grasp["feasible"] is True
+    assert 0.01 < grasp["width_m"] <= 0.08
 
 
 def test_without_extrinsics_locate_and_plan_are_skipped() -> None:

@@ -50,6 +50,8 @@ class ImputationDepthConfig:
     """Most pixels plane_fit and surface_fill fit to (a regular subsample)."""
     fit_iterations: int = 2
     """Least-squares passes of the robust fits of plane_fit and surface_fill."""
+    fill_max_pixels: int = 4000
+    """nearest_fill works on every k-th row and column of a mask larger than this (px)."""
 
     def params(self) -> ImputationParams:
         """The estimator parameters of this config."""
@@ -60,6 +62,7 @@ class ImputationDepthConfig:
             plane_inlier_m=self.plane_inlier_m,
             plane_max_points=self.plane_max_points,
             fit_iterations=self.fit_iterations,
+            fill_max_pixels=self.fill_max_pixels,
         )
 
     def validate(self) -> None:

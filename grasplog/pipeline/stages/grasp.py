@@ -8,7 +8,8 @@ the table plane, projected onto it, within the jaws' band along the closing axis
 the rule leaves the axis free (a plain columnar object, a rotation-search fallback) and
 its axis needs more than the gripper opens, the axis of the smallest metric opening is
 taken instead (a box seen obliquely is wide in the image but thin along the line of
-sight); a columnar object still too wide is tried at its handle. Without a table plane or
+sight); with ``handle_fallback`` a columnar object still too wide is tried at its
+handle. Without a table plane or
 enough points above it, the opening follows from the pinhole model at the object's depth
 (``opening = "pinhole"`` always does). A grasp wider than the gripper's opening limit is
 kept with ``feasible=False``. The candidates' ``target_id`` is the depth stage's target.
@@ -34,6 +35,8 @@ from grasplog.pipeline.grasp_metric import (
     object_footprint,
     plane_direction,
     plane_point,
+    silhouette_pad_m,
+    top_center_px,
 )
 from grasplog.pipeline.grasp_rules import (
     BladeGraspPart,
@@ -64,6 +67,7 @@ __all__ = ["RulesGraspConfig", "RulesGraspStage", "metres_per_pixel"]
 AngleMethod = Literal["rules", "rotation_search"]
 CategoryAngle = Literal["global", "rules", "rotation_search"]
 OpeningMethod = Literal["metric", "pinhole"]
+ColumnarCenter = Literal["rule", "top"]
 
 #: Stage index of grasp in the chain; its table-plane RANSAC uses ``default_rng((seed, 4))``.
 _STAGE_INDEX = 4
@@ -91,6 +95,8 @@ class RulesGraspConfig:
     """Turn step of the rotation search (deg); seed 002 uses 1°."""
     crop_margin_px: int = 4
     """Margin around each object's box when cropping it for the rules (px)."""
+    lsd_scale: float = 0.5
+    """Scale LSD works at (OpenCV's default is 0.8; 0.5 costs half as much, same Cornell success on bench-v1)."""
     lsd_min_length_ratio: float = 0.3
     """LSD rules need a segment at least this share of the object's diagonal, else fall back."""
     mug_body_kernel_ratio: float = 0.5
@@ -103,8 +109,14 @@ class RulesGraspConfig:
     """How the opening is measured: metric (the object's 3-D points on the table plane) or pinhole (image width × z / f)."""
     free_axis_narrowest: bool = True
     """With metric openings: a free-axis rule (plain columnar, rotation search) too wide for the gripper takes the narrowest axis."""
-    handle_fallback: bool = True
-    """With metric openings: a columnar object too wide for the gripper is grasped at its handle when one is found."""
+    handle_fallback: bool = False
+    """With metric openings: a columnar object too wide for the gripper is grasped at its handle when one is found (off: on bench-v1 it finds lying bottles' necks)."""
+    columnar_center: ColumnarCenter = "top"
+    """Grasp centre of a plain columnar object: rule (the silhouette's) or top (on its top's axis, below_top_mm under the top; needs metric openings)."""
+    below_top_mm: float = 45.0
+    """With columnar_center = top: how far under the object's top the fingertips close (mm)."""
+    top_min_aspect: float = 1.5
+    """With columnar_center = top: only objects at least this many times taller than their footprint is long (standing bottles)."""
     min_height_mm: float = 4.0
     """Metric openings: object points lower than this above the table plane are ignored (mm)."""
     footprint_erode_px: int = 2
@@ -121,6 +133,8 @@ class RulesGraspConfig:
             problems.append(f"rotation_step_deg must be in (0, 90], got {self.rotation_step_deg}")
         if self.crop_margin_px < 1:
             problems.append(f"crop_margin_px must be >= 1, got {self.crop_margin_px}")
+        if not 0 < self.lsd_scale <= 1:
+            problems.append(f"lsd_scale must be in (0, 1], got {self.lsd_scale}")
         if not 0 <= self.lsd_min_length_ratio <= 1:
             problems.append(f"lsd_min_length_ratio must be in [0, 1], got {self.lsd_min_length_ratio}")
         if not 0 < self.mug_body_kernel_ratio < 1:
@@ -129,6 +143,12 @@ class RulesGraspConfig:
             problems.append(f"blade_part_width_ratio must be in (0, 1], got {self.blade_part_width_ratio}")
         if self.opening not in ("metric", "pinhole"):
             problems.append(f"opening must be metric or pinhole, got {self.opening!r}")
+        if self.columnar_center not in ("rule", "top"):
+            problems.append(f"columnar_center must be rule or top, got {self.columnar_center!r}")
+        if not self.top_min_aspect >= 0:
+            problems.append(f"top_min_aspect must be >= 0, got {self.top_min_aspect}")
+        if not self.below_top_mm >= 0:
+            problems.append(f"below_top_mm must be >= 0 mm, got {self.below_top_mm}")
         if not self.min_height_mm >= 0:
             problems.append(f"min_height_mm must be >= 0 mm, got {self.min_height_mm}")
         if self.footprint_erode_px < 0:
@@ -149,6 +169,16 @@ def metres_per_pixel(intrinsics: CameraIntrinsics, *, depth_m: float, angle_rad:
     return depth_m * math.hypot(c / intrinsics.fx, s / intrinsics.fy)
 
 
+def _standing(footprint: Footprint, *, min_aspect: float) -> bool:
+    """True when the object is at least ``min_aspect`` times taller than its footprint is long."""
+    top = float(np.quantile(footprint.top_m, 0.99))
+    _, _, box = narrowest_direction(footprint)
+    reach = float(
+        np.max(np.hypot(*(footprint.hull_m - box).T))
+    )  # half the footprint's longest extent, at least
+    return top >= min_aspect * 2.0 * reach
+
+
 @register("grasp", "rules", RulesGraspConfig)
 class RulesGraspStage:
     """Seed 000's per-category grasp rules with seed 002's rotation-search angle; infeasible grasps kept."""
@@ -156,7 +186,7 @@ class RulesGraspStage:
     def __init__(self, config: RulesGraspConfig, context: StageContext) -> None:
         self.config = config
         self.context = context
-        self._lsd: Any = cv2.createLineSegmentDetector()
+        self._lsd: Any = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
 
     def rule_grasp(self, view: ObjectView, det: Detection) -> RuleGrasp:
         """The grasp of one object's view by its category's rule (image pixels)."""
@@ -210,11 +240,33 @@ class RulesGraspStage:
     ) -> tuple[RuleGrasp, float] | None:
         """The grasp with its metric opening (m); the axis may change (see the module doc)."""
         cfg = self.config
-        center_m = plane_point(footprint, intrinsics, center_px=found.center_px, depth_m=depth_m)
+        center_m = None
+        if (
+            cfg.columnar_center == "top"
+            and det.category == "columnar"
+            and not found.rule.startswith("columnar.handle")
+        ):
+            top = None
+            if _standing(footprint, min_aspect=cfg.top_min_aspect):
+                top = top_center_px(footprint, intrinsics, below_top_m=cfg.below_top_mm / 1000.0)
+            if top is not None:
+                found = RuleGrasp(
+                    center_px=top[0],
+                    angle_rad=found.angle_rad,
+                    width_px=found.width_px,
+                    rule=found.rule + "+top",
+                    quality=found.quality,
+                )
+                center_m = top[1]
+        if center_m is None:
+            center_m = plane_point(footprint, intrinsics, center_px=found.center_px, depth_m=depth_m)
         direction = plane_direction(
             footprint, intrinsics, center_px=found.center_px, depth_m=depth_m, angle_rad=found.angle_rad
         )
+        pad_m = silhouette_pad_m(footprint, intrinsics, depth_m=depth_m)
         width = band_extent_m(footprint, center_m=center_m, direction=direction, jaw_m=cfg.jaw_m)
+        if width is not None:
+            width += pad_m
         at_handle_rule = found.rule.startswith("columnar.handle")
         free = not at_handle_rule and (
             (det.category == "columnar" and det.subcategory != "with_handle")
@@ -222,6 +274,7 @@ class RulesGraspStage:
         )
         if free and cfg.free_axis_narrowest and (width is None or width > cfg.max_opening_m):
             narrow, narrow_m, _ = narrowest_direction(footprint, step_deg=cfg.rotation_step_deg)
+            narrow_m += pad_m
             if width is None or narrow_m < width:
                 angle = image_angle_rad(
                     footprint, intrinsics, center_px=found.center_px, depth_m=depth_m, direction=narrow
