@@ -166,7 +166,13 @@ def build_segmenter(
         return run_classical, ()
     config = apply_overrides(
         segmenter="learned",
-        assignments=[f"pipeline.threads={threads}", f'segment.weights="{flag}"', *sets],
+        # AP integrates over scores: keep the low-scoring detections a pipeline would drop
+        assignments=[
+            f"pipeline.threads={threads}",
+            f'segment.weights="{flag}"',
+            "segment.score_threshold=0.05",
+            *sets,
+        ],
     )
     stage = config.stage("segment")
     learned = get_stage("segment", "learned").factory(stage.params, config.context)
@@ -237,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--scenes", type=int, default=200)
-    parser.add_argument("--weights", default="segmenter-v1", help="shipped weights name or a .pt file")
+    parser.add_argument("--weights", default="segmenter-v2", help="shipped weights name or a .pt file")
     parser.add_argument("--ablation", nargs="*", default=[], metavar="W.pt", help="extra weights to compare")
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)

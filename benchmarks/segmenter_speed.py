@@ -10,7 +10,7 @@ run saw; the load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v1]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v2]
 
 The last line printed is one JSON object.
 """
@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--weights", default="segmenter-v1")
+    parser.add_argument("--weights", default="segmenter-v2")
     args = parser.parse_args(argv)
 
     import torch
@@ -51,7 +51,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
 
     config = apply_overrides(
-        segmenter="learned", assignments=["pipeline.threads=1", f'segment.weights="{args.weights}"']
+        segmenter="learned",
+        # the benchmarks' low score threshold: the most detections to decode (the worst case)
+        assignments=[
+            "pipeline.threads=1",
+            f'segment.weights="{args.weights}"',
+            "segment.score_threshold=0.05",
+        ],
     )
     stage = config.stage("segment")
     learned = get_stage("segment", "learned").factory(stage.params, config.context)

@@ -29,7 +29,7 @@ __all__ = ["CACHE_SIZE", "PLANE_STEP_PX", "clear", "color_depth_m", "table_plane
 #: Observations kept (the frame in flight and the one before it).
 CACHE_SIZE: Final = 2
 #: Grid step of the table-plane fit (colour pixels).
-PLANE_STEP_PX: Final = 8
+PLANE_STEP_PX: Final = 16
 
 _LOCK = threading.Lock()
 _ENTRIES: OrderedDict[int, tuple[Observation, dict[Any, Any]]] = OrderedDict()
@@ -76,9 +76,9 @@ def color_depth_m(observation: Observation) -> npt.NDArray[np.float32]:
 def table_plane(observation: Observation, *, seed: int, stage_index: int) -> TablePlane | None:
     """The table plane of the observation's depth (RANSAC seeded by ``(seed, stage_index)``).
 
-    Fitted on every :data:`PLANE_STEP_PX`-th colour pixel with 32 hypotheses, a 6 mm
-    inlier band, 600 samples and at most 2000 points refined; None without depth or with
-    fewer than 3 valid points.
+    Fitted on every :data:`PLANE_STEP_PX`-th colour pixel (the table fills most of the
+    frame) with 32 hypotheses, a 6 mm inlier band, 400 samples and at most 1500 points
+    refined; None without depth or with fewer than 3 valid points.
     """
     if observation.depth is None:
         return None
@@ -100,8 +100,8 @@ def table_plane(observation: Observation, *, seed: int, stage_index: int) -> Tab
         rng=np.random.default_rng((seed, stage_index)),
         iterations=32,
         inlier_m=0.006,
-        max_samples=600,
-        max_refine_points=2000,
+        max_samples=400,
+        max_refine_points=1500,
     )
     with _LOCK:
         _entry(observation)[key] = plane

@@ -74,11 +74,14 @@ class Footprint:
 
 def _basis(normal: FloatArray) -> FloatArray:
     # The camera's +x projected onto the plane is the first axis (any fixed choice works).
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = helper - (helper @ normal) * normal
-    e1 /= float(np.linalg.norm(e1))
-    e2 = np.cross(normal, e1)
-    return np.stack([e1, e2])
+    nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+    hx, hy, hz = (1.0, 0.0, 0.0) if abs(nx) < 0.9 else (0.0, 1.0, 0.0)
+    dot = hx * nx + hy * ny + hz * nz
+    ax, ay, az = hx - dot * nx, hy - dot * ny, hz - dot * nz
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / norm, ay / norm, az / norm
+    # e2 = normal × e1 (written out: np.cross costs more than the rest of the footprint).
+    return np.array([[ax, ay, az], [ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax]])
 
 
 def object_footprint(
@@ -225,7 +228,9 @@ def band_extent_m(
     across = rel[:, 1] * direction[0] - rel[:, 0] * direction[1]
     half = jaw_m / 2.0
     kept = [along[np.abs(across) <= half]]
-    nxt_along, nxt_across = np.roll(along, -1), np.roll(across, -1)
+    # The next vertex of each (the hull is closed: the last one's next is the first).
+    nxt_along = np.concatenate((along[1:], along[:1]))
+    nxt_across = np.concatenate((across[1:], across[:1]))
     for bound in (-half, half):
         a, b = across - bound, nxt_across - bound
         crossing = a * b < 0

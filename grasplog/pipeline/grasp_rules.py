@@ -349,14 +349,14 @@ def mug_handle(
     )
     area = float(view.points_px.shape[0])
     # The body's width is its largest inscribed disc (an oblique mug is a disc and its side).
-    inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_5)
     radius = max(1.0, body_kernel_ratio * float(inside.max()))
     # Opening by a disc of that radius, at any radius in O(pixels): erode = farther than
     # the radius from the outside, dilate = within the radius of what is left.
     core = np.where(inside > radius, 0, 255).astype(np.uint8)
     if core.all():
         return None
-    body = np.where(cv2.distanceTransform(core, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= radius, 255, 0).astype(
+    body = np.where(cv2.distanceTransform(core, cv2.DIST_L2, cv2.DIST_MASK_5) <= radius, 255, 0).astype(
         np.uint8
     )
     body &= mask

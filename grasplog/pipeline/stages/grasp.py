@@ -9,10 +9,13 @@ the rule leaves the axis free (a plain columnar object, a rotation-search fallba
 its axis needs more than the gripper opens, the axis of the smallest metric opening is
 taken instead (a box seen obliquely is wide in the image but thin along the line of
 sight); with ``handle_fallback`` a columnar object still too wide is tried at its
-handle. Without a table plane or
-enough points above it, the opening follows from the pinhole model at the object's depth
-(``opening = "pinhole"`` always does). A grasp wider than the gripper's opening limit is
-kept with ``feasible=False``. The candidates' ``target_id`` is the depth stage's target.
+handle. With ``columnar_center = "top"`` a standing columnar object (taller than
+``top_min_aspect`` × its footprint's length: a bottle) is held on its axis
+``below_top_mm`` under its top instead of at its silhouette's middle (seen obliquely,
+the silhouette's middle is far down the bottle). Without a table plane or enough points
+above it, the opening follows from the pinhole model at the object's depth (``opening =
+"pinhole"`` always does). A grasp wider than the gripper's opening limit is kept with
+``feasible=False``. The candidates' ``target_id`` is the depth stage's target.
 """
 
 from __future__ import annotations

@@ -32,10 +32,10 @@ __all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
 class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
 
-    weights: str = "segmenter-v1"
+    weights: str = "segmenter-v2"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
-    score_threshold: float = 0.05
-    """Detections scoring below this (peak height × class confidence) are dropped."""
+    score_threshold: float = 0.3
+    """Detections scoring below this (centre strength × class confidence) are dropped; benchmarks use 0.05."""
     fg_threshold: float = 0.5
     """Foreground probability above which a pixel belongs to an object."""
     center_threshold: float = 0.1
