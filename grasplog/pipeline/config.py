@@ -291,7 +291,11 @@ def apply_overrides(
         seg: dict[str, Any] = {"impl": impl}
         if path:
             seg["path"] = path
-        layers.append({"segment": seg})
+        layer: dict[str, Any] = {"segment": seg}
+        if impl != "classical":
+            # A model names its classes; the shape classifier would overwrite them.
+            layer["classify"] = {"impl": "segmenter"}
+        layers.append(layer)
     sets = parse_set(assignments)
     if sets:
         layers.append(sets)

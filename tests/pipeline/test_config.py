@@ -185,3 +185,15 @@ def test_every_registered_default_stage_builds() -> None:
     for stage in config.stages:
         info = get_stage(stage.slot, stage.impl)
         assert isinstance(stage.params, info.config_cls)
+
+
+@pytest.mark.parametrize(("flag", "classify"), [("classical", "shape"), ("learned", "segmenter")])
+def test_segmenter_flag_keeps_a_models_classes(flag: str, classify: str) -> None:
+    from grasplog.pipeline.config import apply_overrides
+
+    config = apply_overrides(None, segmenter=flag)
+    assert config.stage("segment").impl == flag
+    assert config.stage("classify").impl == classify
+    # --set still wins over the flag.
+    again = apply_overrides(None, segmenter=flag, assignments=["classify.impl=shape"])
+    assert again.stage("classify").impl == "shape"

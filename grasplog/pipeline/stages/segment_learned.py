@@ -34,7 +34,7 @@ class LearnedSegmentConfig:
 
     weights: str = "segmenter-v2"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
-    score_threshold: float = 0.3
+    score_threshold: float = 0.1
     """Detections scoring below this (centre strength × class confidence) are dropped; benchmarks use 0.05."""
     fg_threshold: float = 0.5
     """Foreground probability above which a pixel belongs to an object."""
