@@ -191,7 +191,10 @@ def test_imputation_ranks_methods_as_the_ground_truth_does(
     assert clear, expected
     for worse, better in clear:
         assert got[worse] > got[better], (worse, better, expected, got)
-    assert summary.bold == frozenset({(0, 3)})
+    # The best method is bold; methods that tie with it exactly (delete ≡ mean) are bold too.
+    best = min(r[3] for r in summary.rows)
+    assert summary.bold == frozenset((i, 3) for i, r in enumerate(summary.rows) if r[3] == best)
+    assert (0, 3) in summary.bold
 
 
 @pytest.mark.parametrize(
