@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -509,9 +510,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _log_level(name: str) -> int:
+    level = logging.getLevelName(name.upper())
+    return level if isinstance(level, int) else logging.ERROR
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``grasplog`` console script."""
     os.environ.setdefault("RERUN_ANALYTICS", "0")
+    # Refused arm commands and similar per-frame notes are recorded in the session
+    # (/arm/command carries the reason); the terminal shows them with GRASPLOG_LOG=INFO.
+    logging.basicConfig(
+        format="grasplog: %(levelname)s: %(name)s: %(message)s",
+        level=_log_level(os.environ.get("GRASPLOG_LOG", "ERROR")),
+    )
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "handler", None) is None:

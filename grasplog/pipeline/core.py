@@ -21,11 +21,17 @@ __all__ = ["Pipeline", "pin_threads"]
 
 
 def pin_threads(threads: int) -> None:
-    """Pin OpenCV's thread count (torch stages pin their own when built)."""
+    """Pin OpenCV's and numpy's BLAS thread counts (torch stages pin their own when built).
+
+    Outputs are bit-identical only at a fixed thread count, so the count comes from the
+    config (``pipeline.threads``) and is recorded with it.
+    """
     import cv2
+    from threadpoolctl import threadpool_limits
 
     cv2.setNumThreads(threads)
     cv2.setRNGSeed(0)
+    threadpool_limits(limits=threads)
 
 
 class Pipeline:

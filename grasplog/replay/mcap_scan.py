@@ -13,6 +13,7 @@ import io
 import os
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Final
 
@@ -40,6 +41,19 @@ _FOOTER_LEN: Final = 1 + 8 + 20
 _RECORD: Final = struct.Struct("<BQ")
 _MSG: Final = struct.Struct("<HIQQ")
 _CHUNK: Final = struct.Struct("<QQQI")
+
+
+def _pick_crc32() -> Callable[[Any, int], int]:
+    """The fastest available CRC-32 (IEEE, as zlib's): ISA-L's is ~5x zlib's on chunk-sized buffers."""
+    try:
+        from isal.isal_zlib import crc32 as fast
+    except ImportError:  # isal is a dependency, but a reader without it is still correct
+        return zlib.crc32
+    return fast
+
+
+#: CRC-32 of a buffer, continuing from a previous value (``crc32(data, start)``).
+_crc32: Final = _pick_crc32()
 #: Refuse records claiming more than this (a corrupt length must not allocate 2^60 bytes).
 _RECORD_LIMIT: Final = 4 * 2**30
 
@@ -158,7 +172,7 @@ def parse_chunk(path: str, record: memoryview, layout: FileLayout | None = None)
     data = _decompress(path, compression, body, size)
     if len(data) != size:
         raise _fail(path, f"a chunk decompresses to {len(data)} bytes, its header says {size}")
-    if crc != 0 and zlib.crc32(data) != crc:
+    if crc != 0 and _crc32(data, 0) != crc:
         raise _fail(
             path,
             f"a chunk spanning log times {start_ns}..{end_ns} fails its CRC check (the bytes are corrupt)",
@@ -235,8 +249,8 @@ def _read_summary(f: BinaryIO, path: str, size: int, layout: FileLayout) -> bool
         return False
     summary = _read_at(f, footer.summary_start, footer_at - footer.summary_start)
     if footer.summary_crc != 0:
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(tail[: 1 + 8 + 16], crc)
+        crc = _crc32(summary, 0)
+        crc = _crc32(tail[: 1 + 8 + 16], crc)
         if crc != footer.summary_crc:
             layout.problems.append("the summary section fails its CRC check")
             return False
@@ -434,7 +448,7 @@ def read_attachment(f: BinaryIO, path: str, ref: AttachmentRef) -> tuple[int, by
         (crc,) = struct.unpack_from("<I", raw, len(raw) - 4)
     except Exception as err:
         raise _fail(path, f"the attachment {ref.name!r} is corrupt ({type(err).__name__}: {err})") from err
-    if crc != 0 and zlib.crc32(raw[9:-4]) != crc:
+    if crc != 0 and _crc32(raw[9:-4], 0) != crc:
         raise _fail(path, f"the attachment {ref.name!r} fails its CRC check")
     return log_ns, data
 
