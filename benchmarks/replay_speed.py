@@ -13,7 +13,11 @@ The last line is JSON: ``value`` = replay frames/s / pipeline-alone frames/s (ta
 >= 0.8, replay adds at most a quarter), both frame rates, the replay's multiple of real
 time, and reading's multiple of real time (target >= 20x).
 
-    .venv/bin/python benchmarks/replay_speed.py [--frames 30] [--rounds 3]
+    .venv/bin/python benchmarks/replay_speed.py [--frames 30] [--rounds 3] [--read-only]
+
+``--read-only`` skips the pipeline and the replay and measures reading alone, in CPU
+time (``time.process_time``, steadier than wall time on a shared machine): its JSON
+``value`` is read+decode's multiple of real time, ``baseline`` the raw read's.
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ def _record(path: Path, frames: int, *, width: int, height: int) -> tuple[list[A
     joints = load_robot(config.context.robot).joint_names
     start_ns = 1_000_000_000
     end_ns = start_ns + frames * FRAME_NS
-    observations = []
+    observations: list[Observation] = []
     with SessionWriter(
         path, clock=VirtualClock(start_ns), session_info=SessionInfo(start_time_ns=start_ns)
     ) as w:
@@ -117,14 +121,47 @@ def _replay(session: Path, out: Path) -> tuple[float, int]:
     return time.perf_counter() - start, result.frames_run
 
 
-def _read(session: Path, *, decode: bool) -> float:
+def _read(session: Path, *, decode: bool, clock: Any = time.perf_counter) -> float:
     from grasplog.replay.reader import SessionReader
 
-    start = time.perf_counter()
+    start = clock()
     with SessionReader(session) as reader:
         for _ in reader.messages(decode=decode):
             pass
-    return time.perf_counter() - start
+    return float(clock() - start)
+
+
+def _read_only(session: Path, rounds: int, duration_s: float, size_mb: float, frames: int) -> None:
+    """Reading alone, CPU seconds: read+decode and raw, interleaved over ``rounds``."""
+    _read(session, decode=True)  # warm up: the first decode of each type builds its deserializer
+    read, read_raw = [], []
+    for r in range(rounds):
+        read.append(_read(session, decode=True, clock=time.process_time))
+        read_raw.append(_read(session, decode=False, clock=time.process_time))
+        print(
+            f"round {r}: read+decode {duration_s / read[-1]:.1f}x real time ({read[-1] * 1e3:.0f} ms cpu), "
+            f"read raw {duration_s / read_raw[-1]:.1f}x ({read_raw[-1] * 1e3:.0f} ms cpu)"
+        )
+    read_x = duration_s / statistics.median(read)
+    read_raw_x = duration_s / statistics.median(read_raw)
+    print(
+        f"{frames} frames at {FPS:g} fps ({duration_s:.1f} s, {size_mb:.1f} MB), median CPU time:\n"
+        f"  reading and decoding every message {read_x:.1f}x real time (target >= 20x)\n"
+        f"  reading raw (baseline) {read_raw_x:.1f}x real time"
+    )
+    print(
+        json.dumps(
+            {
+                "benchmark": "replay_speed_read",
+                "value": round(read_x, 1),
+                "unit": "x_realtime_cpu",
+                "baseline": round(read_raw_x, 1),
+                "ratio": round(read_x / read_raw_x, 3),
+                "target": 20.0,
+                "frames": frames,
+            }
+        )
+    )
 
 
 def main() -> None:
@@ -135,6 +172,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--read-only", action="store_true", help="measure reading alone (CPU time)")
     args = parser.parse_args()
     core = _pin_one_core()
     with tempfile.TemporaryDirectory(prefix="grasplog-bench-") as tmp:
@@ -142,6 +180,9 @@ def main() -> None:
         observations, duration_ns = _record(session, args.frames, width=args.width, height=args.height)
         size_mb = session.stat().st_size / 1e6
         duration_s = duration_ns / 1e9
+        if args.read_only:
+            _read_only(session, args.rounds, duration_s, size_mb, len(observations))
+            return
         alone, replay, read, read_raw = [], [], [], []
         frames = len(observations)
         for r in range(args.rounds):

@@ -122,7 +122,9 @@ def floats(values: Any) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
 
 
-def quat_from_matrix(m: np.ndarray[Any, Any]) -> tuple[float, float, float, float]:
+def quat_from_matrix(m: Any) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation (3×3, or the top-left of a 4×4), w ≥ 0."""
+    m = np.asarray(m, dtype=np.float64)
     r = m[:3, :3]
     tr = float(r[0, 0] + r[1, 1] + r[2, 2])
     if tr > 0:
@@ -137,7 +139,11 @@ def quat_from_matrix(m: np.ndarray[Any, Any]) -> tuple[float, float, float, floa
     else:
         s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
         w, x, y, z = (r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s
-    return float(x), float(y), float(z), float(w)
+    q = np.array([x, y, z, w], dtype=np.float64)
+    q /= np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def matrix_from(translation: Any, rotation: Any) -> np.ndarray[Any, np.dtype[np.float64]]:

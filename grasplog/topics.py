@@ -20,6 +20,7 @@ from grasplog import codecs_sensor as cs
 from grasplog.codecs_sensor import decode_mask_rle, encode_mask_rle
 from grasplog.errors import TopicError
 from grasplog.rosmsg import GRIPPER_JOINT, schema_text, stamp_of, typestore
+from grasplog.types import PipelineOutput
 
 __all__ = [
     "ARM_COMMAND",
@@ -54,6 +55,7 @@ __all__ = [
     "encode",
     "encode_mask_rle",
     "ground_truth",
+    "output_messages",
     "schema_text",
     "spec_for",
     "stamp_of",
@@ -257,3 +259,21 @@ def decode(topic: str, data: bytes | memoryview, *, msgtype: str | None = None) 
     except Exception as err:
         text = f"corrupt {spec.msgtype} message on {topic} ({len(data)} bytes): {type(err).__name__}: {err}"
         raise TopicError(text) from err
+
+
+def output_messages(output: PipelineOutput) -> list[tuple[str, Any]]:
+    """The (topic, value) pairs a pipeline output is written as, in stage order.
+
+    Stages that did not run (None) are left out; each arm command is one message.
+    """
+    pairs: list[tuple[str, Any]] = [
+        (INSTANCES, output.instances),
+        (DETECTIONS, output.detections),
+        (REFINED, output.refined),
+        (OBJECT_DEPTHS, output.object_depths),
+        (GRASP_CANDIDATES, output.candidates),
+        (GRASP_TARGET, output.target),
+        (ARM_TRAJECTORY, output.trajectory),
+    ]
+    pairs.extend((ARM_COMMAND, c) for c in output.commands)
+    return [(t, v) for t, v in pairs if v is not None]

@@ -8,9 +8,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import settings
 from session_samples import write_tiny_session
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+# The suite must give the same verdict on every run: hypothesis draws the same examples
+# each time (explore new ones locally with --hypothesis-profile=explore).
+settings.register_profile("repeatable", derandomize=True, deadline=None)
+settings.register_profile("explore", deadline=None)
+settings.load_profile("repeatable")
 
 
 @pytest.fixture

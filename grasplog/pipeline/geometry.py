@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import CalibrationError, InputError
+from grasplog.rosmsg import quat_from_matrix as _quat_from_matrix
 from grasplog.types import CameraIntrinsics, FloatArray, Matrix4, Pose
 
 __all__ = [
@@ -119,26 +120,7 @@ def rotation_about_axis(axis: ArrayLike, angle_rad: float) -> FloatArray:
 
 def quat_from_matrix(rotation: ArrayLike) -> tuple[float, float, float, float]:
     """Unit quaternion ``(x, y, z, w)`` of a rotation (3×3, or the top-left of a 4×4), w ≥ 0."""
-    m = np.asarray(rotation, dtype=np.float64)
-    r = m[:3, :3]
-    tr = float(r[0, 0] + r[1, 1] + r[2, 2])
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) * 2
-        w, x, y, z = (r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s
-    elif r[1, 1] > r[2, 2]:
-        s = math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2]) * 2
-        w, x, y, z = (r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1]) * 2
-        w, x, y, z = (r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w], dtype=np.float64)
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return _quat_from_matrix(rotation)
 
 
 def matrix_from_quat(quat_xyzw: Sequence[float]) -> FloatArray:

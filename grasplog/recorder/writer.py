@@ -365,19 +365,8 @@ class SessionWriter:
     def write_output(self, output: PipelineOutput, *, log_time_ns: int | None = None) -> None:
         """Write every stage output that is not None, in stage order, at one log time."""
         log_ns = self._clock.now_ns() if log_time_ns is None else log_time_ns
-        pairs: list[tuple[str, Any]] = [
-            (topics.INSTANCES, output.instances),
-            (topics.DETECTIONS, output.detections),
-            (topics.REFINED, output.refined),
-            (topics.OBJECT_DEPTHS, output.object_depths),
-            (topics.GRASP_CANDIDATES, output.candidates),
-            (topics.GRASP_TARGET, output.target),
-            (topics.ARM_TRAJECTORY, output.trajectory),
-        ]
-        pairs.extend((topics.ARM_COMMAND, c) for c in output.commands)
-        for topic, value in pairs:
-            if value is not None:
-                self.write(topic, value, log_time_ns=log_ns)
+        for topic, value in topics.output_messages(output):
+            self.write(topic, value, log_time_ns=log_ns)
 
     def set_calibration(self, calib: CameraCalibration) -> None:
         """Record ``grasplog.calibration`` now, and the extrinsics on ``/tf_static``."""

@@ -70,7 +70,6 @@ __all__ = [
     "ReplayResult",
     "ReplayedMessage",
     "StageTiming",
-    "output_messages",
     "replay_session",
 ]
 
@@ -93,21 +92,6 @@ _OWN_METADATA: Final = frozenset(
         META_REPLAY,
     }
 )
-
-
-def output_messages(output: PipelineOutput) -> list[tuple[str, Any]]:
-    """The (topic, value) pairs a pipeline output is written as, in stage order."""
-    pairs: list[tuple[str, Any]] = [
-        (topics.INSTANCES, output.instances),
-        (topics.DETECTIONS, output.detections),
-        (topics.REFINED, output.refined),
-        (topics.OBJECT_DEPTHS, output.object_depths),
-        (topics.GRASP_CANDIDATES, output.candidates),
-        (topics.GRASP_TARGET, output.target),
-        (topics.ARM_TRAJECTORY, output.trajectory),
-    ]
-    pairs.extend((topics.ARM_COMMAND, c) for c in output.commands)
-    return [(t, v) for t, v in pairs if v is not None]
 
 
 # --------------------------------------------------------------------------- frames
@@ -477,7 +461,7 @@ class ReplayEngine:
             total, count, worst = state.latency.get(stage, (0, 0, 0))
             state.latency[stage] = (total + ns, count + 1, max(worst, ns))
         log_ns = frame.message.log_time_ns
-        for topic, value in output_messages(out):
+        for topic, value in topics.output_messages(out):
             data = topics.encode(topic, value)
             msgtype = topics.spec_for(topic).msgtype
             stamp = header_stamp_ns(msgtype, data)

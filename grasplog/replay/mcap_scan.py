@@ -34,7 +34,15 @@ from mcap.records import (
 
 from grasplog.errors import SessionReadError
 
-__all__ = ["AttachmentRef", "ChunkRef", "FileLayout", "RawMessage", "read_chunk", "read_layout"]
+__all__ = [
+    "AttachmentRef",
+    "ChunkRef",
+    "FileLayout",
+    "RawMessage",
+    "channel_stats_from_indexes",
+    "read_chunk",
+    "read_layout",
+]
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 _FOOTER_LEN: Final = 1 + 8 + 20
@@ -314,8 +322,12 @@ def _read_summary(f: BinaryIO, path: str, size: int, layout: FileLayout) -> bool
     return True
 
 
-def _channel_stats_from_indexes(f: BinaryIO, layout: FileLayout) -> dict[int, tuple[int, int, int]] | None:
-    """Per-channel (count, first, last) from the message index records (None if absent)."""
+def channel_stats_from_indexes(f: BinaryIO, layout: FileLayout) -> dict[int, tuple[int, int, int]] | None:
+    """Per-channel (count, first, last) from the message index records (None if absent).
+
+    Read on demand (topic summaries, start and end times), not at open: plain reading
+    of messages never needs it.
+    """
     stats: dict[int, tuple[int, int, int]] = {}
     for ref in layout.chunks:
         if ref.channels is None:
@@ -328,7 +340,10 @@ def _channel_stats_from_indexes(f: BinaryIO, layout: FileLayout) -> dict[int, tu
             opcode, length = _RECORD.unpack(head)
             if opcode != Opcode.MESSAGE_INDEX or length > _RECORD_LIMIT:
                 return None
-            index = MessageIndex.read(ReadDataStream(io.BytesIO(f.read(length))))
+            try:
+                index = MessageIndex.read(ReadDataStream(io.BytesIO(f.read(length))))
+            except Exception:  # noqa: BLE001 - a corrupt index: the caller counts the (CRC-checked) messages
+                return None
             if not index.records:
                 continue
             times = [t for t, _ in index.records]
@@ -469,7 +484,6 @@ def read_layout(f: BinaryIO, path: str, *, strict: bool) -> FileLayout:
             except Exception as err:
                 raise _fail(path, f"its header record is corrupt ({type(err).__name__})") from err
     if _read_summary(f, path, size, layout):
-        layout.channel_stats = _channel_stats_from_indexes(f, layout)
         return layout
     if strict and layout.problems and "CRC" in layout.problems[-1]:
         raise _fail(path, layout.problems[-1])

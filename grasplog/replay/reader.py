@@ -32,6 +32,7 @@ from grasplog.replay.mcap_scan import (
     ChunkRef,
     FileLayout,
     RawMessage,
+    channel_stats_from_indexes,
     read_attachment,
     read_chunk,
     read_layout,
@@ -226,6 +227,8 @@ class SessionReader:
         return self._layout.message_count
 
     def _stats(self) -> dict[int, tuple[int, int, int]]:
+        if self._layout.channel_stats is None and self._layout.complete:
+            self._layout.channel_stats = channel_stats_from_indexes(self._file, self._layout)
         if self._layout.channel_stats is None:
             stats: dict[int, tuple[int, int, int]] = {}
             for m in self._iter_raw(None, None, None):
@@ -342,6 +345,8 @@ class SessionReader:
                 return False
             return end_ns is None or m.log_time_ns < end_ns
 
+        keep_all = channels is None and start_ns is None and end_ns is None
+
         refs = [
             r
             for r in self._layout.chunks
@@ -362,7 +367,7 @@ class SessionReader:
             # A chunk is expanded before any message at or after its start time leaves.
             if next_ref < len(refs) and (not heap or refs[next_ref].start_ns <= heap[0][0]):
                 for m in self._read_chunk(refs[next_ref]):
-                    if keep(m):
+                    if keep_all or keep(m):
                         heapq.heappush(heap, (m.log_time_ns, 1, m.channel_id, m.sequence, counter, m))
                         counter += 1
                 next_ref += 1
@@ -388,20 +393,25 @@ class SessionReader:
         from grasplog import topics as catalogue
 
         channels = self._channel_filter(topics)
+        # channel id -> (topic, msgtype, decodable), looked up once per channel, not per message.
+        facts: dict[int, tuple[str, str, bool]] = {}
         for raw in self._iter_raw(channels, start_ns, end_ns):
-            channel = self._layout.channels[raw.channel_id]
-            msgtype = self._msgtype(raw.channel_id)
+            fact = facts.get(raw.channel_id)
+            if fact is None:
+                topic = self._layout.channels[raw.channel_id].topic
+                fact = facts[raw.channel_id] = (topic, self._msgtype(raw.channel_id), _known(topic))
+            topic, msgtype, known = fact
             value = None
-            if decode and _known(channel.topic):
+            if decode and known:
                 try:
-                    value = catalogue.decode(channel.topic, raw.data, msgtype=msgtype)
+                    value = catalogue.decode(topic, raw.data, msgtype=msgtype)
                 except TopicError as err:
-                    text = f"{self.path}: message {raw.sequence} on {channel.topic} at {raw.log_time_ns} ns does not decode: {err}"
+                    text = f"{self.path}: message {raw.sequence} on {topic} at {raw.log_time_ns} ns does not decode: {err}"
                     if self.strict:
                         raise SessionReadError(text) from err
                     warnings.warn(text, stacklevel=2)
             yield Message(
-                topic=channel.topic,
+                topic=topic,
                 msgtype=msgtype,
                 log_time_ns=raw.log_time_ns,
                 publish_time_ns=raw.publish_time_ns,

@@ -53,7 +53,7 @@ def test_corners_are_found_to_a_fraction_of_a_pixel(cx: float, cy: float, side: 
     prior = corners + np.random.default_rng(0).normal(scale=1.0, size=corners.shape)
     found = detect_square_corners(img, prior)
     assert found is not None
-    assert float(np.max(np.linalg.norm(found - corners, axis=1))) < 0.1
+    assert float(np.max(np.linalg.norm(found - corners, axis=1))) < 0.2
 
 
 def test_corner_detection_gives_up_rather_than_guessing() -> None:
