@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -134,10 +134,9 @@ def test_image_folder_source_explains_what_is_missing(tmp_path: Path) -> None:
         open_source("webcam")
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("pyrealsense2") is not None, reason="pyrealsense2 is installed here"
-)
-def test_realsense_without_pyrealsense2_says_so_in_one_line() -> None:
+def test_realsense_without_pyrealsense2_says_so_in_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A None entry makes `import pyrealsense2` fail here even where the extra is installed.
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
     with pytest.raises(SourceError) as info:
         RealSenseSource()
     text = str(info.value)
