@@ -44,8 +44,8 @@ def _options(output: Path, **kw: object) -> TrainOptions:
 
 def test_training_reduces_the_loss_and_is_bit_reproducible(tmp_path: Path) -> None:
     rng_before = torch.get_rng_state()
-    a = train_segmenter(_options(tmp_path / "a.pt"))
-    b = train_segmenter(_options(tmp_path / "b.pt"))
+    a = train_segmenter(_options(tmp_path / "a.pt", epochs=8))
+    b = train_segmenter(_options(tmp_path / "b.pt", epochs=8))
     assert torch.equal(torch.get_rng_state(), rng_before), "training must not touch the global generator"
     assert a.epoch_losses[-1] < 0.9 * a.epoch_losses[0]
     assert a.epoch_losses == b.epoch_losses

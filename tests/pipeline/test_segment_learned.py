@@ -28,7 +28,7 @@ from grasplog.pipeline.registry import StageContext
 from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
 from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
 
-SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8)
+SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8, head="centers")
 
 
 def _logits_from_targets(
@@ -42,22 +42,32 @@ def _logits_from_targets(
     heat = np.clip(t.heat, 1e-4, 1 - 1e-4)
     out[0, 1] = torch.from_numpy(np.log(heat / (1 - heat)))
     out[0, 2:4] = torch.from_numpy(t.offset)
+    first = 4
+    if spec.has_core:
+        core = np.clip(t.core, 1e-4, 1 - 1e-4)
+        out[0, 4] = torch.from_numpy(np.log(core / (1 - core)))
+        first = 5
     n_sub = len(spec.subcategories)
     for k, (sub, kind) in classes.items():
         m = torch.from_numpy(ids == k)
-        out[0, 4 + sub][m] = 6.0
-        out[0, 4 + n_sub + kind][m] = 6.0
+        out[0, first + sub][m] = 6.0
+        out[0, first + n_sub + kind][m] = 6.0
     return out
 
 
-def test_decoding_inverts_the_targets_of_touching_objects() -> None:
+@pytest.mark.parametrize(
+    ("head", "grouping"), [("centers", "centers"), ("core", "centers"), ("core", "core")]
+)
+def test_decoding_inverts_the_targets_of_touching_objects(head: str, grouping: str) -> None:
+    spec = replace(SMALL, head=head)
     ids = np.zeros((30, 40), np.uint8)
     ids[5:15, 4:20] = 1  # a bar
     ids[5:25, 20:30] = 2  # touching it on the right
     ids[20:28, 2:10] = 3
     classes = {1: (0, 0), 2: (3, 7), 3: (2, 4)}
-    raw = _logits_from_targets(SMALL, ids, classes)
-    found = decode_outputs(SMALL, raw, frame_width=80, frame_height=60, params=DecodeParams(min_area_px=10))
+    raw = _logits_from_targets(spec, ids, classes)
+    params = DecodeParams(min_area_px=10, grouping=grouping)  # type: ignore[arg-type]
+    found = decode_outputs(spec, raw, frame_width=80, frame_height=60, params=params)
     assert len(found) == 3
     full = np.kron(ids, np.ones((2, 2), np.uint8))
     by_sub = {inst.subcategory_index: inst for inst in found}
@@ -70,6 +80,32 @@ def test_decoding_inverts_the_targets_of_touching_objects() -> None:
         assert inst.kind_index == kind
         assert inst.score > 0.9
     assert by_sub[0].bbox_px == (8, 10, 40, 30)
+
+
+def test_core_target_peaks_inside_each_object_and_dips_where_they_touch() -> None:
+    spec = replace(SMALL, head="core")
+    ids = np.zeros((30, 40), np.uint8)
+    ids[5:15, 4:20] = 1
+    ids[5:15, 20:36] = 2  # same size, touching along x = 20
+    t = encode_targets(spec, ids, {1: (0, 0), 2: (0, 0)})
+    assert t.core[10, 12] == pytest.approx(1.0, abs=0.1)
+    assert t.core[10, 28] == pytest.approx(1.0, abs=0.1)
+    assert t.core[10, 19] < 0.25 and t.core[10, 20] < 0.25  # the seam between them
+    assert np.all(t.core[ids == 0] == 0)
+
+
+def test_core_grouping_needs_a_core_head() -> None:
+    raw = torch.zeros((1, SMALL.out_channels, 30, 40))
+    with pytest.raises(ModelError, match="core head"):
+        decode_outputs(SMALL, raw, frame_width=80, frame_height=60, params=DecodeParams(grouping="core"))
+
+
+def test_weights_without_a_head_field_load_as_the_centres_head() -> None:
+    data = SMALL.to_dict()
+    del data["head"]
+    assert ModelSpec.from_dict(data).head == "centers"
+    with pytest.raises(ModelError, match="head"):
+        replace(SMALL, head="nope")
 
 
 def test_decoding_an_empty_frame_gives_nothing() -> None:

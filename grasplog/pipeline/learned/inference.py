@@ -10,8 +10,12 @@ Decoding (bottom-up, Panoptic-DeepLab style) works at the network's output resol
 centre peaks are local maxima of the centre heatmap above ``center_threshold``; every
 foreground pixel votes for a centre with its predicted offset and joins the nearest
 peak; the instance's classes are the mean softmax over its pixels; its score is
-peak height × class confidence. Instance labels are then upsampled to the frame
-(nearest) and cut by the bilinearly upsampled foreground probability.
+peak height × class confidence. With a core head (``grouping="core"``) the seeds are
+instead the connected regions where the distance-to-edge channel exceeds
+``core_threshold``, every foreground pixel joins its nearest seed, and the score is the
+seed's peak core probability × its mean foreground probability × class confidence.
+Instance labels are then upsampled to the frame (nearest) and cut by the bilinearly
+upsampled foreground probability.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812 - the conventional alias
 
+from grasplog.errors import ModelError
 from grasplog.pipeline.learned.model import ModelSpec, split_outputs
 
 __all__ = [
@@ -51,9 +56,13 @@ class DecodeParams:
             (σ 1.5 output px) and normalised so that a compact object's centre scores ~1.
         grouping: ``centers``: every foreground pixel joins the peak its vote is nearest
             to; ``components``: connected foreground regions are the instances, split only
-            where their pixels vote for different peaks.
+            where their pixels vote for different peaks; ``core``: connected regions of
+            the distance-to-edge channel above ``core_threshold`` are the seeds and every
+            foreground pixel joins the nearest one (core heads only).
         merge_fraction: With ``components``, pieces below this share of their region
             rejoin its largest piece.
+        core_threshold: With ``core``, the core probability a seed pixel exceeds.
+        min_seed_px: With ``core``, seeds smaller than this (output pixels) are ignored.
     """
 
     fg_threshold: float = 0.5
@@ -62,8 +71,10 @@ class DecodeParams:
     max_instances: int = 48
     min_area_px: int = 80
     vote_weight: float = 0.0
-    grouping: Literal["centers", "components"] = "centers"
+    grouping: Literal["centers", "components", "core"] = "centers"
     merge_fraction: float = 0.2
+    core_threshold: float = 0.5
+    min_seed_px: int = 2
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -179,6 +190,31 @@ def _component_labels(
     return relabel[target[inverse]].reshape(h, w)
 
 
+def _core_labels(
+    fg_pixels: npt.NDArray[np.bool_], core: npt.NDArray[np.float32], params: DecodeParams
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+    """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value."""
+    seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
+    n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(seeds, connectivity=8)
+    keep = np.zeros(n_cc, np.int32)
+    big = [c for c in range(1, n_cc) if stats[c, cv2.CC_STAT_AREA] >= params.min_seed_px]
+    keep[big] = np.arange(1, len(big) + 1, dtype=np.int32)
+    seed_labels = keep[cc]
+    peak = np.zeros(len(big) + 1, np.float32)
+    if not big:
+        return np.zeros(fg_pixels.shape, np.int32), peak[1:]
+    np.maximum.at(peak, seed_labels.reshape(-1), core.reshape(-1))
+    # every other pixel takes the label of its nearest seed pixel (Voronoi over the seeds)
+    _, voronoi = cv2.distanceTransformWithLabels(
+        (seed_labels == 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    to_label = np.zeros(int(voronoi.max()) + 1, np.int32)
+    seed_mask = seed_labels > 0
+    to_label[voronoi[seed_mask]] = seed_labels[seed_mask]
+    labels = np.where(fg_pixels | seed_mask, to_label[voronoi], 0).astype(np.int32)
+    return labels, peak[1:]
+
+
 def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
     """(K, 2) integer (y, x) of the centre peaks, highest first."""
     k = params.nms_kernel_px
@@ -203,8 +239,25 @@ def decode_outputs(
     """Instances of one frame from the network output ``raw`` (1×C×h×w), highest score first."""
     out = split_outputs(spec, raw.float())
     fg = torch.sigmoid(out["fg"][0, 0])
-    heat = torch.sigmoid(out["center"][0, 0])
     h, w = fg.shape
+    if params.grouping == "core":
+        if "core" not in out:
+            msg = "grouping 'core' needs a network with a core head (ModelSpec.head = 'core'); use grouping 'centers' with these weights"
+            raise ModelError(msg)
+        core = torch.sigmoid(out["core"][0, 0]).numpy()
+        labels_np, core_peak = _core_labels((fg > params.fg_threshold).numpy(), core, params)
+        return _instances(
+            spec,
+            out,
+            fg,
+            torch.from_numpy(labels_np.astype(np.int64)),
+            None,
+            frame_width=frame_width,
+            frame_height=frame_height,
+            params=params,
+            core_peak=core_peak,
+        )
+    heat = torch.sigmoid(out["center"][0, 0])
     ys = torch.arange(h, dtype=torch.float32)[:, None].expand(h, w)
     xs = torch.arange(w, dtype=torch.float32)[None, :].expand(h, w)
     offset = out["offset"][0] * spec.offset_scale
@@ -220,6 +273,33 @@ def decode_outputs(
         labels = torch.where(fg_pixels, _nearest_peak(peaks, vote_y, vote_x, h, w) + 1, 0)
     else:
         labels = _component_labels(fg_pixels, peaks, vote_y, vote_x, params.merge_fraction)
+    return _instances(
+        spec,
+        out,
+        fg,
+        labels,
+        heat[peaks[:, 0], peaks[:, 1]] if params.grouping == "centers" else None,
+        frame_width=frame_width,
+        frame_height=frame_height,
+        params=params,
+        core_peak=None,
+    )
+
+
+def _instances(
+    spec: ModelSpec,
+    out: dict[str, torch.Tensor],
+    fg: torch.Tensor,
+    labels: torch.Tensor,
+    peak_heat: torch.Tensor | None,
+    *,
+    frame_width: int,
+    frame_height: int,
+    params: DecodeParams,
+    core_peak: npt.NDArray[np.float32] | None,
+) -> list[RawInstance]:
+    """Masks, boxes, classes and scores of labelled instances (labels h×w, 0 = none)."""
+    h, w = fg.shape
     flat = labels.reshape(-1)
     n = int(flat.max())
     if n == 0:
@@ -233,10 +313,12 @@ def decode_outputs(
     denom = area.clamp(min=1.0)[:, None]
     sub_mean = onehot @ sub_prob.T / denom
     kind_mean = onehot @ kind_prob.T / denom
-    if params.grouping == "centers":
-        confidence = heat[peaks[:, 0], peaks[:, 1]]
+    if peak_heat is not None:
+        confidence = peak_heat
     else:  # mean foreground probability of the instance
         confidence = (onehot @ fg.reshape(-1)) / denom[:, 0]
+        if core_peak is not None:
+            confidence = confidence * torch.from_numpy(core_peak)
 
     label_np = labels.numpy().astype(np.uint16)
     grown = cv2.dilate(label_np, np.ones((3, 3), np.uint8))

@@ -13,7 +13,11 @@ that predicts, per output pixel (Panoptic-DeepLab style, decoded in
 - ``offset``: 2 channels, (dx, dy) from the pixel to its object's centre, in output
   pixels divided by ``offset_scale``;
 - ``subcategory``: logits over :data:`SUBCATEGORY_CLASSES` (seed 000's seven types);
-- ``kind``: logits over the object kinds of the synthetic cell (``spec.kinds``).
+- ``kind``: logits over the object kinds of the synthetic cell (``spec.kinds``);
+- ``core`` (``head == "core"`` only): logit of the pixel's distance to its object's edge,
+  divided by the object's largest such distance (1 on the medial axis, 0 at the edge and
+  on the background). Thresholding it gives one seed per object even where objects touch
+  or overlap, which a small network learns far more easily than the centre offsets.
 
 This module imports torch at import time; only the learned stages import it, and only
 when they are built.
@@ -34,12 +38,16 @@ from grasplog.types import SUBCATEGORIES, Subcategory
 
 __all__ = [
     "DEFAULT_KINDS",
+    "HEADS",
     "SUBCATEGORY_CLASSES",
     "ModelSpec",
     "SegmenterNet",
     "build_model",
     "split_outputs",
 ]
+
+#: Output heads a network can have (:attr:`ModelSpec.head`).
+HEADS: Final[tuple[str, ...]] = ("centers", "core")
 
 #: The seven subcategories of seed 000, in head order.
 SUBCATEGORY_CLASSES: Final[tuple[Subcategory, ...]] = SUBCATEGORIES
@@ -76,6 +84,8 @@ class ModelSpec:
         kinds: Object-kind class names, in head order.
         offset_scale: Offsets are predicted in output pixels divided by this.
         depth_scale_m: The depth channel is (table depth - depth) / this (m).
+        head: ``centers`` (centre heatmap + offsets, segmenter-v2) or ``core``
+            (the same plus the distance-to-edge channel, decoded from it).
     """
 
     input_width: int = 384
@@ -86,14 +96,25 @@ class ModelSpec:
     kinds: tuple[str, ...] = DEFAULT_KINDS
     offset_scale: float = 16.0
     depth_scale_m: float = 0.1
+    head: str = "core"
+
+    def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            msg = f"model head must be one of {', '.join(HEADS)}, got {self.head!r}"
+            raise ModelError(msg)
 
     @property
     def in_channels(self) -> int:
         return 5
 
     @property
+    def has_core(self) -> bool:
+        """Whether the network predicts the distance-to-edge channel."""
+        return self.head == "core"
+
+    @property
     def out_channels(self) -> int:
-        return 4 + len(self.subcategories) + len(self.kinds)
+        return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (tuples become lists)."""
@@ -111,6 +132,7 @@ class ModelSpec:
             msg = f"the weights file's model spec has unknown key(s) {', '.join(unknown)}; it was written by a newer grasplog, upgrade it"
             raise ModelError(msg)
         values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values.setdefault("head", "centers")  # files written before the core head existed
         try:
             return cls(**values)
         except TypeError as err:
@@ -167,6 +189,8 @@ class SegmenterNet(nn.Module):
             assert self.head.bias is not None
             self.head.bias[0] = -2.5
             self.head.bias[1] = -2.19
+            if spec.has_core:
+                self.head.bias[4] = -2.5
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x0 = self.stem(x)
@@ -191,12 +215,16 @@ def build_model(spec: ModelSpec) -> SegmenterNet:
 
 def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]:
     """Name the head's channels: ``fg``, ``center`` (N×1×h×w), ``offset`` (N×2×h×w),
-    ``subcategory`` and ``kind`` (class logits)."""
+    ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits)."""
     n_sub = len(spec.subcategories)
-    return {
+    first = 4 + int(spec.has_core)
+    parts = {
         "fg": out[:, 0:1],
         "center": out[:, 1:2],
         "offset": out[:, 2:4],
-        "subcategory": out[:, 4 : 4 + n_sub],
-        "kind": out[:, 4 + n_sub :],
+        "subcategory": out[:, first : first + n_sub],
+        "kind": out[:, first + n_sub :],
     }
+    if spec.has_core:
+        parts["core"] = out[:, 4:5]
+    return parts

@@ -3,11 +3,16 @@
 Targets live at the network's output resolution (half the input): foreground, a
 Gaussian centre heatmap (σ = ``sigma_px`` output pixels, exactly 1 at each instance's
 centroid pixel), the offset from each object pixel to its centroid (output pixels /
-``spec.offset_scale``), and per-pixel class indices (-100 = ignored background).
+``spec.offset_scale``), per-pixel class indices (-100 = ignored background) and, for
+core heads, the distance to the object's edge divided by the object's largest one
+(computed on each instance's own visible mask, so touching and overlapping objects are
+separated by a valley of low values).
 
 The loss sums binary cross-entropy on foreground, CenterNet's penalty-reduced focal loss
-on the heatmap, L1 on the offsets of object pixels, and cross-entropy on both class heads
-over object pixels.
+on the heatmap, L1 on the offsets of object pixels, cross-entropy on both class heads
+over object pixels and, for core heads, binary cross-entropy on the soft core target
+(object pixels weighted ``CORE_OBJECT_WEIGHT`` against background pixels) plus a soft
+Dice term on the foreground, which keeps small objects from fading into the background.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -22,10 +28,21 @@ import torch.nn.functional as F  # noqa: N812 - the conventional alias
 
 from grasplog.pipeline.learned.model import ModelSpec, split_outputs
 
-__all__ = ["IGNORE_INDEX", "LossParts", "Targets", "encode_targets", "segmenter_loss", "stack_targets"]
+__all__ = [
+    "CORE_OBJECT_WEIGHT",
+    "IGNORE_INDEX",
+    "LossParts",
+    "Targets",
+    "encode_targets",
+    "segmenter_loss",
+    "stack_targets",
+]
 
 #: Class index of pixels the class heads are not trained on.
 IGNORE_INDEX = -100
+
+#: Weight of object pixels against background pixels in the core loss.
+CORE_OBJECT_WEIGHT = 4.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -37,6 +54,20 @@ class Targets:
     offset: npt.NDArray[np.float32]
     subcategory: npt.NDArray[np.int64]
     kind: npt.NDArray[np.int64]
+    core: npt.NDArray[np.float32]
+
+
+def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
+    """Distance to the mask's edge (L2, pixels) / its maximum, over the mask's bounding box."""
+    rows, cols = np.nonzero(mask)
+    y0, y1 = max(0, int(rows.min()) - 1), int(rows.max()) + 2
+    x0, x1 = max(0, int(cols.min()) - 1), int(cols.max()) + 2
+    box = mask[y0:y1, x0:x1].astype(np.uint8)
+    dist = cv2.distanceTransform(np.pad(box, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    peak = float(dist.max())
+    out = np.zeros(mask.shape, np.float32)
+    out[y0:y1, x0:x1] = dist / np.float32(max(peak, 1.0))
+    return out
 
 
 def encode_targets(
@@ -61,6 +92,7 @@ def encode_targets(
     offset = np.zeros((2, h, w), np.float32)
     sub = np.full((h, w), IGNORE_INDEX, np.int64)
     kind = np.full((h, w), IGNORE_INDEX, np.int64)
+    core = np.zeros((h, w), np.float32)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     for instance_id, (sub_i, kind_i) in sorted(classes.items()):
         mask = ids == instance_id
@@ -72,6 +104,8 @@ def encode_targets(
         fg[mask] = 1.0
         sub[mask] = sub_i
         kind[mask] = kind_i
+        if spec.has_core:
+            np.maximum(core, _core_target(mask), out=core)
         offset[0][mask] = (cx - cols) / spec.offset_scale
         offset[1][mask] = (cy - rows) / spec.offset_scale
         r = int(np.ceil(3 * sigma_px))
@@ -82,7 +116,7 @@ def encode_targets(
             -((yy[y0:y1, x0:x1] - iy) ** 2 + (xx[y0:y1, x0:x1] - ix) ** 2) / np.float32(2 * sigma_px**2)
         )
         np.maximum(heat[y0:y1, x0:x1], g, out=heat[y0:y1, x0:x1])
-    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind)
+    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core)
 
 
 def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
@@ -93,6 +127,7 @@ def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
         "offset": torch.from_numpy(np.stack([t.offset for t in targets])),
         "subcategory": torch.from_numpy(np.stack([t.subcategory for t in targets])),
         "kind": torch.from_numpy(np.stack([t.kind for t in targets])),
+        "core": torch.from_numpy(np.stack([t.core for t in targets]))[:, None],
     }
 
 
@@ -106,6 +141,7 @@ class LossParts:
     offset: float
     subcategory: float
     kind: float
+    core: float
 
 
 def _focal(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -132,7 +168,26 @@ def segmenter_loss(
     else:
         sub_loss = out["subcategory"].sum() * 0.0
         kind_loss = out["kind"].sum() * 0.0
-    total = fg_loss + center_loss + 4.0 * offset_loss + 0.5 * (sub_loss + kind_loss)
+    # the core head decodes from the core channel: its offsets are an auxiliary task
+    offset_weight = 1.0 if spec.has_core else 4.0
+    total = fg_loss + center_loss + offset_weight * offset_loss + 0.5 * (sub_loss + kind_loss)
+    if spec.has_core:
+        # soft Dice on the foreground: BCE alone lets small objects (a few % of the pixels) fade
+        prob = torch.sigmoid(out["fg"])
+        inter = (prob * batch["fg"]).sum(dim=(1, 2, 3))
+        dice = 1.0 - (2.0 * inter + 1.0) / (prob.sum(dim=(1, 2, 3)) + batch["fg"].sum(dim=(1, 2, 3)) + 1.0)
+        fg_loss = fg_loss + dice.mean()
+        total = total + dice.mean()
+        core_weight = 1.0 + (CORE_OBJECT_WEIGHT - 1.0) * weight
+        core_loss = (
+            F.binary_cross_entropy_with_logits(
+                out["core"], batch["core"], weight=core_weight, reduction="sum"
+            )
+            / core_weight.sum()
+        )
+        total = total + 2.0 * core_loss
+    else:
+        core_loss = total.new_zeros(())
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),
@@ -140,5 +195,6 @@ def segmenter_loss(
         offset=float(offset_loss.detach()),
         subcategory=float(sub_loss.detach()),
         kind=float(kind_loss.detach()),
+        core=float(core_loss.detach()),
     )
     return total, parts

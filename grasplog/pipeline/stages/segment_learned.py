@@ -46,17 +46,24 @@ class LearnedSegmentConfig:
     """At most this many instances per frame."""
     vote_weight: float = 1.0
     """Weight of the offset-vote density beside the centre heatmap when finding instances (0 = heatmap only)."""
-    grouping: Literal["centers", "components"] = "centers"
-    """centers: pixels join the centre they vote for; components: connected foreground regions, split by votes."""
+    grouping: Literal["auto", "centers", "components", "core"] = "auto"
+    """auto: core when the network has a core head, else centers; centers: pixels join the centre they vote for; components: connected foreground regions, split by votes; core: seeds from the distance-to-edge channel."""
     merge_fraction: float = 0.2
     """With components: a piece below this share of its region rejoins the region's largest piece."""
+    core_threshold: float = 0.5
+    """With core: the distance-to-edge probability a seed pixel exceeds."""
+    min_seed_px: int = 2
+    """With core: seeds smaller than this (network output pixels) are ignored."""
 
     def validate(self) -> None:
-        for name in ("score_threshold", "fg_threshold", "center_threshold"):
+        for name in ("score_threshold", "fg_threshold", "center_threshold", "core_threshold"):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
                 msg = f"segment.{name} must be in [0, 1), got {value}"
                 raise ConfigError(msg)
+        if self.min_seed_px < 1:
+            msg = f"segment.min_seed_px must be >= 1, got {self.min_seed_px}"
+            raise ConfigError(msg)
         if self.min_area_px < 1 or self.max_instances < 1:
             msg = f"segment.min_area_px and segment.max_instances must be >= 1, got {self.min_area_px} and {self.max_instances}"
             raise ConfigError(msg)
@@ -111,6 +118,12 @@ class LearnedSegmenter:
             msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
             raise ModelError(msg) from err
         model.eval()
+        grouping = config.grouping
+        if grouping == "auto":
+            grouping = "core" if self.spec.has_core else "centers"
+        elif grouping == "core" and not self.spec.has_core:
+            msg = f"segment.grouping = 'core' needs weights with a core head, and {path} has none; use grouping 'auto' or 'centers'"
+            raise ConfigError(msg)
         self._model: SegmenterNet = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self._params: DecodeParams = DecodeParams(
             fg_threshold=config.fg_threshold,
@@ -118,8 +131,10 @@ class LearnedSegmenter:
             min_area_px=config.min_area_px,
             max_instances=config.max_instances,
             vote_weight=config.vote_weight,
-            grouping=config.grouping,
+            grouping=grouping,
             merge_fraction=config.merge_fraction,
+            core_threshold=config.core_threshold,
+            min_seed_px=config.min_seed_px,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
