@@ -4,9 +4,10 @@ Runs ``segment.learned`` with ``pipeline.threads = 1`` (torch pinned to one intr
 thread, deterministic algorithms on) on rendered bench-v1 frames, so decoding sees
 real instance counts, and reports the median and the minimum over the frames, split
 into network input, forward pass and decoding. The classical segmenter runs on the same
-frames in the same process as the baseline. Figures swing 1.5-2.5× with the machine's
-load (DESIGN.md §8): the minimum is the figure of an idle core, the median the one the
-run saw; the load average is printed beside them.
+frames in the same process as the baseline. Latencies are the calling thread's CPU time
+(``time.thread_time``; torch runs its one intra-op thread in the caller), which is the
+latency of an idle core: wall time on this shared machine also counts the time other
+processes hold the core. The load average is printed beside them.
 
 Usage::
 
@@ -76,18 +77,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     counts = []
     for scene in scenes:
         obs = scene.observation
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         dets = learned.segment(obs)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         total.append(t1 - t0)
         counts.append(len(dets))
         # the same work split into its parts
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         x = torch.from_numpy(prepare_input(learned.spec, obs.color.rgb(), depth_in_color_frame(obs)))[None]
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         with torch.inference_mode():
             raw = learned.network(x.contiguous(memory_format=torch.channels_last))
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         decode_outputs(
             learned.spec,
             raw,
@@ -95,13 +96,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             frame_height=obs.color.height,
             params=learned.decode_params,
         )
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         prep.append(t1 - t0)
         fwd.append(t2 - t1)
         dec.append(t3 - t2)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         classical.segment(obs)
-        base.append(time.perf_counter() - t0)
+        base.append(time.thread_time() - t0)
     print(f"{len(scenes)} frames of 640×480, {np.mean(counts):.1f} detections per frame")
     print(f"{'part':<22} {'median ms':>10} {'min ms':>8}")
     for name, values in (

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from grasplog import __version__
-from grasplog.errors import GrasplogError
+from grasplog.errors import GrasplogError, InputError
 
 __all__ = ["main"]
 
@@ -152,8 +152,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from grasplog.datasets.training import TrainOptions, train_segmenter
+    from grasplog.pipeline.learned.model import ModelSpec
 
+    if args.input_width < 64 or args.input_width % 32:
+        msg = (
+            f"--input-width must be a multiple of 32 and at least 64, got {args.input_width}; try 384 or 512"
+        )
+        raise InputError(msg)
     options = TrainOptions(
+        spec=ModelSpec(input_width=args.input_width),
         output=Path(args.output),
         scenes=args.scenes,
         epochs=args.epochs,
@@ -377,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--input-width", type=int, default=512, help="network input width in px (multiple of 32; default 512)"
+    )
     p.add_argument("--no-augment", action="store_true", help="ablation: no augmentation")
     p.add_argument(
         "--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds"

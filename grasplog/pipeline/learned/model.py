@@ -2,9 +2,11 @@
 
 Design (measured on this machine; see ``benchmarks/segmenter_speed.py``): the colour
 frame and its depth (mapped onto the colour grid) are resized to ``input_width`` pixels
-wide (384, 0.6 of a 640×480 frame), five input channels (RGB, depth above the table, depth
-valid), a MobileNet-like encoder of depthwise-separable convolutions down to 1/32, an
-FPN-like decoder back to 1/2 of the input (0.3 of a 640×480 frame), and one 1×1 head
+wide (512 by default, 0.8 of a 640×480 frame; segmenter-v2 used 384: the forward pass
+costs 34 ms at 512 against 18 ms at 384 on one core, and training steps cost the same,
+since they run on fixed-size crops), five input channels (RGB, depth above the table,
+depth valid), a MobileNet-like encoder of depthwise-separable convolutions down to 1/32,
+an FPN-like decoder back to 1/2 of the input, and one 1×1 head
 that predicts, per output pixel (Panoptic-DeepLab style, decoded in
 :mod:`grasplog.pipeline.learned.inference`):
 
@@ -88,7 +90,7 @@ class ModelSpec:
             (the same plus the distance-to-edge channel, decoded from it).
     """
 
-    input_width: int = 384
+    input_width: int = 512
     widths: tuple[int, int, int, int, int] = (16, 24, 48, 96, 128)
     decoder_channels: int = 64
     head_channels: int = 32
