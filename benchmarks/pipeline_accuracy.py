@@ -9,9 +9,27 @@ then it reports
 
 - detection recall and mean mask IoU of the matched objects;
 - Cornell grasp success (IoU > 0.25 and closing axes within 30°, against any of an
-  object's truth rectangles) on isolated-scenario and stacked-scenario scenes (and the
+  object's positive rectangles) on isolated-scenario and stacked-scenario scenes (and the
   two others of bench-v1), for the configured rules and for seed 002's rotation search
-  everywhere (the baseline);
+  everywhere (the baseline), by two truths side by side:
+
+  - ``any-rect`` (the headline, Cornell's definition): the object's positive set
+    ``ObjectTruth.positives()``: its grasps (the single-rect truth) and, along a part
+    of constant section (a lying bottle's cylinder, a pen's shaft, a handle), the same
+    grasp every 10 mm where its jaws close on the visible object (≥ 75 % of the object
+    under the rectangle visible; a copy over a part another object hides is no grasp).
+    The Cornell dataset marks several positive rectangles along each object's graspable
+    parts and counts a prediction right when it matches any one of them (Jiang, Moseson
+    & Saxena 2011; Lenz et al. 2015); one rectangle at a 15 cm bottle body's middle is
+    stricter than that metric. The set contains the single-rect truth, so any-rect ≥
+    single-rect object by object; a row ``visible positives only`` also drops the
+    grasps of ``ObjectTruth.grasps`` that are hidden (stricter still);
+  - ``single-rect`` (the figure reported before): the object's grasps only
+    (``ObjectTruth.grasps``: one per graspable part, hidden or not).
+
+  Subsets: ``all`` objects; ``visible``: a single-rect grasp's centre is on the
+  object's visible mask; ``graspable``: the object has at least one visible positive;
+  ``target``: the scene's nearest object;
 - grasp centre error (mm at the object's true depth);
 - per-object depth error of every imputation method in seed 002 Table 5's layout, by
   object kind, and the nearest-object (target) accuracy per method; the seed's ``skip``
@@ -41,7 +59,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from grasplog.datasets.synthetic import ObjectTruth, Scene, make_scene
+from grasplog.datasets.synthetic import GraspRect, ObjectTruth, Scene, make_scene
 from grasplog.pipeline.config import resolve_config
 from grasplog.pipeline.core import Pipeline
 from grasplog.pipeline.cornell import GraspRectangle, cornell_match
@@ -67,11 +85,13 @@ def symmetry_of(truth: ObjectTruth) -> int | None:
     return SYMMETRY.get(truth.kind)
 
 
-def truth_rectangles(truth: ObjectTruth, pred: Grasp) -> list[GraspRectangle]:
-    """The object's truth rectangles, symmetric ones turned towards the prediction."""
+def truth_rectangles(
+    truth: ObjectTruth, pred: Grasp, *, rects: tuple[GraspRect, ...] | None = None
+) -> list[GraspRectangle]:
+    """The object's truth rectangles (default its grasps), symmetric ones turned towards the prediction."""
     order = symmetry_of(truth)
-    rects = []
-    for g in truth.grasps:
+    out = []
+    for g in truth.grasps if rects is None else rects:
         angle = g.angle_rad
         if order == 0:
             angle = pred.angle_rad
@@ -79,8 +99,8 @@ def truth_rectangles(truth: ObjectTruth, pred: Grasp) -> list[GraspRectangle]:
             step = 2 * math.pi / order  # a hexagon's flats repeat every 60°
             k = round(normalize_angle_rad(pred.angle_rad - g.angle_rad) / step)
             angle = g.angle_rad + k * step
-        rects.append(GraspRectangle(g.center_px, angle, g.width_px, g.jaw_px))
-    return rects
+        out.append(GraspRectangle(g.center_px, angle, g.width_px, g.jaw_px))
+    return out
 
 
 def grasp_visible(truth: ObjectTruth) -> bool:
@@ -150,7 +170,9 @@ class Tally:
     matched: int = 0
     mask_ious: list[float] = field(default_factory=list)
     # (variant, subset) → scenario → successes; subsets: all, visible (the truth grasp's
-    # centre is on the object's visible mask), target (the scene's nearest object).
+    # centre is on the object's visible mask), target (the scene's nearest object), with
+    # the single-rect truth; any:all, any:graspable (a visible positive), any:target with
+    # the any-rect truth (the module doc).
     cornell: dict[tuple[str, str], dict[str, list[bool]]] = field(
         default_factory=lambda: defaultdict(lambda: defaultdict(list))
     )
@@ -167,6 +189,9 @@ class Tally:
     feasible_agree: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
     centre_mm_by: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
     standing_cornell: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    by_kind_any: dict[str, list[bool]] = field(default_factory=lambda: defaultdict(list))
+    # Pipeline runs: the pipeline's own grasps equal to the rules variant's here (same masks).
+    pipeline_same: list[bool] = field(default_factory=list)
 
 
 def _grasp_variants() -> dict[str, Any]:
@@ -178,6 +203,7 @@ def _grasp_variants() -> dict[str, Any]:
         "rules_pinhole": info.factory(info.config_cls(opening="pinhole"), context),
         "rules_lsd08": info.factory(info.config_cls(lsd_scale=0.8), context),
         "rules_silhouette_centre": info.factory(info.config_cls(columnar_center="rule"), context),
+        "rules_no_visible_body": info.factory(info.config_cls(visible_body=False), context),
     }
 
 
@@ -189,6 +215,7 @@ VARIANTS = {
     "rules_pinhole": "rules, pinhole opening",
     "rules_lsd08": "rules, LSD at scale 0.8",
     "rules_silhouette_centre": "rules, silhouette centre",
+    "rules_no_visible_body": "rules, no visible-body step",
 }
 
 
@@ -209,7 +236,8 @@ def evaluate(args: argparse.Namespace) -> Tally:
         if args.oracle_masks:
             detections = scene.ground_truth_detections()
         else:
-            detections = refined_detections(pipeline.run(obs), obs.color.width, obs.color.height)
+            out = pipeline.run(obs)
+            detections = refined_detections(out, obs.color.width, obs.color.height)
         matches = match_detections(scene, detections)
         visible = [t for t in scene.truth if t.mask.any()]
         tally.visible += len(visible)
@@ -218,6 +246,13 @@ def evaluate(args: argparse.Namespace) -> Tally:
         depths = depth_stage(obs, detections)
         depth_by_id = {o.instance_id: o for o in depths.objects}
         grasps = {name: stage(obs, detections, depths) for name, stage in grasp_stages.items()}
+        if not args.oracle_masks and out.candidates is not None:
+            # The grasp stage in the pipeline saw refine's masks; here they come back from the
+            # refined instance image: check that both give the same grasps.
+            own = {(g.instance_id, g.center_px, g.angle_rad) for g in out.candidates.grasps}
+            tally.pipeline_same.extend(
+                (g.instance_id, g.center_px, g.angle_rad) in own for g in grasps["rules"].grasps
+            )
         grasp_by_id = {name: {g.instance_id: g for g in ga.grasps} for name, ga in grasps.items()}
         truth_by_id = {t.instance_id: t for t in visible}
         # Nearest-object target per method, over the matched objects only.
@@ -240,6 +275,9 @@ def evaluate(args: argparse.Namespace) -> Tally:
                     tally.depth_est[truth.kind][method].append(obj.value(method))
             for name, by_id in grasp_by_id.items():
                 pred = by_id.get(did)
+                positives = truth.positives()
+                visible_positives = truth.positives(visible_only=True)
+                ok_any = ok_strict = False
                 if pred is None or not truth.grasps:
                     ok = False
                 else:
@@ -252,6 +290,13 @@ def evaluate(args: argparse.Namespace) -> Tally:
                     )
                     pred_rect = GraspRectangle(pred.center_px, pred.angle_rad, pred.width_px, jaw_px)
                     ok = any(cornell_match(pred_rect, r) for r in truth_rectangles(truth, pred))
+                    ok_any = any(
+                        cornell_match(pred_rect, r) for r in truth_rectangles(truth, pred, rects=positives)
+                    )
+                    ok_strict = any(
+                        cornell_match(pred_rect, r)
+                        for r in truth_rectangles(truth, pred, rects=visible_positives)
+                    )
                     nearest = min(
                         truth.grasps,
                         key=lambda g: abs(normalize_angle_rad(g.angle_rad - pred.angle_rad)),
@@ -283,8 +328,16 @@ def evaluate(args: argparse.Namespace) -> Tally:
                     tally.cornell[name, "visible"][scenario].append(ok)
                 if tid == true_target:
                     tally.cornell[name, "target"][scenario].append(ok)
+                tally.cornell[name, "any:all"][scenario].append(ok_any)
+                tally.cornell[name, "strict:all"][scenario].append(ok_strict)
+                if visible_positives:
+                    tally.cornell[name, "any:graspable"][scenario].append(ok_any)
+                    tally.cornell[name, "strict:graspable"][scenario].append(ok_strict)
+                if tid == true_target:
+                    tally.cornell[name, "any:target"][scenario].append(ok_any)
                 if name == "rules":
                     tally.by_kind_cornell[truth.kind].append(ok)
+                    tally.by_kind_any[truth.kind].append(ok_any)
                 standing = truth.kind == "bottle" and truth.spec is not None and not truth.spec.lying
                 if standing:
                     tally.standing_cornell[name].append(ok)
@@ -313,7 +366,10 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
     print(
         "Cornell success (%), by scenario          " + "".join(f"{s:>10}" for s in SCENARIOS) + "       all"
     )
-    for subset in ("all", "visible", "target"):
+    print(
+        "  any-rect truth (Cornell: any of the object's positives, its grasps and their visible sliding copies):"
+    )
+    for subset in ("any:all", "any:graspable", "any:target", "all", "visible", "target"):
         for name, variant_label in VARIANTS.items():
             per = tally.cornell[name, subset]
             cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
@@ -322,13 +378,28 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
             print(f"  {label:<42}{cells}{_pct(_rate(everything)):>10}")
         counts = "".join(f"{len(tally.cornell['rules', subset][s]):>10}" for s in SCENARIOS)
         print(f"  {subset + ': objects':<40}{counts}")
+        if subset == "any:target":
+            for strict in ("strict:all", "strict:graspable"):
+                per = tally.cornell["rules", strict]
+                cells = "".join(f"{_pct(_rate(per[s])):>10}" for s in SCENARIOS)
+                everything = [v for s in SCENARIOS for v in per[s]]
+                label = f"{strict.split(':')[1]}: rules, visible positives only"
+                print(f"  {label:<42}{cells}{_pct(_rate(everything)):>10}")
+            print("  single-rect truth (the object's grasps only, as reported before):")
     raw = "".join(f"{_pct(_rate(tally.cornell_raw[s])):>10}" for s in SCENARIOS)
     print(f"  {'all: rules, symmetric truth not turned':<40}{raw}")
     print()
-    print("Cornell success (%) of the rules by kind:")
+    print("Cornell success (%) of the rules by kind:    any-rect  single-rect")
     for kind in sorted(tally.by_kind_cornell):
         vals = tally.by_kind_cornell[kind]
-        print(f"  {kind:<14}{_pct(_rate(vals))}  (n={len(vals)})")
+        print(
+            f"  {kind:<14}{_pct(_rate(tally.by_kind_any[kind])):>28}{_pct(_rate(vals)):>13}  (n={len(vals)})"
+        )
+    if tally.pipeline_same:
+        same = tally.pipeline_same
+        print(
+            f"pipeline's own grasps equal to the rules variant here: {sum(same)}/{len(same)} ({_pct(_rate(same))} %)"
+        )
     centre = sorted(tally.center_mm)
     if centre:
         print(
@@ -377,8 +448,8 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
     print(
         f"best method: {best} ({avg[best]:.3f} %); best seed method: {best_seed} ({avg[best_seed]:.3f} %); skip: {avg['skip']:.3f} %"
     )
-    iso = _rate(tally.cornell["rules", "all"]["isolated"])
-    iso_base = _rate(tally.cornell["rotation_search", "all"]["isolated"])
+    iso = _rate(tally.cornell["rules", "any:all"]["isolated"])
+    iso_base = _rate(tally.cornell["rotation_search", "any:all"]["isolated"])
     return {
         "benchmark": "pipeline_accuracy" + ("_oracle" if args.oracle_masks else ""),
         "value": round(iso, 4),
@@ -386,6 +457,16 @@ def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
         "baseline": round(iso_base, 4),
         "ratio": round(iso / iso_base, 3) if iso_base else None,
         "target": 0.95,
+        "truth": "any-rect (grasps + visible sliding copies); *_single_rect: grasps only",
+        "cornell_isolated_single_rect": round(_rate(tally.cornell["rules", "all"]["isolated"]), 4),
+        "cornell_stacked_all_any_rect": round(_rate(tally.cornell["rules", "any:all"]["stacked"]), 4),
+        "cornell_stacked_graspable_any_rect": round(
+            _rate(tally.cornell["rules", "any:graspable"]["stacked"]), 4
+        ),
+        "cornell_stacked_target_any_rect": round(_rate(tally.cornell["rules", "any:target"]["stacked"]), 4),
+        "cornell_stacked_all_any_rect_baseline": round(
+            _rate(tally.cornell["rotation_search", "any:all"]["stacked"]), 4
+        ),
         "cornell_stacked_all": round(_rate(tally.cornell["rules", "all"]["stacked"]), 4),
         "cornell_stacked_visible": round(_rate(tally.cornell["rules", "visible"]["stacked"]), 4),
         "cornell_stacked_target": round(_rate(tally.cornell["rules", "target"]["stacked"]), 4),

@@ -34,10 +34,19 @@ from grasplog.types import (
     Subcategory,
 )
 
-__all__ = ["GRIPPER_MAX_OPENING_M", "GraspRect", "MarkerTruth", "ObjectTruth", "Scene"]
+__all__ = [
+    "GRIPPER_MAX_OPENING_M",
+    "MIN_VISIBLE_FRACTION",
+    "GraspRect",
+    "MarkerTruth",
+    "ObjectTruth",
+    "Scene",
+]
 
 #: Widest opening of the gripper (seed 000: 80 mm); wider grasps are kept, marked infeasible.
 GRIPPER_MAX_OPENING_M = 0.08
+#: A truth rectangle is a positive when at least this share of the object under it is visible.
+MIN_VISIBLE_FRACTION = 0.75
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,6 +65,8 @@ class GraspRect:
         point_world_m: Point between the fingertips (world frame, m).
         depth_m: Depth of that point along the optical axis (m).
         axis_world: Closing axis as a horizontal unit vector in the world frame.
+        visible_fraction: Share of the object's own (amodal) pixels under the rectangle
+            that are visible, not hidden by another object (1 = nothing in the way).
     """
 
     center_px: tuple[float, float]
@@ -68,6 +79,7 @@ class GraspRect:
     point_world_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     depth_m: float = math.nan
     axis_world: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    visible_fraction: float = 1.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -81,8 +93,13 @@ class ObjectTruth:
         T_world_from_object: Pose of the object frame (origin on its base, +x its long axis).
         height_m: The object's own height (m); ``base_z_m`` is where it rests.
         true_depth_m: Mean noise-free depth along the optical axis over ``mask`` (NaN if hidden).
-        grasps: Grasp rectangles, the preferred one first.
+        grasps: Grasp rectangles, the preferred one first (one per graspable part).
         occluded_fraction: Share of the in-image amodal mask hidden by other objects.
+        sliding_grasps: The grasps of ``grasps`` that may slide along a part of
+            constant section (a lying bottle's body, a shaft, a handle:
+            ``GraspSpec.slide_m``), repeated every half jaw width along it, each with its
+            ``visible_fraction``; :meth:`positives` adds those the jaws can close on to
+            ``grasps`` (Cornell's positive set).
     """
 
     instance_id: int
@@ -98,6 +115,23 @@ class ObjectTruth:
     amodal_mask: BoolMask
     base_z_m: float = 0.0
     spec: ObjectSpec | None = None
+    sliding_grasps: tuple[GraspRect, ...] = ()
+
+    def positives(
+        self, *, min_visible: float = MIN_VISIBLE_FRACTION, visible_only: bool = False
+    ) -> tuple[GraspRect, ...]:
+        """The object's positive rectangles, the truth set of the Cornell metric.
+
+        The Cornell grasp dataset marks several positive rectangles along an object's
+        graspable parts and counts a prediction right when it matches any one of them
+        (Jiang, Moseson & Saxena 2011; Lenz et al. 2015). Here: every grasp of ``grasps``
+        and the sliding copies along their bodies whose jaws close on the visible object
+        (``visible_fraction >= min_visible``; a copy over a part another object hides is
+        no grasp: the jaws would meet the occluder first). With ``visible_only`` the
+        grasps of ``grasps`` must be visible too.
+        """
+        own = tuple(g for g in self.grasps if not visible_only or g.visible_fraction >= min_visible)
+        return own + tuple(g for g in self.sliding_grasps if g.visible_fraction >= min_visible)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -8,7 +8,12 @@ cross-section along the object's x axis; a mug's handle extrudes its side-view l
 Object frame: origin on the table at the object's centre, +z up, +x along the object's
 long axis (pen tip, knife blade, scissors blades, bottle neck when lying, mug handle).
 Sizes are metres. Grasps are defined here from the geometry (where a parallel gripper
-closes on the object), never from the pipeline's grasp rules.
+closes on the object), never from the pipeline's grasp rules. A grasp across a body of
+constant section (a lying bottle's cylinder, a pen's shaft, a handle) stays a grasp when
+it slides along that body: its ``slide_m`` range says how far, so that the truth can hold
+a set of positive rectangles along the body as the Cornell grasp dataset annotates one
+(Jiang, Moseson & Saxena 2011: several positive rectangles per object, a prediction
+correct when it matches any of them).
 """
 
 from __future__ import annotations
@@ -86,6 +91,10 @@ class GraspSpec:
         axis_xy: Closing axis in the object's xy plane (unit vector).
         width_m: Opening needed along the closing axis (m).
         label: What is grasped (``shaft``, ``handle``, ``body`` …).
+        slide_m: (low, high) offsets (m) along the body, the object-xy direction
+            ``(axis_xy[1], -axis_xy[0])`` (+x for a closing axis along +y), between which
+            the grasp point may slide and still close on the same constant section with
+            the same opening, both jaws' full width on it; ``(0, 0)``: this grasp only.
     """
 
     point_m: tuple[float, float, float]
@@ -93,6 +102,7 @@ class GraspSpec:
     axis_xy: tuple[float, float]
     width_m: float
     label: str
+    slide_m: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -245,6 +255,7 @@ def _scaled(model: ObjectModel, scale: float) -> ObjectModel:
             axis_xy=g.axis_xy,
             width_m=g.width_m * scale,
             label=g.label,
+            slide_m=(g.slide_m[0] * scale, g.slide_m[1] * scale),
         )
         for g in model.grasps
     )
@@ -254,6 +265,8 @@ def _scaled(model: ObjectModel, scale: float) -> ObjectModel:
 
 _ACROSS = (0.0, 1.0)  # closing along object y: across a long axis on x
 _ALONG = (1.0, 0.0)
+#: Half the jaws' width (m): a sliding grasp's centre stays this far inside its body's ends.
+_HALF_JAW_M = 0.010
 _STEEL = _rgb((172, 174, 180))
 _DARK_STEEL = _rgb((95, 98, 104))
 
@@ -269,14 +282,18 @@ def _pen(color: RGB) -> ObjectModel:
         _lying_x(0.0012, 0.068, 0.072, _STEEL, axis_z_m=r, sides=8, shiny=0.6),
         _vertical(_rect(-0.060, -0.030, -0.0015, 0.0015), r, 2 * r + 0.0015, color),
     )
-    grasps = (GraspSpec((0.0, 0.0, r), 2 * r, _ACROSS, 2 * r, "shaft"),)
+    grasps = (
+        GraspSpec((0.0, 0.0, r), 2 * r, _ACROSS, 2 * r, "shaft", (-0.068 + _HALF_JAW_M, 0.055 - _HALF_JAW_M)),
+    )
     return ObjectModel("pen", parts, grasps, 2 * r + 0.0015)
 
 
 def _ruler(color: RGB) -> ObjectModel:
     h = 0.0025
     parts = (_vertical(_rect(-0.15, 0.15, -0.016, 0.016), 0.0, h, color, depth_loss=0.3),)
-    grasps = (GraspSpec((0.0, 0.0, h / 2), h, _ACROSS, 0.032, "middle"),)
+    grasps = (
+        GraspSpec((0.0, 0.0, h / 2), h, _ACROSS, 0.032, "middle", (-0.15 + _HALF_JAW_M, 0.15 - _HALF_JAW_M)),
+    )
     ticks = []
     for k in range(-29, 30):  # graduations every 5 mm, longer every centimetre
         x = k * 0.005
@@ -293,7 +310,16 @@ def _hex_key(color: RGB) -> ObjectModel:
         _lying_x(r, -0.045, 0.048, color, axis_z_m=rz, sides=6, shiny=0.5, depth_loss=0.35),
         _lying_y(r, -0.003, 0.028, color, x_m=0.045, axis_z_m=rz, shiny=0.5, depth_loss=0.35),
     )
-    grasps = (GraspSpec((0.0, 0.0, rz), 2 * rz, _ACROSS, 2 * rz, "long_arm"),)
+    grasps = (
+        GraspSpec(
+            (0.0, 0.0, rz),
+            2 * rz,
+            _ACROSS,
+            2 * rz,
+            "long_arm",
+            (-0.045 + _HALF_JAW_M, 0.045 - r - _HALF_JAW_M),
+        ),
+    )
     return ObjectModel("hex_key", parts, grasps, 2 * rz)
 
 
@@ -371,7 +397,8 @@ def _bottle(color: RGB, *, lying: bool) -> ObjectModel:
             for rad, a, b, col, loss in (*sections, label)
         )
         x_mid = x_base + _BOTTLE_BODY / 2
-        grasps = (GraspSpec((x_mid, 0.0, r), 2 * r, _ACROSS, 2 * r, "body"),)
+        reach = _BOTTLE_BODY / 2 - _HALF_JAW_M  # the cylinder, base to shoulder
+        grasps = (GraspSpec((x_mid, 0.0, r), 2 * r, _ACROSS, 2 * r, "body", (-reach, reach)),)
         text = []
         for row, (y, start, stop) in enumerate(
             ((-0.009, 0.052, 0.098), (0.0, 0.056, 0.09), (0.009, 0.052, 0.08))
@@ -419,7 +446,16 @@ def _knife(color: RGB) -> ObjectModel:
         ),
         _vertical(_rect(-0.105, -0.002, -0.012, 0.012), 0.0, h_handle, color, depth_loss=0.2),
     )
-    grasps = (GraspSpec((-0.052, 0.0, h_handle / 2), h_handle, _ACROSS, 0.024, "handle"),)
+    grasps = (
+        GraspSpec(
+            (-0.052, 0.0, h_handle / 2),
+            h_handle,
+            _ACROSS,
+            0.024,
+            "handle",
+            (-0.105 + 0.052 + _HALF_JAW_M, -0.002 + 0.052 - _HALF_JAW_M),
+        ),
+    )
     return ObjectModel("knife", parts, grasps, h_handle)
 
 
@@ -459,7 +495,16 @@ def _screwdriver(color: RGB) -> ObjectModel:
         _lying_x(0.0085, 0.0, 0.012, color, axis_z_m=r_h, sides=12),
         _lying_x(0.003, 0.012, 0.105, _STEEL, axis_z_m=r_h, sides=8, shiny=0.8, depth_loss=0.6),
     )
-    grasps = (GraspSpec((-0.055, 0.0, r_h), 2 * r_h, _ACROSS, 2 * r_h, "handle"),)
+    grasps = (
+        GraspSpec(
+            (-0.055, 0.0, r_h),
+            2 * r_h,
+            _ACROSS,
+            2 * r_h,
+            "handle",
+            (-0.055 + _HALF_JAW_M, 0.055 - _HALF_JAW_M),
+        ),
+    )
     ridges = [
         (
             (-0.102, r_h * math.sin(a), r_h + r_h * math.cos(a)),
@@ -487,7 +532,16 @@ def _wrench(color: RGB) -> ObjectModel:
             depth_loss=0.45,
         ),
     )
-    grasps = (GraspSpec((0.0, 0.0, h / 2), h, _ACROSS, 0.013, "shaft"),)
+    grasps = (
+        GraspSpec(
+            (0.0, 0.0, h / 2),
+            h,
+            _ACROSS,
+            0.013,
+            "shaft",
+            (-0.082 + 0.016 + _HALF_JAW_M, 0.082 - 0.019 - _HALF_JAW_M),
+        ),
+    )
     return ObjectModel("wrench", parts, grasps, h)
 
 
@@ -497,7 +551,16 @@ def _screw(color: RGB) -> ObjectModel:
         _lying_x(0.0025, -0.018, 0.022, color, axis_z_m=r_head, sides=8, shiny=0.6, depth_loss=0.45),
         _lying_x(r_head, -0.022, -0.018, color, sides=12, shiny=0.6, depth_loss=0.45),
     )
-    grasps = (GraspSpec((0.002, 0.0, r_head), r_head + 0.0025, _ACROSS, 0.005, "shank"),)
+    grasps = (
+        GraspSpec(
+            (0.002, 0.0, r_head),
+            r_head + 0.0025,
+            _ACROSS,
+            0.005,
+            "shank",
+            (-0.018 - 0.002 + _HALF_JAW_M, 0.022 - 0.002 - _HALF_JAW_M),
+        ),
+    )
     return ObjectModel("screw", parts, grasps, 2 * r_head)
 
 

@@ -34,7 +34,7 @@ not modelled; sensor noise is triangular/three-byte rather than exactly Gaussian
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -63,6 +63,7 @@ from grasplog.types import (
 __all__ = [
     "CAMERA_PRESETS",
     "KIND_CLASSES",
+    "POSITIVE_STEP_M",
     "SCENE_PRESETS",
     "CameraPreset",
     "GraspRect",
@@ -71,8 +72,10 @@ __all__ = [
     "ObjectTruth",
     "Scene",
     "SceneSpec",
+    "grasp_rectangles",
     "make_scene",
     "render_scene",
+    "visible_fraction",
 ]
 
 SCENE_PRESETS = _presets.SCENE_PRESETS
@@ -242,6 +245,86 @@ def _grasp_rect(
     )
 
 
+#: Spacing of the positive rectangles along a sliding grasp's body (m): half the jaws' width,
+#: so that any grasp on the body is within a quarter jaw of one of them.
+POSITIVE_STEP_M = 0.01
+
+
+def _slide_offsets_m(g: GraspSpec) -> list[float]:
+    """Evenly spaced offsets over ``g.slide_m`` at most ``POSITIVE_STEP_M`` apart (none if fixed)."""
+    low, high = g.slide_m
+    if not high > low:
+        return []
+    n = max(1, math.ceil((high - low) / POSITIVE_STEP_M - 1e-9))
+    return [low + (high - low) * k / n for k in range(n + 1)]
+
+
+def _slid(g: GraspSpec, offset_m: float) -> GraspSpec:
+    """``g`` moved by ``offset_m`` along its body, the direction ``(axis_y, -axis_x)``."""
+    bx, by = g.axis_xy[1], -g.axis_xy[0]
+    x, y, z = g.point_m
+    return replace(g, point_m=(x + offset_m * bx, y + offset_m * by, z), slide_m=(0.0, 0.0))
+
+
+def visible_fraction(rect: GraspRect, *, mask: npt.NDArray[np.bool_], amodal: npt.NDArray[np.bool_]) -> float:
+    """Share of the object's amodal pixels under ``rect`` that are visible (0 when none is in view).
+
+    The rectangle is the jaws' sweep: ``width_px`` along the closing axis by ``jaw_px``
+    across it. Where another object hides the body under it, the jaws would meet that
+    object first.
+    """
+    c, s = math.cos(rect.angle_rad), math.sin(rect.angle_rad)
+    axis = np.array([c, s]) * rect.width_px / 2.0
+    side = np.array([-s, c]) * rect.jaw_px / 2.0
+    center = np.array(rect.center_px)
+    corners = np.stack(
+        [center - axis - side, center + axis - side, center + axis + side, center - axis + side]
+    )
+    if not np.isfinite(corners).all():
+        return 0.0
+    h, w = mask.shape
+    x0, y0 = max(0, math.floor(corners[:, 0].min())), max(0, math.floor(corners[:, 1].min()))
+    x1, y1 = min(w, math.ceil(corners[:, 0].max()) + 1), min(h, math.ceil(corners[:, 1].max()) + 1)
+    if x1 <= x0 or y1 <= y0:
+        return 0.0
+    canvas = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+    fixed = np.round((corners - (x0, y0)) * 16.0).astype(np.int32)  # 4 fractional bits
+    cv2.fillConvexPoly(canvas, fixed, 1, lineType=cv2.LINE_8, shift=4)
+    inside = canvas.astype(np.bool_)
+    under = inside & amodal[y0:y1, x0:x1]
+    n_under = int(np.count_nonzero(under))
+    if n_under == 0:
+        return 0.0
+    return float(np.count_nonzero(under & mask[y0:y1, x0:x1])) / n_under
+
+
+def grasp_rectangles(
+    grasps: tuple[GraspSpec, ...],
+    *,
+    T_world_from_object: Matrix4,
+    T_camera_from_world: Matrix4,
+    K: FloatArray,
+    mask: npt.NDArray[np.bool_],
+    amodal: npt.NDArray[np.bool_],
+) -> tuple[tuple[GraspRect, ...], tuple[GraspRect, ...]]:
+    """(the object's grasps, their sliding copies), each with its visible fraction.
+
+    The copies are, for a grasp whose ``slide_m`` range is not empty, the same grasp
+    every ``POSITIVE_STEP_M`` along its body (``ObjectTruth.positives``): the Cornell dataset marks
+    several positive rectangles along an object's graspable parts and counts a
+    prediction right when it matches any of them (Jiang, Moseson & Saxena 2011; Lenz et
+    al. 2015), so one rectangle at a body's middle would be stricter than the metric.
+    """
+
+    def rect(g: GraspSpec) -> GraspRect:
+        r = _grasp_rect(g, T_world_from_object, T_camera_from_world, K)
+        return replace(r, visible_fraction=visible_fraction(r, mask=mask, amodal=amodal))
+
+    own = tuple(rect(g) for g in grasps)
+    family = tuple(rect(_slid(g, offset)) for g in grasps for offset in _slide_offsets_m(g))
+    return own, family
+
+
 def _calibration(spec: SceneSpec, preset: CameraPreset, T_world_from_camera: Matrix4) -> CameraCalibration:
     return CameraCalibration(
         color=preset.color.intrinsics(frame_id="camera_color_optical_frame"),
@@ -379,8 +462,13 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
         true_depth = float(clean_depth[mask].mean()) if n_vis else math.nan
         n_amodal = int(np.count_nonzero(amodal))
         occluded = 1.0 - n_vis / n_amodal if n_amodal else 0.0
-        grasps = tuple(
-            _grasp_rect(g, obj.T_world_from_object, T_camera_from_world, K) for g in obj.model.grasps
+        grasps, sliding = grasp_rectangles(
+            obj.model.grasps,
+            T_world_from_object=obj.T_world_from_object,
+            T_camera_from_world=T_camera_from_world,
+            K=K,
+            mask=mask,
+            amodal=amodal,
         )
         truths.append(
             ObjectTruth(
@@ -397,6 +485,7 @@ def render_scene(spec: SceneSpec, *, stamp_ns: int = 0) -> Scene:
                 amodal_mask=amodal,
                 base_z_m=obj.base_z_m,
                 spec=obj.spec,
+                sliding_grasps=sliding,
             )
         )
 

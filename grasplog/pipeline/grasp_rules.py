@@ -6,11 +6,16 @@ centre (colour pixels), the closing axis (DESIGN.md §3: from +u towards +v, in
 jaws need along that axis (pixels).
 
 - ``long.lsd``: LSD line segments on the object's outline (cropped to the object; pieces
-  of one slanted edge joined). The longest edge and its partner: the longest other edge
-  parallel to it (within 15°) on another line, a bottle's or pen's far side; the grasp
-  centre is the middle of their union, halfway between them. With no parallel partner
-  the seed's rule applies: the two longest edges, their intersection (or the middle of
-  their midpoints when nearly parallel). The closing axis is their mean direction + π/2.
+  of one slanted edge joined). The object's two sides: of the ``pair_candidates``
+  longest edges, the pair parallel to each other (within 15°) on different lines with
+  the largest summed length between whose lines the whole object lies, running along at
+  least half their distance (a bottle's or pen's two sides; on a partly hidden bottle
+  its base edge or an occluder's cut can be the single longest edge, an occluder's two
+  cuts are parallel with object pixels beyond them, and its base and cap edges are far
+  apart for their length); else the longest edge and its longest parallel partner;
+  the grasp centre is the middle of their union, halfway between them. With no parallel
+  pair the seed's rule applies: the two longest edges, their intersection (or the middle
+  of their midpoints when nearly parallel). The closing axis is their mean direction + π/2.
 - ``circle.inner_contour``: the inner contour of a hollow circle (the boundary of the
   mask's hole, which is where Canny's inner edge lies on a binary mask) or the outer
   contour of a solid one; its circumscribed rectangle's centre is the grasp centre; the
@@ -26,6 +31,11 @@ jaws need along that axis (pixels).
   grasp-centre line resolved by quadrant (``atan2``) + π/2. ``blade.middle``: a
   round-grasp object (wrench, screw) is held at the middle of its length.
 - ``rotation_search``: seed 002 eqs. 15-22 on the hull, about the mask's centroid.
+- :func:`visible_body_center` (after a long or plain columnar rule): an object partly
+  hidden by another (a bottle crossed by one lying on it) has a mask in pieces; the
+  jaws can only close where its body is seen whole, so a centre whose jaws' band is not
+  on the full-width body moves to the middle of the longest visible run of full-width
+  body (``+visible``), the closing axis kept across the body.
 
 A rule that cannot work on its input (LSD finding no segment, a mug with no handle
 visible) returns None and the caller falls back to ``rotation_search``.
@@ -55,6 +65,7 @@ __all__ = [
     "object_view",
     "opening_along",
     "rotation_search_rule",
+    "visible_body_center",
 ]
 
 BladeGraspPart = Literal["wider", "narrower"]
@@ -64,13 +75,18 @@ _HALF_PI = math.pi / 2
 
 @dataclass(frozen=True, slots=True)
 class RuleGrasp:
-    """What a rule found: centre (px), closing axis (rad), opening along it (px), rule name."""
+    """What a rule found: centre (px), closing axis (rad), opening along it (px), rule name.
+
+    ``body_px`` is the distance between the object's two sides when the rule found them
+    (``long.lsd``'s side pair, px along the closing axis), NaN otherwise.
+    """
 
     center_px: tuple[float, float]
     angle_rad: float
     width_px: float
     rule: str
     quality: float = 1.0
+    body_px: float = math.nan
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -149,10 +165,14 @@ def opening_along(
     return centred, high - low + 1.0
 
 
-def _finish(view: ObjectView, center: tuple[float, float], angle_rad: float, rule: str) -> RuleGrasp:
+def _finish(
+    view: ObjectView, center: tuple[float, float], angle_rad: float, rule: str, *, body_px: float = math.nan
+) -> RuleGrasp:
     angle = normalize_angle_rad(angle_rad)
     centred, width = opening_along(view.points_px, center_px=center, angle_rad=angle, jaw_px=view.jaw_px)
-    return RuleGrasp(center_px=view.to_image(centred), angle_rad=angle, width_px=width, rule=rule)
+    return RuleGrasp(
+        center_px=view.to_image(centred), angle_rad=angle, width_px=width, rule=rule, body_px=body_px
+    )
 
 
 def _merge_collinear(segs: FloatArray, *, angle_tol_rad: float, offset_px: float) -> FloatArray:
@@ -237,6 +257,79 @@ def _intersection(seg_a: FloatArray, seg_b: FloatArray) -> tuple[float, float] |
     return (float(point[0]), float(point[1]))
 
 
+def _between_share(
+    points: FloatArray, first: FloatArray, second: FloatArray, *, tol_px: float = 2.0
+) -> tuple[float, float]:
+    """Two parallel segments as an object's sides: (the share of its pixels between their
+    lines (± ``tol_px``), their joint length along the lines / the lines' distance)."""
+    a = math.atan2(first[3] - first[1], first[2] - first[0])
+    b = math.atan2(second[3] - second[1], second[2] - second[0])
+    axis = _axis_mean(a, b)
+    c, s = math.cos(axis), math.sin(axis)
+    line_1 = float(-(first[0] + first[2]) * s + (first[1] + first[3]) * c) / 2.0
+    line_2 = float(-(second[0] + second[2]) * s + (second[1] + second[3]) * c) / 2.0
+    low, high = min(line_1, line_2) - tol_px, max(line_1, line_2) + tol_px
+    across = -points[:, 0] * s + points[:, 1] * c
+    inside = int(np.count_nonzero((across >= low) & (across <= high)))
+    along = [float(x) * c + float(y) * s for x, y in (first[:2], first[2:], second[:2], second[2:])]
+    span = max(along) - min(along)
+    return inside / max(1, int(points.shape[0])), span / max(1e-9, abs(line_1 - line_2))
+
+
+def _side_pair(
+    segs: FloatArray,
+    lengths: FloatArray,
+    *,
+    points: FloatArray,
+    parallel_deg: float,
+    min_between: float = 0.85,
+    min_span_ratio: float = 0.5,
+) -> tuple[int, int] | None:
+    """Indices (longer, shorter) of the object's two sides among ``segs`` (longest first), or None.
+
+    The sides are the parallel pair on two lines (≥ 2 px apart) with the largest summed
+    length between whose lines lies the whole object (at least ``min_between`` of its
+    pixels) and that run along at least ``min_span_ratio`` of their distance: an object
+    of constant section is bounded by its sides, while the base edge of a partly hidden
+    bottle, the straight cuts an occluder leaves across it and its shoulder are parallel
+    too but have object pixels beyond them, and its two ends (base and cap, the body
+    hidden between) are far apart for their length.
+    """
+    pairs: list[tuple[float, int, int]] = []
+    tol = math.radians(parallel_deg)
+    directions = np.arctan2(segs[:, 3] - segs[:, 1], segs[:, 2] - segs[:, 0])
+    for i in range(segs.shape[0]):
+        a = float(directions[i])
+        normal = np.array([-math.sin(a), math.cos(a)])
+        for j in range(i + 1, segs.shape[0]):
+            if abs(normalize_angle_rad(a - float(directions[j]))) > tol:
+                continue
+            offsets = (segs[j, :2] - segs[i, :2]) @ normal, (segs[j, 2:] - segs[i, :2]) @ normal
+            if min(abs(float(offsets[0])), abs(float(offsets[1]))) < 2.0:
+                continue
+            pairs.append((-float(lengths[i] + lengths[j]), i, j))
+    for _, i, j in sorted(pairs):
+        share, span_ratio = _between_share(points, segs[i], segs[j])
+        if share >= min_between and span_ratio >= min_span_ratio:
+            return (i, j)
+    return None
+
+
+def _longest_partner(segs: FloatArray, *, parallel_deg: float) -> tuple[int, int] | None:
+    """(0, index) of the longest edge's partner: the longest other edge parallel to it on another line."""
+    a = math.atan2(segs[0, 3] - segs[0, 1], segs[0, 2] - segs[0, 0])
+    normal = np.array([-math.sin(a), math.cos(a)])
+    for k in range(1, segs.shape[0]):
+        seg = segs[k]
+        b = math.atan2(seg[3] - seg[1], seg[2] - seg[0])
+        if abs(normalize_angle_rad(a - b)) > math.radians(parallel_deg):
+            continue
+        offsets = (seg[:2] - segs[0, :2]) @ normal, (seg[2:] - segs[0, :2]) @ normal
+        if min(abs(float(offsets[0])), abs(float(offsets[1]))) >= 2.0:
+            return (0, k)
+    return None
+
+
 def long_lsd(
     view: ObjectView,
     *,
@@ -244,12 +337,17 @@ def long_lsd(
     rule: str = "long.lsd",
     min_length_ratio: float = 0.3,
     parallel_deg: float = 15.0,
+    pair_candidates: int = 8,
+    body_bounded: float = 0.95,
 ) -> RuleGrasp | None:
-    """Seed 000's long-object rule: the two longest LSD segments of the outline.
+    """Seed 000's long-object rule on the outline's LSD segments: its two sides, else the two longest.
 
     None when fewer than two segments are found or the longest is shorter than
     ``min_length_ratio`` of the object's longest extent (no straight long edge: a
-    standing bottle seen from above).
+    standing bottle seen from above). The sides' distance is reported as the body's
+    width (``RuleGrasp.body_px``) when at least ``body_bounded`` of the object lies
+    between them: all of a bottle (its body is its widest part), less of a thin tool (a
+    hex key's short arm, a pen's clip stick out of its shaft).
     """
     segs = line_segments(view.mask_u8, lsd)
     if segs.shape[0] < 2:
@@ -258,21 +356,32 @@ def long_lsd(
     extent = float(np.ptp(view.points_px[:, 0]) + 1.0), float(np.ptp(view.points_px[:, 1]) + 1.0)
     if lengths[0] < min_length_ratio * math.hypot(*extent):
         return None
-    first = segs[0]
-    a = math.atan2(first[3] - first[1], first[2] - first[0])
-    # The longest edge's partner: the longest other edge parallel to it on another line
-    # (a bottle's far side, not an occluder's edge); else the second longest (seed 000).
-    partner = None
-    for seg in segs[1:]:
-        b = math.atan2(seg[3] - seg[1], seg[2] - seg[0])
-        if abs(normalize_angle_rad(a - b)) > math.radians(parallel_deg):
-            continue
-        normal = np.array([-math.sin(a), math.cos(a)])
-        offsets = (seg[:2] - first[:2]) @ normal, (seg[2:] - first[:2]) @ normal
-        if min(abs(offsets[0]), abs(offsets[1])) >= 2.0:
-            partner = seg
-            break
-    if partner is not None:
+    # The object's sides: the parallel pair on two lines with the largest summed length
+    # (a bottle's two sides, not its base edge and an occluder's cut); else the two
+    # longest edges (seed 000).
+    sample = view.points_px[:: max(1, view.points_px.shape[0] // 1500)]
+    pair = _longest_partner(segs, parallel_deg=parallel_deg)
+    if pair is not None:
+        # The longest edge's partner, unless the object lies beyond them (an L's short arm
+        # may: 3/4 of it between them is enough here).
+        share, span_ratio = _between_share(sample, segs[pair[0]], segs[pair[1]])
+        if share < 0.75 or span_ratio < 0.5:
+            pair = (
+                _side_pair(
+                    segs[:pair_candidates],
+                    lengths[:pair_candidates],
+                    points=sample,
+                    parallel_deg=parallel_deg,
+                )
+                or pair
+            )
+    else:
+        pair = _side_pair(
+            segs[:pair_candidates], lengths[:pair_candidates], points=sample, parallel_deg=parallel_deg
+        )
+    if pair is not None:
+        first, partner = segs[pair[0]], segs[pair[1]]
+        a = math.atan2(first[3] - first[1], first[2] - first[0])
         b = math.atan2(partner[3] - partner[1], partner[2] - partner[0])
         edge_axis = _axis_mean(a, b)
         unit = np.array([math.cos(edge_axis), math.sin(edge_axis)])
@@ -281,10 +390,21 @@ def long_lsd(
         along = ends @ unit
         # The middle of both sides' union along the axis, halfway between the two lines.
         mid_along = (float(along.min()) + float(along.max())) / 2.0
-        mid_across = float((ends @ normal).mean())
+        across_ends = ends @ normal
+        mid_across = float(across_ends.mean())
         point = mid_along * unit + mid_across * normal
-        return _finish(view, (float(point[0]), float(point[1])), edge_axis + math.pi / 2, rule)
-    second = segs[1]
+        # The sides' distance is the body's width when the whole object lies between them.
+        sides_px = abs(float(across_ends[:2].mean() - across_ends[2:].mean())) + 1.0
+        bounded = _between_share(sample, first, partner)[0] >= body_bounded
+        return _finish(
+            view,
+            (float(point[0]), float(point[1])),
+            edge_axis + math.pi / 2,
+            rule,
+            body_px=sides_px if bounded else math.nan,
+        )
+    first, second = segs[0], segs[1]
+    a = math.atan2(first[3] - first[1], first[2] - first[0])
     b = math.atan2(second[3] - second[1], second[2] - second[0])
     edge_axis = _axis_mean(a, b)
     center: tuple[float, float] | None = None
@@ -479,3 +599,86 @@ def rotation_search_rule(
     found = rotation_search(hull, center_px=view.centroid_px, step_deg=step_deg)
     center = view.centroid_px if center_px is None else center_px
     return _finish(view, center, found.angle_rad, rule)
+
+
+def _body_width(widths: FloatArray, *, run_px: int) -> float:
+    """The body's width (px): the widest section that lasts ``run_px`` consecutive slices.
+
+    The largest sliding minimum of the slices' widths over ``run_px`` slices (three
+    quarters of the jaws' width): a cross piece as a hex key's short arm is wide over a few slices only,
+    and a partly hidden bottle's body is its widest lasting section even where its
+    shoulder, neck and cap show over more slices.
+    """
+    run = max(1, min(int(run_px), widths.size))
+    lasting = np.lib.stride_tricks.sliding_window_view(widths, run).min(axis=1)
+    return float(lasting.max())
+
+
+def visible_body_center(
+    view: ObjectView,
+    *,
+    center_px: tuple[float, float],
+    angle_rad: float,
+    full_ratio: float = 0.85,
+    min_cover: float = 0.8,
+    body_px: float = math.nan,
+) -> tuple[float, float] | None:
+    """A grasp centre (crop px) on the longest visible full-width run of a body, or None to keep ``center_px``.
+
+    The body runs across the closing axis ``angle_rad``. The mask's pixels are cut into
+    1-px slices along the body; a slice is *full* when its pixels span the body's width
+    within a factor ``full_ratio`` (± 1.5 px) without a hole across; the body's width is
+    its widest section lasting three quarters of the jaws' width (a lying bottle's
+    cylinder, not its shoulder or neck; a hex key's long arm, not its short one), or
+    ``body_px`` when the rule measured it between the object's sides. Runs of full
+    slices may bridge one-slice gaps.
+    When at least ``min_cover`` of the slices under the jaws (``view.jaw_px`` wide) at
+    ``center_px`` are full, the rule's centre stands (None). Otherwise the jaws would
+    close on a hidden or partial part (an occluder lies over it, or the centre is
+    between two visible pieces): the centre moves to the middle of the longest run, on
+    the middle of the run's pixels across the body. None also when no slice is full.
+    """
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    u, v = view.points_px[:, 0], view.points_px[:, 1]
+    along = -u * s + v * c  # along the body (normal to the closing axis)
+    across_all = u * c + v * s
+    low, widths = _slice_widths(along, across_all)
+    ids = np.floor(along).astype(np.int64) - low
+    # A slice's width is its pixels' extent across the body (its pixel count aliases: a
+    # slanted axis's 1-px slices hold one or two diagonals of pixel centres in turn); a
+    # slice with a hole across (pixels on both sides of an occluder) has too few pixels
+    # for its extent, against the mask's mean pixels per unit of extent.
+    counts = np.bincount(ids, minlength=widths.size).astype(np.float64)
+    density = float(counts.sum()) / max(1.0, float(widths.sum()))
+    if not (math.isfinite(body_px) and body_px > 0):
+        body_px = _body_width(widths, run_px=round(0.75 * view.jaw_px))
+    full = (
+        # ± 1.5 px: a thin body's (a hex key's 7 px) slices vary by a pixel or two.
+        (widths >= full_ratio * body_px - 1.5)
+        & (widths <= body_px / full_ratio + 1.5)
+        & (counts >= 0.6 * density * widths)
+    )
+    # Bridge one-slice gaps (a slanted body's pixel staircase leaves a thin slice now and then).
+    if full.size >= 3:
+        full[1:-1] |= full[:-2] & full[2:]
+    at = -center_px[0] * s + center_px[1] * c - low
+    half = view.jaw_px / 2.0
+    first, stop = math.floor(at - half), math.ceil(at + half)
+    covered = int(np.count_nonzero(full[max(0, first) : max(0, min(full.size, stop))]))
+    if covered >= min_cover * max(1, stop - first):
+        return None
+    # Runs of full slices: (start, stop) pairs from the edges of the padded indicator.
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], full.astype(np.int8), [0]))))
+    if edges.size == 0:
+        return None
+    starts, stops = edges[0::2], edges[1::2]
+    lengths = stops - starts
+    # The longest run; of equal ones, the nearest to the rule's centre (then the first).
+    mids = (starts + stops) / 2.0
+    best = int(np.lexsort((np.abs(mids - at), -lengths))[0])
+    start, end = int(starts[best]), int(stops[best])
+    in_run = (ids >= start) & (ids < end)
+    across = across_all[in_run]
+    across_mid = (float(across.min()) + float(across.max())) / 2.0
+    along_mid = low + (start + end) / 2.0
+    return (along_mid * -s + across_mid * c, along_mid * c + across_mid * s)

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from grasplog.datasets.scene import Scene
 from grasplog.errors import ConfigError
 from grasplog.pipeline.registry import StageContext, get_stage
 from grasplog.pipeline.stages.grasp import RulesGraspConfig, RulesGraspStage, metres_per_pixel
@@ -266,3 +267,45 @@ def test_degenerate_masks_still_give_a_normalised_grasp(
         assert -math.pi / 2 <= grasp.angle_rad < math.pi / 2
         assert math.isfinite(grasp.width_px)
         assert grasp.width_px >= 1.0
+
+
+def _crossed_bottles() -> tuple[Scene, DetectionArray, ObjectDepthArray]:
+    from grasplog.datasets import ObjectSpec, SceneSpec, render_scene
+    from grasplog.pipeline.stages.depth import ImputationDepthConfig, ImputationDepthStage
+
+    below = ObjectSpec("bottle", 0.21, 0.14, 0.4, lying=True)
+    above = ObjectSpec("bottle", 0.20, 0.14, 0.4 + math.pi / 2, lying=True, color_rgb=(200, 40, 40))
+    scene = render_scene(SceneSpec(objects=(below, above), noise=0.0, hole_rate=0.0))
+    detections = scene.ground_truth_detections()
+    depths = ImputationDepthStage(ImputationDepthConfig(), StageContext())(scene.observation, detections)
+    return scene, detections, depths
+
+
+def test_a_crossed_bottle_is_grasped_across_its_visible_body() -> None:
+    from grasplog.pipeline.cornell import GraspRectangle, cornell_match_any
+
+    scene, detections, depths = _crossed_bottles()
+    truth = scene.truth[0]
+    assert not truth.mask[round(truth.grasps[0].center_px[1]), round(truth.grasps[0].center_px[0])]
+    grasps = {g.instance_id: g for g in _stage()(scene.observation, detections, depths).grasps}
+    grasp = grasps[truth.instance_id]
+    assert grasp.rule.endswith("+visible")
+    # Across the body axis, as the truth closes.
+    assert _axis_error_deg(grasp.angle_rad, truth.grasps[0].angle_rad) <= 6.0
+    # Both jaws and the centre on the visible body, not on the bottle lying across it.
+    axis = np.array([math.cos(grasp.angle_rad), math.sin(grasp.angle_rad)])
+    for f in (-0.35, 0.0, 0.35):
+        u, v = np.array(grasp.center_px) + f * grasp.width_px * axis
+        assert truth.mask[round(v), round(u)], f
+    jaw_px = grasp.jaw_m * scene.observation.calibration.color.fx / grasp.depth_m
+    pred = GraspRectangle(grasp.center_px, grasp.angle_rad, grasp.width_px, jaw_px)
+    assert cornell_match_any(pred, truth.positives(visible_only=True))
+    assert grasp.feasible
+
+
+def test_a_bottle_lying_on_others_is_not_taken_for_a_standing_one() -> None:
+    scene, detections, depths = _crossed_bottles()
+    top = scene.truth[1]
+    assert top.base_z_m > 0.05
+    grasps = {g.instance_id: g for g in _stage()(scene.observation, detections, depths).grasps}
+    assert "+top" not in grasps[top.instance_id].rule

@@ -20,6 +20,7 @@ from grasplog.pipeline.grasp_rules import (
     object_view,
     opening_along,
     rotation_search_rule,
+    visible_body_center,
 )
 from grasplog.types import normalize_angle_rad
 
@@ -224,3 +225,109 @@ def test_object_view_crops_with_a_margin() -> None:
     assert view.to_image(view.centroid_px) == pytest.approx((214.5, 104.5))
     assert view.jaw_px == 1.0
     assert object_view(np.zeros(SHAPE, bool), bbox_px=(0, 0, 10, 10), jaw_px=5.0) is None
+
+
+def _crossed_body(axis_deg: float, *, gap: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 220 × 50 px body along ``axis_deg`` at (240, 180), hidden over ``gap`` (px along it from its centre).
+
+    Returns the visible mask and the body's unit direction and centre.
+    """
+    img = np.zeros(SHAPE, np.uint8)
+    center = np.array([240.0, 180.0])
+    _box(img, (240.0, 180.0), (220.0, 50.0), axis_deg)
+    direction = np.array([math.cos(math.radians(axis_deg)), math.sin(math.radians(axis_deg))])
+    rows, cols = np.nonzero(img)
+    along = (cols - center[0]) * direction[0] + (rows - center[1]) * direction[1]
+    hidden = (along >= gap[0]) & (along <= gap[1])
+    img[rows[hidden], cols[hidden]] = 0
+    return img, direction, center
+
+
+@pytest.mark.parametrize("axis_deg", [0.0, 25.0, 70.0, 115.0, 160.0])
+def test_a_crossed_body_is_grasped_on_its_longest_visible_run(axis_deg: float) -> None:
+    # Hidden from -40 to +30 px along the body: the visible runs are 70 px and 80 px long.
+    img, direction, center = _crossed_body(axis_deg, gap=(-40.0, 30.0))
+    view = _view(img, jaw_px=20.0)
+    closing = math.radians(axis_deg) + math.pi / 2
+    origin = np.array(view.origin_px, dtype=float)
+    hidden_middle = tuple(center - origin)
+    moved = visible_body_center(view, center_px=hidden_middle, angle_rad=closing)
+    assert moved is not None
+    along = float((np.array(moved) + origin - center) @ direction)
+    assert along == pytest.approx(70.0, abs=3.0)  # the middle of the 80 px run (30 … 110)
+    across = float((np.array(moved) + origin - center) @ np.array([-direction[1], direction[0]]))
+    assert abs(across) <= 1.5
+    # Where the jaws were already on the visible body, the centre stands.
+    on_body = tuple(center + 70.0 * direction - origin)
+    assert visible_body_center(view, center_px=on_body, angle_rad=closing) is None
+
+
+@given(axis_deg=st.floats(-180, 180), width_px=st.floats(12, 70))
+@settings(max_examples=60, deadline=None)
+def test_an_unhidden_body_keeps_the_rule_centre(axis_deg: float, width_px: float) -> None:
+    # At any slant (a 45° axis's 1-px slices alternate one and two pixel diagonals).
+    img = np.zeros(SHAPE, np.uint8)
+    _box(img, (240.0, 180.0), (220.0, width_px), axis_deg)
+    view = _view(img, jaw_px=20.0)
+    found = long_lsd(view, lsd=LSD)
+    assert found is not None
+    crop = (found.center_px[0] - view.origin_px[0], found.center_px[1] - view.origin_px[1])
+    assert visible_body_center(view, center_px=crop, angle_rad=found.angle_rad) is None
+
+
+def test_a_disc_keeps_its_centre_at_any_axis() -> None:
+    img = np.zeros(SHAPE, np.uint8)
+    cv2.circle(img, (240, 180), 40, 1, -1)
+    view = _view(img, jaw_px=22.0)
+    for angle_deg in range(-90, 90, 5):
+        center = (240.0 - view.origin_px[0], 180.0 - view.origin_px[1])
+        assert visible_body_center(view, center_px=center, angle_rad=math.radians(angle_deg)) is None
+
+
+@pytest.mark.parametrize("axis_deg", [10.0, 64.0, 116.0, 150.0])
+def test_sides_of_a_short_visible_piece_give_the_axis(axis_deg: float) -> None:
+    # A bottle's base end seen up to a slanted occluder: the piece is shorter along the
+    # body (45 px on average) than the body is wide (70 px), its base edge the longest edge with
+    # no parallel partner; the seed's two longest edges would give a diagonal axis.
+    img = np.zeros(SHAPE, np.uint8)
+    _box(img, (240.0, 180.0), (300.0, 70.0), axis_deg)
+    direction = np.array([math.cos(math.radians(axis_deg)), math.sin(math.radians(axis_deg))])
+    normal = np.array([-direction[1], direction[0]])
+    base = np.array([240.0, 180.0]) - 150.0 * direction
+    rows, cols = np.nonzero(img)
+    rel_u, rel_v = cols - base[0], rows - base[1]
+    along = rel_u * direction[0] + rel_v * direction[1]
+    across = rel_u * normal[0] + rel_v * normal[1]
+    hidden = along > 45.0 + 0.7 * across  # the occluder's slanted cut (35°), 20 … 70 px from the base
+    img[rows[hidden], cols[hidden]] = 0
+    found = long_lsd(_view(img, jaw_px=20.0), lsd=LSD)
+    assert found is not None
+    assert _axis_error_deg(found.angle_rad, math.radians(axis_deg) + math.pi / 2) <= 5.0
+
+
+@pytest.mark.parametrize("axis_deg", [0.0, 35.0, 100.0])
+def test_a_hex_keys_short_arm_is_not_its_body(axis_deg: float) -> None:
+    # An L: a 200 × 8 px long arm and, at its end, a 40 px short arm across it, 8 px thick.
+    img = np.zeros(SHAPE, np.uint8)
+    direction = np.array([math.cos(math.radians(axis_deg)), math.sin(math.radians(axis_deg))])
+    normal = np.array([-direction[1], direction[0]])
+    center = np.array([240.0, 180.0])
+    _box(img, (240.0, 180.0), (200.0, 8.0), axis_deg)
+    arm = center + 96.0 * direction + 16.0 * normal
+    _box(img, (float(arm[0]), float(arm[1])), (8.0, 40.0), axis_deg)
+    view = _view(img, jaw_px=20.0)
+    closing = math.radians(axis_deg) + math.pi / 2
+    middle = (240.0 - view.origin_px[0], 180.0 - view.origin_px[1])
+    assert visible_body_center(view, center_px=middle, angle_rad=closing) is None
+    # Hidden in the middle, it is held on the longer visible part of the long arm, not the short arm.
+    rows, cols = np.nonzero(img)
+    along = (cols - center[0]) * direction[0] + (rows - center[1]) * direction[1]
+    hide = (along > -40.0) & (along < 40.0)
+    img[rows[hide], cols[hide]] = 0
+    view = _view(img, jaw_px=20.0)
+    middle = (240.0 - view.origin_px[0], 180.0 - view.origin_px[1])
+    moved = visible_body_center(view, center_px=middle, angle_rad=closing)
+    assert moved is not None
+    at = np.array(moved) + np.array(view.origin_px) - center
+    assert float(at @ direction) == pytest.approx(-70.0, abs=4.0)  # the middle of -100 … -40
+    assert abs(float(at @ normal)) <= 1.5

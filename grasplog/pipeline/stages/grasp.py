@@ -2,7 +2,11 @@
 
 Each object's category picks its seed 000 rule (:mod:`grasplog.pipeline.grasp_rules`);
 the angle comes from that rule or, configured per category or globally, from seed 002's
-rotation search. The opening in metres is measured on the object's 3-D points
+rotation search. With ``visible_body`` a long or plain columnar object's centre whose
+jaws would not close on its full-width visible body (the object is partly hidden: a
+bottle crossed by another) moves to its longest visible full-width run
+(:func:`grasplog.pipeline.grasp_rules.visible_body_center`, rule suffix ``+visible``).
+The opening in metres is measured on the object's 3-D points
 (``opening = "metric"``, :mod:`grasplog.pipeline.grasp_metric`): the points standing on
 the table plane, projected onto it, within the jaws' band along the closing axis. When
 the rule leaves the axis free (a plain columnar object, a rotation-search fallback) and
@@ -52,6 +56,7 @@ from grasplog.pipeline.grasp_rules import (
     object_view,
     opening_along,
     rotation_search_rule,
+    visible_body_center,
 )
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.tableplane import TablePlane
@@ -124,6 +129,10 @@ class RulesGraspConfig:
     """Metric openings: object points lower than this above the table plane are ignored (mm)."""
     footprint_erode_px: int = 2
     """Metric openings: the mask is eroded by this radius before back-projection (mixed silhouette depths) (px)."""
+    visible_body: bool = True
+    """Long and plain columnar objects: a centre not on the full-width visible body moves to its longest visible run (partly hidden objects)."""
+    visible_full_ratio: float = 0.85
+    """With visible_body: a slice along the body is full when it holds this share of the body's width."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is out of range."""
@@ -154,6 +163,8 @@ class RulesGraspConfig:
             problems.append(f"below_top_mm must be >= 0 mm, got {self.below_top_mm}")
         if not self.min_height_mm >= 0:
             problems.append(f"min_height_mm must be >= 0 mm, got {self.min_height_mm}")
+        if not 0 < self.visible_full_ratio <= 1:
+            problems.append(f"visible_full_ratio must be in (0, 1], got {self.visible_full_ratio}")
         if self.footprint_erode_px < 0:
             problems.append(f"footprint_erode_px must be >= 0, got {self.footprint_erode_px}")
         if problems:
@@ -193,11 +204,47 @@ class RulesGraspStage:
 
     def rule_grasp(self, view: ObjectView, det: Detection) -> RuleGrasp:
         """The grasp of one object's view by its category's rule (image pixels)."""
+        return self._on_visible_body(view, det, self._category_rule(view, det))
+
+    def _on_visible_body(self, view: ObjectView, det: Detection, found: RuleGrasp) -> RuleGrasp:
+        """``found`` moved onto the object's visible full-width body when its jaws would miss it."""
+        cfg = self.config
+        body = det.category == "long" or (
+            det.category == "columnar" and not found.rule.startswith("columnar.handle")
+        )
+        if not (cfg.visible_body and body):
+            return found
+        crop = (found.center_px[0] - view.origin_px[0], found.center_px[1] - view.origin_px[1])
+        moved = visible_body_center(
+            view,
+            center_px=crop,
+            angle_rad=found.angle_rad,
+            full_ratio=cfg.visible_full_ratio,
+            body_px=found.body_px,
+        )
+        if moved is None:
+            return found
+        centred, width_px = opening_along(
+            view.points_px, center_px=moved, angle_rad=found.angle_rad, jaw_px=view.jaw_px
+        )
+        return RuleGrasp(
+            center_px=view.to_image(centred),
+            angle_rad=found.angle_rad,
+            width_px=width_px,
+            rule=found.rule if found.rule.endswith("+visible") else found.rule + "+visible",
+            quality=found.quality,
+            body_px=found.body_px,
+        )
+
+    def _category_rule(self, view: ObjectView, det: Detection) -> RuleGrasp:
         cfg = self.config
         found: RuleGrasp | None
         category, sub = det.category, det.subcategory
         if category == "long":
-            found = long_lsd(view, lsd=self._lsd, min_length_ratio=cfg.lsd_min_length_ratio)
+            # A thin tool's cross pieces (a hex key's short arm) stick out of its shaft's sides.
+            found = long_lsd(
+                view, lsd=self._lsd, min_length_ratio=cfg.lsd_min_length_ratio, body_bounded=0.75
+            )
         elif category == "circle":
             found = circle_inner_contour(view)
         elif category == "columnar" and sub == "with_handle":
@@ -294,6 +341,21 @@ class RulesGraspStage:
                     quality=found.quality,
                 )
                 width = narrow_m
+                # The new axis crosses the body elsewhere: its centre must be on the visible body too.
+                moved = self._on_visible_body(view, det, found)
+                if moved is not found:
+                    found = moved
+                    at_m = plane_point(footprint, intrinsics, center_px=found.center_px, depth_m=depth_m)
+                    across = plane_direction(
+                        footprint,
+                        intrinsics,
+                        center_px=found.center_px,
+                        depth_m=depth_m,
+                        angle_rad=found.angle_rad,
+                    )
+                    moved_m = band_extent_m(footprint, center_m=at_m, direction=across, jaw_m=cfg.jaw_m)
+                    if moved_m is not None:
+                        width = moved_m + pad_m
         if (
             det.category == "columnar"
             and cfg.handle_fallback
