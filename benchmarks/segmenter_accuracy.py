@@ -11,6 +11,13 @@ kind and per bottle colour (seed 002 Tables 2 and 4 layout) the recognition rate
 share of ground-truth objects matched at mask IoU ≥ 0.5 by a detection of the right
 subcategory — with the mean score of those detections beside it.
 
+Real captures: the two RealSense tabletop frames of ``tests/data/6dof_graspnet_demo``
+(real sensor noise, an oblique camera, a real table) are segmented by every segmenter
+too; the figure per capture is the best mask IoU against the object's silhouette (its
+point cloud projected into the image and closed), and "found" is IoU >= 0.5. A
+segmenter that wins on the synthetic scenes but misses these is not ready to be the
+default.
+
 Segmenters: the learned one (shipped weights, or ``--weights``), and the classical one
 followed by the shape classifier (the default pipeline's segment + classify) as the
 baseline, in the same run. ``--ablation W1 W2 W3`` evaluates extra weights files side by
@@ -35,9 +42,11 @@ import time
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from grasplog.datasets.presets import BOTTLE_COLORS, scene_spec
 from grasplog.datasets.synthetic import Scene, render_scene
@@ -201,6 +210,49 @@ def evaluate(
     return tallies
 
 
+REAL_DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "6dof_graspnet_demo"
+REAL_CAPTURES = ("blue_mug", "cheezit")
+
+
+def real_silhouette(name: str) -> npt.NDArray[np.bool_]:
+    """The object's silhouette in a real capture: its point cloud projected and closed."""
+    import cv2
+
+    data = np.load(REAL_DATA / f"{name}.DERIVED_plain.npz", allow_pickle=False)
+    k, pc = data["intrinsics_matrix"], data["smoothed_object_pc"]
+    u = np.round(pc[:, 0] / pc[:, 2] * k[0, 0] + k[0, 2]).astype(int)
+    v = np.round(pc[:, 1] / pc[:, 2] * k[1, 1] + k[1, 2]).astype(int)
+    ok = (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+    cloud = np.zeros((480, 640), dtype=np.uint8)
+    cloud[v[ok], u[ok]] = 1
+    return np.asarray(cv2.morphologyEx(cloud, cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8)) > 0)
+
+
+def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, float]]:
+    """Best mask IoU with the object's silhouette, per segmenter and real capture."""
+    from types import SimpleNamespace
+
+    from grasplog.pipeline.camera_file import load_frame
+
+    out: dict[str, dict[str, float]] = {name: {} for name in segmenters}
+    for capture in REAL_CAPTURES:
+        observation = load_frame(
+            rgb_path=REAL_DATA / f"{capture}_color.png",
+            depth_path=REAL_DATA / f"{capture}_depth_mm.png",
+            camera_path=REAL_DATA / "camera.json",
+        )
+        truth = real_silhouette(capture)
+        for name, segment in segmenters.items():
+            dets = segment(SimpleNamespace(observation=observation))  # type: ignore[arg-type]
+            best = 0.0
+            for det in dets:
+                mask = np.asarray(det.mask, dtype=bool)
+                union = int((mask | truth).sum())
+                best = max(best, int((mask & truth).sum()) / union if union else 0.0)
+            out[name][capture] = round(best, 3)
+    return out
+
+
 def _fmt(x: float) -> str:
     return "  n/a" if math.isnan(x) else f"{x:5.3f}"
 
@@ -269,6 +321,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"models: {json.dumps(models)}")
     tallies = evaluate(segmenters, seeds, show_progress=sys.stderr.isatty())
     summary = print_tables(tallies)
+    real = evaluate_real(segmenters)
+    print(
+        "\nReal captures (tests/data/6dof_graspnet_demo): best mask IoU with the object, found = IoU >= 0.5"
+    )
+    for name, by_capture in real.items():
+        cells = "  ".join(
+            f"{c} {iou:.3f} ({'found' if iou >= 0.5 else 'missed'})" for c, iou in by_capture.items()
+        )
+        print(f"{name:<22} {cells}")
     print("\nTargets (class-aware mask AP50): " + ", ".join(f"{k} >= {v}" for k, v in TARGETS_AP50.items()))
     learned = summary["learned"]
     baseline = summary.get("classical", {}).get("all", {}).get("ap50", math.nan)
@@ -281,6 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "ratio": None if math.isnan(baseline) or baseline == 0 else round(value / baseline, 3),
         "target": TARGETS_AP50,
         "scenes": len(seeds),
+        "real_captures_iou": real,
         "by_scenario": {
             n: {
                 g: {
