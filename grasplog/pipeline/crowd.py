@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.pipeline.masks import bbox_of_mask, label_boxes
+from grasplog.pipeline.order_stats import median
 from grasplog.pipeline.pieces import drop_small, propagate
 
 __all__ = ["join_bands", "split_by_height_edges"]
@@ -75,7 +76,7 @@ def join_bands(labels: I32, heights_m: F32, *, step_m: float, fill: float, max_j
             ok = np.isfinite(va) & np.isfinite(vb)
             if np.count_nonzero(ok) < 3:
                 continue
-            level = abs(float(np.median(va[ok])) - float(np.median(vb[ok])))
+            level = abs(float(median(va[ok])) - float(median(vb[ok])))
             if level > step_m:
                 continue
             if _fills_one_band(out, boxes, a, b, border_px=float(counts[idx]), fill=fill):
@@ -96,13 +97,16 @@ def _fills_one_band(
     x0, y0, x1, y1 = min(ax0, bx0), min(ay0, by0), max(ax1, bx1), max(ay1, by1)
     sub = labels[y0:y1, x0:x1]
     union = ((sub == a) | (sub == b)).astype(np.uint8)
-    points = cv2.findNonZero(union)
-    if points is None or len(points) < 8:
+    n_points = int(np.count_nonzero(union))
+    if n_points < 8:
         return False
-    rect = cv2.minAreaRect(points)
+    # The rectangle of the outer outline's points: the pixels' hull is theirs (and the
+    # outline is a small part of the pixels, which minAreaRect would sort).
+    outlines, _ = cv2.findContours(union, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    rect = cv2.minAreaRect(np.concatenate(outlines))
     w, h = rect[1]
     short, area = min(w, h) + 1.0, (w + 1.0) * (h + 1.0)
-    if float(len(points)) < fill * area or not 0.6 * short <= border_px <= 1.3 * short:
+    if float(n_points) < fill * area or not 0.6 * short <= border_px <= 1.3 * short:
         return False
     # End to end: the line between the two centroids runs along the rectangle's long side.
     corners = cv2.boxPoints(rect)

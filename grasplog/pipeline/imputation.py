@@ -31,6 +31,7 @@ All depths are metres along the optical axis; pixels are colour-image pixels.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError, PipelineError
+from grasplog.pipeline.order_stats import median, sorted_quantile
 from grasplog.types import BoolMask, FloatArray, ObjectDepth
 
 __all__ = [
@@ -181,11 +183,20 @@ def _seed_from(
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _ellipse(radius_px: int) -> npt.NDArray[np.uint8]:
+    """The elliptic structuring element of radius ``radius_px`` (read-only, shared)."""
+    kernel = np.asarray(
+        cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1)), dtype=np.uint8
+    )
+    kernel.setflags(write=False)
+    return kernel
+
+
 def _erode(mask_u8: npt.NDArray[np.uint8], radius_px: int) -> npt.NDArray[np.uint8]:
     if radius_px == 0:
         return mask_u8
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
-    out = cv2.erode(mask_u8, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    out = cv2.erode(mask_u8, _ellipse(radius_px), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return np.asarray(out, dtype=np.uint8)
 
 
@@ -211,22 +222,24 @@ def _plane_at(
         stride = -(-z.size // params.plane_max_points)
         u, v, z = u[::stride], v[::stride], z[::stride]
     if z.size < 3:
-        return float(np.median(z)) if z.size else math.nan
+        return float(median(z)) if z.size else math.nan
     u0, v0 = at_uv
     design = np.column_stack((u - u0, v - v0, np.ones_like(z)))
     keep = np.ones(z.size, dtype=bool)
-    coeffs = np.array([0.0, 0.0, float(np.median(z))])
+    coeffs: FloatArray | None = None  # the median of z when no fit runs (computed only then)
     for _ in range(params.fit_iterations):
         if int(keep.sum()) < 3:
             break
         coeffs = _least_squares(design[keep], z[keep])
         residual = np.abs(design @ coeffs - z)
-        mad = float(np.median(residual[keep]))
+        mad = float(median(residual[keep]))
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * mad)
         new_keep = residual <= band
         if np.array_equal(new_keep, keep):
             break
         keep = new_keep
+    if coeffs is None:
+        return float(median(z))
     return float(coeffs[2])
 
 
@@ -253,14 +266,14 @@ def _surface_fill(
     stride = max(1, -(-z.size // params.plane_max_points))
     fu, fv, fz = u[::stride], v[::stride], z[::stride]
     if fz.size < 12:
-        return (float(z.sum()) + float(np.median(z)) * hole_u.size) / n_total
+        return (float(z.sum()) + float(median(z)) * hole_u.size) / n_total
     a = design(fu, fv)
     keep = np.ones(fz.size, dtype=bool)
     coeffs: FloatArray = np.zeros(6)
     for _ in range(params.fit_iterations):
         coeffs = _least_squares(a[keep], fz[keep])
         residual = np.abs(a @ coeffs - fz)
-        band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(np.median(residual[keep])))
+        band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(median(residual[keep])))
         new_keep = residual <= band
         if int(new_keep.sum()) < 12 or np.array_equal(new_keep, keep):
             break
@@ -292,7 +305,7 @@ def _nearest_fill(mask_crop: BoolMask, depth_crop: npt.NDArray[np.float32], *, m
     values = depth_crop[valid].astype(np.float64)
     if not holes.any():
         return float(values.mean())
-    source = np.where(valid, 0, 1).astype(np.uint8)
+    source = (~valid).view(np.uint8)  # 0 at valid pixels, 1 elsewhere
     _, labels = cv2.distanceTransformWithLabels(source, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
     # Labels number the zero (valid) pixels from 1 in row-major order, as np.nonzero does.
     filled = values[np.asarray(labels)[holes] - 1]
@@ -334,11 +347,13 @@ def object_depth_estimates(
     if x1 <= x0 or y1 <= y0:
         return nan_result, 0.0
     mask_crop = mask[y0:y1, x0:x1]
+    if mask_crop.dtype != np.bool_:
+        mask_crop = mask_crop != 0
     depth_crop = depth_m[y0:y1, x0:x1]
     rows, cols = np.nonzero(mask_crop)  # row-major, as every index below
     if rows.size == 0:
         return nan_result, 0.0
-    values = depth_crop[rows, cols].astype(np.float64)
+    values = depth_crop[mask_crop].astype(np.float64)  # row-major, as rows and cols
     valid_mask = values > 0
     valid = values[valid_mask]
     n_valid = valid.size
@@ -350,7 +365,8 @@ def object_depth_estimates(
     estimates = _seed_from(valid, ordered, n_total=values.size, mode_bin_m=params.mode_bin_m)
     estimates["valid_median"] = _sorted_median(ordered)
     if params.trim_fraction > 0 and n_valid > 2:
-        low, high = np.quantile(ordered, [params.trim_fraction, 1.0 - params.trim_fraction])
+        low = sorted_quantile(ordered, params.trim_fraction)
+        high = sorted_quantile(ordered, 1.0 - params.trim_fraction)
         start = int(np.searchsorted(ordered, low, side="left"))
         stop = int(np.searchsorted(ordered, high, side="right"))
         estimates["trimmed_mean"] = (
@@ -364,11 +380,11 @@ def object_depth_estimates(
     # The eroded interior (the border counts as outside); a mask thinner than the
     # erosion falls back to the whole mask.
     interior = _erode(np.ascontiguousarray(mask_crop).view(np.uint8), params.erode_px)
-    inside = (interior[rows, cols] > 0) & valid_mask
+    inside = (interior[mask_crop] > 0) & valid_mask
     if not inside.any():
         inside = valid_mask
     z_inside = values[inside]
-    estimates["eroded_median"] = float(np.median(z_inside))
+    estimates["eroded_median"] = float(median(z_inside))
     estimates["plane_fit"] = _plane_at(u_all[inside], v_all[inside], z_inside, at_uv=centroid, params=params)
     estimates["nearest_fill"] = _nearest_fill(mask_crop, depth_crop, max_pixels=params.fill_max_pixels)
     if not math.isfinite(estimates["nearest_fill"]):

@@ -19,6 +19,8 @@ __all__ = [
     "label_boxes",
     "ordered_detections",
     "replace_masks",
+    "tight_box_within",
+    "upsample_label_box",
     "upsample_label_crop",
 ]
 
@@ -34,21 +36,17 @@ def bbox_of_mask(mask: BoolMask) -> tuple[int, int, int, int]:
 
 def label_boxes(labels: npt.NDArray[np.int32]) -> dict[int, tuple[int, int, int, int]]:
     """The box (x0, y0, x1, y1; end exclusive) of every label > 0 present, in one pass."""
-    ys, xs = np.nonzero(labels)
-    if ys.size == 0:
+    from scipy import ndimage
+
+    if labels.size == 0 or int(labels.max()) <= 0:
         return {}
-    lab = labels[ys, xs]
-    n = int(lab.max()) + 1
-    x0 = np.full(n, np.iinfo(np.int64).max)
-    y0 = np.full(n, np.iinfo(np.int64).max)
-    x1 = np.full(n, -1)
-    y1 = np.full(n, -1)
-    np.minimum.at(x0, lab, xs)
-    np.minimum.at(y0, lab, ys)
-    np.maximum.at(x1, lab, xs)
-    np.maximum.at(y1, lab, ys)
-    present = np.flatnonzero(x1 >= 0)
-    return {int(i): (int(x0[i]), int(y0[i]), int(x1[i]) + 1, int(y1[i]) + 1) for i in present if i > 0}
+    # find_objects takes positive labels only; negative ones (never made here) are ignored.
+    found = ndimage.find_objects(np.maximum(labels, 0) if int(labels.min()) < 0 else labels)
+    return {
+        i: (int(sl[1].start), int(sl[0].start), int(sl[1].stop), int(sl[0].stop))
+        for i, sl in enumerate(found, start=1)
+        if sl is not None
+    }
 
 
 def crop_box(
@@ -62,6 +60,35 @@ def crop_box(
         min(width, x1 + margin_px),
         min(height, y1 + margin_px),
     )
+
+
+def upsample_label_box(
+    labels: npt.NDArray[np.int32],
+    label: int,
+    *,
+    box_work: tuple[int, int, int, int],
+    step: int,
+    width: int,
+    height: int,
+) -> tuple[BoolMask, tuple[int, int]]:
+    """The full-resolution mask of ``label`` inside its box: a bool crop and its (x0, y0) in the frame.
+
+    The crop is what :func:`upsample_label_crop` pastes into the full frame (the mask is
+    empty outside it).
+    """
+    x0, y0, x1, y1 = box_work
+    crop = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+    if step == 1:
+        return crop.astype(np.bool_), (x0, y0)
+    big = np.repeat(np.repeat(crop, step, axis=0), step, axis=1)
+    fy0, fx0 = y0 * step, x0 * step
+    fy1, fx1 = min(height, fy0 + big.shape[0]), min(width, fx0 + big.shape[1])
+    big = big[: fy1 - fy0, : fx1 - fx0]
+    # Smooth the staircase of the nearest upsampling with a median over one block.
+    if min(big.shape) >= 3:
+        k = step + 1 if step % 2 == 0 else step
+        return cv2.medianBlur(big * np.uint8(255), k) > 127, (fx0, fy0)
+    return big.astype(np.bool_), (fx0, fy0)
 
 
 def upsample_label_crop(
@@ -79,21 +106,11 @@ def upsample_label_crop(
     block starting there. Only the box is resized (nearest), so the cost scales with the
     object, not with the frame.
     """
-    x0, y0, x1, y1 = box_work
-    crop = (labels[y0:y1, x0:x1] == label).astype(np.uint8)
+    crop, (fx0, fy0) = upsample_label_box(
+        labels, label, box_work=box_work, step=step, width=width, height=height
+    )
     full = np.zeros((height, width), dtype=np.bool_)
-    if step == 1:
-        full[y0:y1, x0:x1] = crop.astype(np.bool_)
-        return full
-    big = np.repeat(np.repeat(crop, step, axis=0), step, axis=1)
-    fy0, fx0 = y0 * step, x0 * step
-    fy1, fx1 = min(height, fy0 + big.shape[0]), min(width, fx0 + big.shape[1])
-    big = big[: fy1 - fy0, : fx1 - fx0]
-    # Smooth the staircase of the nearest upsampling with a median over one block.
-    if min(big.shape) >= 3:
-        k = step + 1 if step % 2 == 0 else step
-        big = cv2.medianBlur(big * np.uint8(255), k) > 127
-    full[fy0:fy1, fx0:fx1] = big.astype(np.bool_)
+    full[fy0 : fy0 + crop.shape[0], fx0 : fx0 + crop.shape[1]] = crop
     return full
 
 
@@ -118,14 +135,45 @@ def _with_id(det: Detection, instance_id: int) -> Detection:
     )
 
 
-def replace_masks(detections: DetectionArray, masks: Iterable[BoolMask]) -> DetectionArray:
-    """The same detections (ids, classes, scores) with new masks and their boxes."""
+def tight_box_within(mask: BoolMask, box: tuple[int, int, int, int] | None) -> tuple[int, int, int, int]:
+    """``bbox_of_mask(mask)``, searched inside ``box`` when that box holds the whole mask.
+
+    A box that misses part of the mask (or None) falls back to the whole-frame search,
+    so the result is always the mask's tight box ((0, 0, 0, 0) when empty).
+    """
+    if box is not None:
+        height, width = mask.shape
+        x0, y0 = max(0, int(box[0])), max(0, int(box[1]))
+        x1, y1 = min(width, int(box[2])), min(height, int(box[3]))
+        if x1 > x0 and y1 > y0:
+            sub = mask[y0:y1, x0:x1]
+            if np.count_nonzero(sub) == np.count_nonzero(mask):
+                bx0, by0, bx1, by1 = bbox_of_mask(sub)
+                if bx1 <= bx0:
+                    return (0, 0, 0, 0)
+                return (x0 + bx0, y0 + by0, x0 + bx1, y0 + by1)
+    return bbox_of_mask(mask)
+
+
+def replace_masks(
+    detections: DetectionArray,
+    masks: Iterable[BoolMask],
+    *,
+    boxes: Iterable[tuple[int, int, int, int]] | None = None,
+) -> DetectionArray:
+    """The same detections (ids, classes, scores) with new masks and their boxes.
+
+    ``boxes`` are the masks' tight boxes when the caller knows them (they are then not
+    searched for); they must equal ``bbox_of_mask`` of each mask.
+    """
+    masks = list(masks)
+    box_list = [bbox_of_mask(m) for m in masks] if boxes is None else list(boxes)
     out = []
-    for det, mask in zip(detections.detections, masks, strict=True):
+    for det, mask, box in zip(detections.detections, masks, box_list, strict=True):
         out.append(
             Detection(
                 instance_id=det.instance_id,
-                bbox_px=bbox_of_mask(mask),
+                bbox_px=box,
                 category=det.category,
                 subcategory=det.subcategory,
                 score=det.score,

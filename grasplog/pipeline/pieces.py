@@ -7,6 +7,8 @@ piece ids (0 = none), heights are metres above the table (NaN = no depth), colou
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -20,6 +22,7 @@ __all__ = [
     "keep_contrasting",
     "lab_float",
     "merge_pieces",
+    "plate_distance",
     "plate_foreground",
     "propagate",
     "split_by_cores",
@@ -31,19 +34,31 @@ F32 = npt.NDArray[np.float32]
 Mask = npt.NDArray[np.bool_]
 
 
-def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> Mask:
-    """Pixels whose (L, a, b) bin holds less than ``share`` of the table pixels (smoothed)."""
-    idx = (
-        (lab[:, :, 0].astype(np.int32) >> 5) * 256
-        + (lab[:, :, 1].astype(np.int32) >> 4) * 16
-        + (lab[:, :, 2].astype(np.int32) >> 4)
+def _bin_lut() -> npt.NDArray[np.uint16]:
+    levels = np.arange(256, dtype=np.uint16)
+    return np.ascontiguousarray(
+        np.stack([(levels >> 5) * 256, (levels >> 4) * 16, levels >> 4], axis=1)[None]
     )
+
+
+#: Per channel, each level's share of the (L, a, b) colour-bin index below.
+_BIN_LUT = _bin_lut()
+
+
+def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> Mask:
+    """Pixels whose (L, a, b) bin holds less than ``share`` of the table pixels (smoothed).
+
+    The bin of a pixel is ``(L >> 5)·256 + (a >> 4)·16 + (b >> 4)`` (8×16×16 bins).
+    """
+    # The bin index by a per-channel look-up and a channel sum (exact small integers).
+    idx = cv2.transform(cv2.LUT(np.ascontiguousarray(lab), _BIN_LUT), _ONES_1X3)
     counts = np.bincount(idx[table], minlength=2048).astype(np.float64).reshape(8, 16, 16)
     total = counts.sum()
     if total <= 0:
         return np.zeros(lab.shape[:2], dtype=np.bool_)
     # Let each bin lend to its neighbours so quantisation does not flag table pixels.
-    padded = np.pad(counts, 1)
+    padded = np.zeros((10, 18, 18), dtype=np.float64)
+    padded[1:-1, 1:-1, 1:-1] = counts
     smooth = np.zeros_like(counts)
     for dl in range(3):
         for da in range(3):
@@ -53,27 +68,65 @@ def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> M
     return np.asarray(rare_bins[idx], dtype=np.bool_)
 
 
+#: Squares of 0..255 as float32 (exact): a look-up table for ``cv2.LUT``.
+_SQUARES_F32 = (np.arange(256, dtype=np.float32) ** 2).reshape(1, 256)
+_ONES_1X3 = np.ones((1, 3), dtype=np.float32)
+
+
+def plate_distance(color_rgb: npt.NDArray[np.uint8], plate_rgb: npt.NDArray[np.uint8]) -> F32:
+    """The RGB Euclidean distance of every pixel to the plate (levels, float32).
+
+    The squared distance of 8-bit colours is an integer, exact in float32: it is summed
+    from a look-up table of squares, so any window of the result equals the result on
+    that window.
+    """
+    diff_sq = cv2.LUT(
+        cv2.absdiff(np.ascontiguousarray(color_rgb), np.ascontiguousarray(plate_rgb)), _SQUARES_F32
+    )
+    return np.asarray(cv2.sqrt(cv2.transform(diff_sq, _ONES_1X3)), dtype=np.float32)
+
+
 def plate_foreground(
-    color_rgb: npt.NDArray[np.uint8], plate_rgb: npt.NDArray[np.uint8], *, threshold: float
+    color_rgb: npt.NDArray[np.uint8],
+    plate_rgb: npt.NDArray[np.uint8],
+    *,
+    threshold: float,
 ) -> Mask:
     """Pixels whose colour differs from the background plate by more than ``threshold``.
 
     The distance is the RGB Euclidean distance averaged over 3×3. A cast shadow (the
     plate's colour, only darker: brightness ratio 0.2-0.95 and a chromatic distortion
     under a quarter of the threshold) is not foreground.
+
+    The squares and products of 8-bit levels are exact in float32, so they come from a
+    look-up table and ``cv2.multiply`` on the 8-bit images (no float copies of the
+    frames); ``cv2.transform`` sums the channels far faster than a numpy reduction.
     """
-    img = color_rgb.astype(np.float32)
-    bg = plate_rgb.astype(np.float32)
-    ones = np.ones((1, 3), dtype=np.float32)
-    diff = img - bg
-    # cv2.transform sums the channels far faster than a numpy reduction over the last axis.
-    dist = cv2.blur(cv2.sqrt(cv2.transform(diff * diff, ones)), (3, 3))
-    bb = cv2.transform(bg * bg, ones) + np.float32(1.0)
-    ratio = cv2.transform(img * bg, ones) / bb
-    resid = img - ratio[:, :, None] * bg
-    distortion = cv2.blur(cv2.sqrt(cv2.transform(resid * resid, ones)), (3, 3))
+    color = np.ascontiguousarray(color_rgb)
+    plate = np.ascontiguousarray(plate_rgb)
+    ones = _ONES_1X3
+    dist = cv2.blur(plate_distance(color, plate), (3, 3))
+    far = dist > np.float32(threshold)
+    x0, y0, x1, y1 = bbox_of_mask(far)
+    if x1 <= x0:
+        return far
+    # The shadow test only matters where the distance passes the threshold: work in that
+    # box grown by the blur's reach. Inside it the 3×3 means see the same neighbours, and
+    # OpenCV sums float32 box windows in double precision, which holds nine float32
+    # values of these ranges exactly, so the means do not depend on where the box starts
+    # (tests/pipeline/test_fast_paths.py compares with the whole-image formula).
+    height, width = far.shape
+    x0, y0, x1, y1 = max(0, x0 - 1), max(0, y0 - 1), min(width, x1 + 1), min(height, y1 + 1)
+    color, plate = color[y0:y1, x0:x1], plate[y0:y1, x0:x1]
+    bb = cv2.transform(cv2.LUT(plate, _SQUARES_F32), ones) + np.float32(1.0)
+    ratio = cv2.transform(cv2.multiply(color, plate, dtype=cv2.CV_32F), ones) / bb
+    # img − ratio·bg per channel, each product and difference rounded as numpy would.
+    scaled = cv2.multiply(plate, cv2.merge([ratio, ratio, ratio]), dtype=cv2.CV_32F)
+    resid = cv2.subtract(color, scaled, dtype=cv2.CV_32F)
+    distortion = cv2.blur(cv2.sqrt(cv2.transform(cv2.multiply(resid, resid), ones)), (3, 3))
     shadow = (ratio > 0.2) & (ratio < 0.95) & (distortion < np.float32(threshold / 4.0))
-    return np.asarray((dist > np.float32(threshold)) & ~shadow, dtype=np.bool_)
+    far[y0:y1, x0:x1] &= ~shadow
+    return far
 
 
 def depth_cuts(depth_m: F32, *, jump_m: float, jump_rel: float) -> Mask:
@@ -117,18 +170,39 @@ def gap_cuts(depth_m: F32, *, jump_m: float, jump_rel: float, window: int) -> Ma
 
 
 def propagate(labels: I32, allowed: Mask, iterations: int) -> I32:
-    """Grow labels into ``allowed`` unlabelled pixels, one pixel per iteration (max label wins)."""
+    """Grow labels into ``allowed`` unlabelled pixels, one pixel per iteration (max label wins).
+
+    Labels reach at most ``iterations`` pixels beyond where they are, so the growth runs
+    in the box of the labelled pixels grown by that much (the rest stays as it is).
+    """
     if iterations <= 0:
         return labels
-    lab16 = labels.astype(np.uint16)
-    kernel = np.ones((3, 3), dtype=np.uint8)
+    out = labels.astype(np.uint16)
+    x0, y0, x1, y1 = _box_of_labels(out)
+    if x1 <= x0:
+        return out.astype(np.int32)
+    rows, cols = labels.shape
+    x0, y0 = max(0, x0 - iterations), max(0, y0 - iterations)
+    x1, y1 = min(cols, x1 + iterations), min(rows, y1 + iterations)
+    lab16 = out[y0:y1, x0:x1]  # a view: the growth writes through to ``out``
+    allowed = allowed[y0:y1, x0:x1]
+    _grow_in_place(lab16, allowed, iterations)
+    return out.astype(np.int32)
+
+
+_RING3 = np.ones((3, 3), dtype=np.uint8)
+
+
+def _grow_in_place(lab16: npt.NDArray[np.uint16], allowed: Mask, iterations: int) -> None:
+    """:func:`propagate`'s growth, written into ``lab16`` (uint16 labels, 0 = none)."""
+    free = allowed & (lab16 == 0)
     for _ in range(iterations):
-        grown = cv2.dilate(lab16, kernel)
-        take = allowed & (lab16 == 0) & (grown > 0)
-        if not np.any(take):
+        grown = cv2.dilate(lab16, _RING3)
+        take = free & (grown > 0)
+        if not take.any():
             break
-        lab16[take] = grown[take]
-    return lab16.astype(np.int32)
+        np.copyto(lab16, grown, where=take)
+        free ^= take  # taken pixels are labelled now
 
 
 def lab_float(lab: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
@@ -137,6 +211,15 @@ def lab_float(lab: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
     out[:, :, 0] *= np.float32(100.0 / 255.0)
     out[:, :, 1:] -= np.float32(128.0)
     return out
+
+
+def _box_of_labels(labels: npt.NDArray[np.integer]) -> tuple[int, int, int, int]:
+    """The box of the labelled (non-zero) pixels, as :func:`bbox_of_mask` of ``labels > 0``."""
+    rows = np.flatnonzero(labels.any(axis=1))
+    if rows.size == 0:
+        return (0, 0, 0, 0)
+    cols = np.flatnonzero(labels.any(axis=0))
+    return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
 
 
 def _find(parent: list[int], i: int) -> int:
@@ -161,22 +244,21 @@ def merge_pieces(
     passes: int = 2,
 ) -> I32:
     """Apply :func:`_merge_once` until nothing changes (pieces grown by a merge are judged again)."""
-    lab_f = lab_float(lab)
     for _ in range(passes):
-        n_before = int(np.count_nonzero(np.bincount(labels.reshape(-1))[1:]))
-        labels = _merge_once(
+        labels, joined = _merge_once(
             labels,
             heights_m,
             fg,
             step_m=step_m,
             enclosed_fraction=enclosed_fraction,
             fragment_fraction=fragment_fraction,
-            lab_f=lab_f,
+            lab=lab,
             color_delta=color_delta,
             end_contact=end_contact,
             one_home=one_home,
         )
-        if int(np.count_nonzero(np.bincount(labels.reshape(-1))[1:])) == n_before:
+        # Every join unites two pieces present in the grid, so no join = the same piece count.
+        if not joined:
             break
     return labels
 
@@ -189,11 +271,11 @@ def _merge_once(
     step_m: float,
     enclosed_fraction: float,
     fragment_fraction: float,
-    lab_f: npt.NDArray[np.float32],
+    lab: npt.NDArray[np.uint8],
     color_delta: float,
     end_contact: float,
     one_home: bool = False,
-) -> I32:
+) -> tuple[I32, bool]:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
     Pieces are judged by the pixels along their common border (8-neighbours). A piece
@@ -210,96 +292,137 @@ def _merge_once(
     the neighbour whose border height is closest to its own and others only when level
     with that one, at the fragment or where they meet (a crumb between two stacked
     bottles would otherwise chain them into one). Unlabelled foreground on a rim (a
-    band of missing depth) counts for neither side. The cost is a few whole-grid passes.
+    band of missing depth) counts for neither side.
+
+    Only pixels on a piece's outline can meet another label, so the border sums run over
+    those (in row-major order, as a pass over the whole box would add them). Returns the
+    labels and whether any pieces were joined.
     """
     n = int(labels.max())
     if n < 2:
-        return labels
+        return labels, False
     full_labels = labels
     # Work inside the box holding every piece (plus a pixel): objects cover a small part of a frame.
-    x0, y0, x1, y1 = bbox_of_mask(labels > 0)
+    x0, y0, x1, y1 = _box_of_labels(labels)
     x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
     x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
     labels = np.ascontiguousarray(labels[y0:y1, x0:x1])
     heights_m = heights_m[y0:y1, x0:x1]
     fg = fg[y0:y1, x0:x1]
-    lab_f = lab_f[y0:y1, x0:x1]
     flat = labels.reshape(-1)
-    areas = np.bincount(flat, minlength=n + 1)
+    on = np.flatnonzero(flat)
+    on_labels = flat[on]
+    areas = np.bincount(on_labels, minlength=n + 1)  # label 0 is never judged
     safe = np.maximum(areas, 1).astype(np.float64)
-    means = np.stack(
-        [
-            np.bincount(flat, weights=np.ascontiguousarray(lab_f[:, :, c]).reshape(-1), minlength=n + 1)
-            / safe
-            for c in range(3)
-        ],
-        axis=1,
+    # Mean colours over the labelled pixels (row-major, as over the whole box; label 0 unused),
+    # in lab_float's units: L·(100/255) and a, b − 128, each in float32.
+    lab_l, lab_a, lab_b = (np.ascontiguousarray(lab[y0:y1, x0:x1, c]).reshape(-1)[on] for c in range(3))
+    channels = (
+        lab_l.astype(np.float32) * np.float32(100.0 / 255.0),
+        lab_a.astype(np.float32) - np.float32(128.0),
+        lab_b.astype(np.float32) - np.float32(128.0),
     )
-    # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
-    code = np.where(labels > 0, labels, np.where(fg, -1, 0)).astype(np.int64)
-    h = np.where(np.isfinite(heights_m), heights_m, np.float32(0.0)).astype(np.float64)
-    h_ok = np.isfinite(heights_m)
+    means = np.stack([np.bincount(on_labels, weights=ch, minlength=n + 1) / safe for ch in channels], axis=1)
+    labels_f = labels.astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    # A pixel next to another label (8-neighbours); also the distance transform's edge below.
+    edge = cv2.dilate(labels_f, kernel) != cv2.erode(labels_f, kernel)
+    fg_flat = np.ascontiguousarray(fg).reshape(-1)
     width = n + 2
     counts_flat = np.zeros((n + 1) * width, dtype=np.float64)
     h_sum_flat = np.zeros_like(counts_flat)
     h_cnt_flat = np.zeros_like(counts_flat)
     rows, cols = labels.shape
+    # Labelled outline pixels, row-major: the only ones whose neighbour can differ.
+    outline = np.flatnonzero(edge.reshape(-1) & (flat > 0))
+    o_row, o_col = np.divmod(outline, cols)
+    # Which outline pixels have a neighbour above / below / left / right inside the box.
+    has = {
+        (0, -1): o_col > 0,
+        (0, 1): o_col < cols - 1,
+        (-1, 0): o_row > 0,
+        (1, 0): o_row < rows - 1,
+    }
+    o_label = flat[outline].astype(np.int64)
+    # Heights (m, 0 where unknown) and their validity at the outline pixels only.
+    o_height = np.ascontiguousarray(heights_m).reshape(-1)[outline]
+    o_ok = np.isfinite(o_height)
+    o_h = np.where(o_ok, o_height, np.float32(0.0)).astype(np.float64)
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        ys_a = slice(0, rows - dy)
-        ys_b = slice(dy, rows)
-        xs_a = slice(max(0, -dx), cols - max(0, dx))
-        xs_b = slice(max(0, dx), cols - max(0, -dx))
-        for (ya, xa), (yb, xb) in (((ys_a, xs_a), (ys_b, xs_b)), ((ys_b, xs_b), (ys_a, xs_a))):
-            me = code[ya, xa]
-            them = code[yb, xb]
-            edge = (me > 0) & (them != me)
-            key = me[edge] * width + (them[edge] + 1)
+        # Orientation 1: "me" in rows [0, rows - dy), cols [max(0, -dx), cols - max(0, dx));
+        # orientation 2: "me" shifted by (dy, dx), its neighbour back by (dy, dx).
+        for sign in (1, -1):
+            sy, sx = sign * dy, sign * dx
+            if sy == 0:
+                at = np.flatnonzero(has[0, sx])
+            elif sx == 0:
+                at = np.flatnonzero(has[sy, 0])
+            else:
+                at = np.flatnonzero(has[sy, 0] & has[0, sx])
+            me = o_label[at]
+            q = outline[at] + (sy * cols + sx)
+            # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
+            them = flat[q].astype(np.int64)
+            unlabelled = them == 0
+            them[unlabelled] = -fg_flat[q[unlabelled]].astype(np.int64)
+            sel = them != me
+            at = at[sel]
+            key = me[sel] * width + (them[sel] + 1)
             size = counts_flat.size
             counts_flat += np.bincount(key, minlength=size)
-            ok = h_ok[ya, xa][edge]
-            h_sum_flat += np.bincount(key, weights=np.where(ok, h[ya, xa][edge], 0.0), minlength=size)
-            h_cnt_flat += np.bincount(key, weights=ok.astype(np.float64), minlength=size)
+            h_sum_flat += np.bincount(key, weights=o_h[at], minlength=size)
+            h_cnt_flat += np.bincount(key, weights=o_ok[at].astype(np.float64), minlength=size)
     counts = counts_flat.reshape(n + 1, width)
     h_sum = h_sum_flat.reshape(n + 1, width)
     h_cnt = h_cnt_flat.reshape(n + 1, width)
     rim = counts[:, 1:].sum(axis=1)  # table and pieces, not the neutral band
     # Each piece's largest inscribed radius: pixels next to another label count as edge.
-    edge = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)) != cv2.erode(
-        labels.astype(np.float32), np.ones((3, 3), np.uint8)
-    )
     inner = cv2.distanceTransform(((labels > 0) & ~edge).astype(np.uint8), cv2.DIST_L2, 3) + np.float32(1.0)
+    # Per label, the largest ``inner`` (0 for a label not present; label 0 is never judged).
     half_width = np.zeros(n + 1, dtype=np.float64)
-    np.maximum.at(half_width, flat, inner.reshape(-1).astype(np.float64))
+    np.maximum.at(half_width, on_labels, inner.reshape(-1)[on].astype(np.float64))
+    # Python numbers for the pair loop (numpy scalars cost more; the arithmetic is the same).
+    means_l: list[list[float]] = means.tolist()
+    areas_l: list[int] = areas.tolist()
+    rim_l: list[float] = rim.tolist()
+    half_l: list[float] = half_width.tolist()
     parent = list(range(n + 1))
     homes: dict[int, list[tuple[float, int, float]]] = {}
+    any_join = False
     for a_label, b_col in zip(*np.nonzero(counts[:, 2:]), strict=True):
         a, b = int(a_label), int(b_col) + 1
         if a == 0 or b <= a or _find(parent, a) == _find(parent, b):
             continue
-        delta = means[a] - means[b]
-        joined = color_delta > 0 and float(np.sqrt((delta * delta).sum())) < color_delta
-        small, big = (a, b) if areas[a] <= areas[b] else (b, a)
-        if not joined and rim[small] > 0:
-            joined = counts[small, big + 1] / rim[small] >= enclosed_fraction
-        n_ab, n_ba = h_cnt[a, b + 1], h_cnt[b, a + 1]
-        level = abs(h_sum[a, b + 1] / n_ab - h_sum[b, a + 1] / n_ba) if n_ab >= 2 and n_ba >= 2 else np.inf
-        if not joined and areas[small] <= fragment_fraction * areas[big]:
+        ma, mb = means_l[a], means_l[b]
+        d0, d1, d2 = ma[0] - mb[0], ma[1] - mb[1], ma[2] - mb[2]
+        joined = color_delta > 0 and math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) < color_delta
+        small, big = (a, b) if areas_l[a] <= areas_l[b] else (b, a)
+        if not joined and rim_l[small] > 0:
+            joined = counts.item(small, big + 1) / rim_l[small] >= enclosed_fraction
+        n_ab, n_ba = h_cnt.item(a, b + 1), h_cnt.item(b, a + 1)
+        level = (
+            abs(h_sum.item(a, b + 1) / n_ab - h_sum.item(b, a + 1) / n_ba)
+            if n_ab >= 2 and n_ba >= 2
+            else math.inf
+        )
+        if not joined and areas_l[small] <= fragment_fraction * areas_l[big]:
             # A crumb (a tenth of its neighbour or less) may sit three steps off: a handle.
-            joined = level <= step_m * (3.0 if areas[small] <= 0.1 * areas[big] else 1.0)
+            joined = level <= step_m * (3.0 if areas_l[small] <= 0.1 * areas_l[big] else 1.0)
             if joined and one_home:
-                n_big = h_cnt[big, small + 1]
-                big_h = h_sum[big, small + 1] / n_big if n_big > 0 else np.nan
-                homes.setdefault(small, []).append((float(level), big, float(big_h)))
+                n_big = h_cnt.item(big, small + 1)
+                big_h = h_sum.item(big, small + 1) / n_big if n_big > 0 else math.nan
+                homes.setdefault(small, []).append((level, big, big_h))
                 continue
         if not joined and level <= step_m:
             # Level pieces meeting end to end, across a short border (a bottle's label band,
             # a knife's blade and handle); side by side they share a long one. Each border
             # pixel counts about three times over the four neighbour directions.
-            border_px = counts[a, b + 1] / 3.0
-            width_px = 2.0 * float(min(half_width[a], half_width[b]))
+            border_px = counts.item(a, b + 1) / 3.0
+            width_px = 2.0 * min(half_l[a], half_l[b])
             joined = 0.6 * width_px <= border_px <= end_contact * width_px
         if joined:
             parent[_find(parent, b)] = _find(parent, a)
+            any_join = True
     for small, options in sorted(homes.items()):
         options.sort()
         best_h, best = options[0][2], options[0][1]
@@ -307,16 +430,23 @@ def _merge_once(
             # Neighbours level with the closest one are parts of one object (a fragment
             # bridging a wrench's two pieces), and so are two that meet each other level
             # (a box's top and side faces); one far above or below is another object.
-            n_1, n_2 = h_cnt[best, big + 1], h_cnt[big, best + 1]
+            n_1, n_2 = h_cnt.item(best, big + 1), h_cnt.item(big, best + 1)
             faces = (
                 n_1 >= 2
                 and n_2 >= 2
-                and abs(h_sum[best, big + 1] / n_1 - h_sum[big, best + 1] / n_2) <= step_m
+                and abs(h_sum.item(best, big + 1) / n_1 - h_sum.item(big, best + 1) / n_2) <= step_m
             )
             if big == best or faces or not abs(big_h - best_h) > step_m:
+                if _find(parent, small) != _find(parent, big):
+                    any_join = True
                 parent[_find(parent, small)] = _find(parent, big)
+    if not any_join:
+        return full_labels, False
     remap = np.array([_find(parent, i) for i in range(n + 1)], dtype=np.int32)
-    return remap[full_labels]
+    # Outside the box every label is 0, which maps to itself.
+    out = full_labels.copy()
+    out[y0:y1, x0:x1] = remap[labels]
+    return out, True
 
 
 def split_by_cores(
@@ -351,12 +481,13 @@ def split_by_cores(
         inside = sub.astype(np.bool_)
         # Flood down the distance transform level by level (a watershed on it): the
         # fronts of two cores meet along the neck between them.
-        grown = core_labels.astype(np.int32)
+        # (propagate's steps on the piece's own small box, without its per-call set-up).
+        lab16 = core_labels.astype(np.uint16)
         top = max(min_core_px, core_fraction * peak)
         for level in np.linspace(top, 0.0, 10)[1:]:
-            grown = propagate(grown, inside & (dist >= level), 4 * max(1, round(peak)))
-        grown = propagate(grown, inside, 4)
-        markers = grown
+            _grow_in_place(lab16, inside & (dist >= level), 4 * max(1, round(peak)))
+        _grow_in_place(lab16, inside, 4)
+        markers = lab16.astype(np.int32)
         region = out[y0:y1, x0:x1]
         ring3 = np.ones((3, 3), dtype=np.uint8)
         areas = np.bincount(markers[inside].reshape(-1), minlength=n_cores + 1)
@@ -420,13 +551,23 @@ def keep_contrasting(labels: I32, *, high: Mask, lab: npt.NDArray[np.uint8], min
 
 
 def drop_small(labels: I32, min_area: int) -> I32:
-    """Relabel 1..k in order of first appearance, dropping pieces smaller than ``min_area``."""
+    """Relabel 1..k in order of first appearance, dropping pieces smaller than ``min_area``.
+
+    When nothing is dropped and the labels already run 1..k, ``labels`` itself is returned.
+    """
     n = int(labels.max())
-    if n == 0:
+    if n <= 0:
         return labels
-    counts = np.bincount(labels.reshape(-1), minlength=n + 1)
+    # Every label lies in the box of the labelled pixels; outside it all is 0.
+    x0, y0, x1, y1 = _box_of_labels(labels)
+    inner = labels[y0:y1, x0:x1]
+    counts = np.bincount(inner.reshape(-1), minlength=n + 1)
     keep = counts >= min_area
     keep[0] = False
+    if bool(keep[1:].all()):
+        return labels
     remap = np.zeros(n + 1, dtype=np.int32)
     remap[np.flatnonzero(keep)] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
-    return remap[labels]
+    out = np.zeros_like(labels)
+    out[y0:y1, x0:x1] = remap[inner]
+    return out

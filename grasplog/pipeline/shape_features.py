@@ -7,13 +7,16 @@ table), so they hold for oblique views as well as for a camera looking straight 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
+from grasplog.pipeline.order_stats import sorted_median, sorted_percentile
 from grasplog.pipeline.tableplane import TablePlane, fit_plane_lsq, signed_distances_m
 from grasplog.types import BoolMask, CameraIntrinsics
 
@@ -87,10 +90,16 @@ def _largest_contour(
 def _axis_profiles(
     mask: BoolMask,
     heights: npt.NDArray[np.float32] | None,
-    lab: npt.NDArray[np.float32] | None,
+    lab: npt.NDArray[np.uint8] | None,
     angle_rad: float,
+    *,
+    widths_wanted: bool = True,
 ) -> tuple[float, float, float, float]:
-    """Width ratio, height ratio, tone split and end ratio along the long axis (see :class:`ShapeFeatures`)."""
+    """Width ratio, height ratio, tone split and end ratio along the long axis (see :class:`ShapeFeatures`).
+
+    ``lab`` is OpenCV's 8-bit CIELAB of the crop. With ``widths_wanted`` False the width
+    and end ratios are not computed (returned as 1).
+    """
     ys, xs = np.nonzero(mask)
     if xs.size < 10:
         return 1.0, 1.0, 0.0, 1.0
@@ -101,13 +110,15 @@ def _axis_profiles(
     span = max(hi - lo, 1e-6)
     bins = np.minimum(((along - lo) / span * n_bins).astype(np.int64), n_bins - 1)
     widths = np.bincount(bins, minlength=n_bins).astype(np.float64)
-    inner = widths[1:-1]
-    inner = inner[inner > 0]
     width_ratio = 1.0
-    if inner.size >= 3:
-        width_ratio = float(np.percentile(inner, 90) / max(np.percentile(inner, 20), 1.0))
-    middle = max(float(np.median(widths[5:11])), 1.0)
-    end_ratio = min(float(widths[:3].max()), float(widths[-3:].max())) / middle
+    end_ratio = 1.0
+    if widths_wanted:
+        inner = widths[1:-1]
+        inner = np.sort(inner[inner > 0])
+        if inner.size >= 3:
+            width_ratio = float(sorted_percentile(inner, 90) / max(sorted_percentile(inner, 20), 1.0))
+        middle = max(float(sorted_median(np.sort(widths[5:11]))), 1.0)
+        end_ratio = min(float(widths[:3].max()), float(widths[-3:].max())) / middle
     height_ratio = 1.0
     if heights is not None:
         h = heights[ys, xs]
@@ -121,18 +132,39 @@ def _axis_profiles(
                 height_ratio = max(h1, h2) / min(h1, h2)
     tone_split = 0.0
     if lab is not None:
-        colours = lab[ys, xs]
-        sums = np.stack(
-            [np.bincount(bins, weights=colours[:, c], minlength=n_bins) for c in range(3)], axis=1
-        )
-        counts = widths
-        for k in range(4, n_bins - 3):
-            na, nb = counts[:k].sum(), counts[k:].sum()
-            if na < 5 or nb < 5:
-                continue
-            delta = sums[:k].sum(axis=0) / na - sums[k:].sum(axis=0) / nb
-            tone_split = max(tone_split, float(np.sqrt((delta * delta).sum())))
+        # CIELAB as L in [0, 100] and signed a, b, for the mask's pixels only.
+        colours = lab[ys, xs].astype(np.float32)
+        colours[:, 0] *= np.float32(100.0 / 255.0)
+        colours[:, 1:] -= np.float32(128.0)
+        tone_split = _tone_split(colours, bins, widths.tolist(), n_bins)
     return width_ratio, height_ratio, tone_split, end_ratio
+
+
+def _tone_split(
+    colours: npt.NDArray[np.float32], bins: npt.NDArray[np.int64], counts: list[float], n_bins: int
+) -> float:
+    """The largest ΔE between the mean colours before and after a cut at bin 4 .. n_bins - 4.
+
+    The sums run in the order numpy's ``sums[:k].sum(axis=0)`` takes (row after row), in
+    Python floats: a dozen rows are cheaper there than in numpy calls.
+    """
+    rows = np.stack(
+        [np.bincount(bins, weights=colours[:, c], minlength=n_bins) for c in range(3)], axis=1
+    ).tolist()
+    best = 0.0
+    for k in range(4, n_bins - 3):
+        na, nb = sum(counts[:k]), sum(counts[k:])
+        if na < 5 or nb < 5:
+            continue
+        a0, a1, a2 = rows[0]
+        for r in rows[1:k]:
+            a0, a1, a2 = a0 + r[0], a1 + r[1], a2 + r[2]
+        b0, b1, b2 = rows[k]
+        for r in rows[k + 1 :]:
+            b0, b1, b2 = b0 + r[0], b1 + r[1], b2 + r[2]
+        d0, d1, d2 = a0 / na - b0 / nb, a1 / na - b1 / nb, a2 / na - b2 / nb
+        best = max(best, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+    return best
 
 
 def _local_heights(
@@ -202,6 +234,20 @@ def _plane_heights(
     return heights
 
 
+def _mask_extent(
+    mask: BoolMask, bbox_px: tuple[int, int, int, int] | None, area: int
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Indices of the mask's non-empty rows and columns, searched inside ``bbox_px`` when it holds the mask."""
+    if bbox_px is not None:
+        bx0, by0 = max(0, int(bbox_px[0])), max(0, int(bbox_px[1]))
+        bx1, by1 = min(mask.shape[1], int(bbox_px[2])), min(mask.shape[0], int(bbox_px[3]))
+        if bx1 > bx0 and by1 > by0:
+            sub = mask[by0:by1, bx0:bx1]
+            if int(np.count_nonzero(sub)) == area:
+                return np.flatnonzero(sub.any(axis=1)) + by0, np.flatnonzero(sub.any(axis=0)) + bx0
+    return np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+
+
 def shape_features(
     mask: BoolMask,
     *,
@@ -210,16 +256,25 @@ def shape_features(
     color_rgb: npt.NDArray[np.uint8] | None = None,
     ring_px: int = 12,
     plane: TablePlane | None = None,
+    bbox_px: tuple[int, int, int, int] | None = None,
+    profiles_if: Callable[[ShapeFeatures], bool] | None = None,
 ) -> ShapeFeatures:
     """The features of one full-frame mask; ``depth_m`` is depth in colour pixels (0 = missing).
 
     ``color_rgb`` is the colour frame (for the tone split), or None. ``plane`` is the
     table plane of the frame; without it, heights are taken above a plane fitted to the
     depth in a ring around the mask (wrong where the ring lies on other objects).
+    ``bbox_px`` (x0, y0, x1, y1; end exclusive), when given, is a box holding the whole
+    mask: the mask's extent is then searched there only (a box that misses part of the
+    mask is noticed and ignored).
+
+    The profiles along the long axis (``width_ratio``, ``end_ratio``, ``tone_split``,
+    ``height_ratio``) are the costly part. With ``profiles_if``, they are measured only
+    when it returns True for the features without them (which hold 1, 1, 0, 1 there):
+    a classifier that decides before looking at them need not pay for them.
     """
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
     area = int(np.count_nonzero(mask))
+    rows, cols = _mask_extent(mask, bbox_px, area)
     if area < 5:
         return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, math.nan, 1.0, math.nan)
     height, width = mask.shape
@@ -262,11 +317,6 @@ def shape_features(
     if scale < 1.0:
         size = (max(1, round(crop.shape[1] * scale)), max(1, round(crop.shape[0] * scale)))
         m8 = (cv2.resize(m8 * np.uint8(255), size, interpolation=cv2.INTER_AREA) > 127).astype(np.uint8)
-    heights_s = None
-    if heights is not None:
-        heights_s = np.asarray(
-            cv2.resize(heights, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_NEAREST), dtype=np.float32
-        )
     outer, holes = _largest_contour(m8)
     if outer is None or len(outer) < 3:
         return ShapeFeatures(area, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, math.nan, 1.0, math.nan)
@@ -303,38 +353,21 @@ def shape_features(
             defects = None
         if defects is not None and len(defects):
             defect_depth = float(np.asarray(defects).reshape(-1, 4)[:, 3].max()) / 256.0 / eq_radius
-    lab = None
-    if color_rgb is not None:
-        crop_rgb = np.ascontiguousarray(color_rgb[y0:y1, x0:x1])
-        if scale < 1.0:
-            crop_rgb = np.asarray(
-                cv2.resize(crop_rgb, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_AREA), dtype=np.uint8
-            )
-        lab = np.asarray(cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2LAB), dtype=np.float32)
-        lab[:, :, 0] *= np.float32(100.0 / 255.0)
-        lab[:, :, 1:] -= np.float32(128.0)
-    # The colour profile uses the mask as it is (holes excluded); the width profile the outline.
-    width_ratio, height_ratio, _, end_ratio = _axis_profiles(
-        filled.astype(np.bool_), heights_s, None, angle_rad
-    )
-    tone_split = 0.0
-    if lab is not None:
-        _, _, tone_split, _ = _axis_profiles(m8.astype(np.bool_), None, lab, angle_rad)
     height_m = math.nan
     height_fill = 1.0
     length_m = math.nan
     if heights is not None:
-        valid_h = heights[np.isfinite(heights)]
+        valid_h = np.sort(heights[np.isfinite(heights)])
         if valid_h.size >= 5:
-            height_m = float(np.percentile(valid_h, 95))
+            height_m = float(sorted_percentile(valid_h, 95))
             if height_m > 0:
-                height_fill = float(np.median(valid_h)) / height_m
+                height_fill = float(sorted_median(valid_h)) / height_m
     if depth_crop is not None:
         dsub = depth_crop[::stride, ::stride]
-        z = dsub[crop[::stride, ::stride] & (dsub > 0)]
+        z = np.sort(dsub[crop[::stride, ::stride] & (dsub > 0)])
         if z.size:
-            length_m = long_side / scale * float(np.median(z)) / intrinsics.fx
-    return ShapeFeatures(
+            length_m = long_side / scale * float(sorted_median(z)) / intrinsics.fx
+    base = ShapeFeatures(
         area_px=area,
         elongation=float(elongation),
         circularity=float(circularity),
@@ -343,11 +376,40 @@ def shape_features(
         hole_fraction=hole_area / filled_area,
         hole_offset=float(hole_offset),
         defect_depth=float(defect_depth),
+        width_ratio=1.0,
+        end_ratio=1.0,
+        tone_split=0.0,
+        height_m=height_m,
+        height_ratio=1.0,
+        length_m=length_m,
+        height_fill=height_fill,
+    )
+    if profiles_if is not None and not profiles_if(base):
+        return base
+    heights_s = None
+    if heights is not None:
+        heights_s = np.asarray(
+            cv2.resize(heights, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_NEAREST), dtype=np.float32
+        )
+    lab = None
+    if color_rgb is not None:
+        crop_rgb = np.ascontiguousarray(color_rgb[y0:y1, x0:x1])
+        if scale < 1.0:
+            crop_rgb = np.asarray(
+                cv2.resize(crop_rgb, (m8.shape[1], m8.shape[0]), interpolation=cv2.INTER_AREA), dtype=np.uint8
+            )
+        lab = np.asarray(cv2.cvtColor(crop_rgb, cv2.COLOR_RGB2LAB), dtype=np.uint8)
+    # The colour profile uses the mask as it is (holes excluded); the width profile the outline.
+    width_ratio, height_ratio, _, end_ratio = _axis_profiles(
+        filled.view(np.bool_), heights_s, None, angle_rad
+    )
+    tone_split = 0.0
+    if lab is not None:
+        _, _, tone_split, _ = _axis_profiles(m8.view(np.bool_), None, lab, angle_rad, widths_wanted=False)
+    return dataclasses.replace(
+        base,
         width_ratio=float(width_ratio),
         end_ratio=float(end_ratio),
         tone_split=float(tone_split),
-        height_m=height_m,
         height_ratio=float(height_ratio),
-        length_m=length_m,
-        height_fill=height_fill,
     )

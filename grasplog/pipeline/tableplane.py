@@ -6,6 +6,7 @@ that an object standing on the table has positive height wherever depth is measu
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,12 +45,31 @@ def pixel_rays(intrinsics: CameraIntrinsics, *, height: int, width: int, step: i
     """Normalised ray coordinates ``((u - cx) / fx, (v - cy) / fy)`` of a pixel grid.
 
     The grid samples every ``step``-th pixel of the full ``width``×``height`` image
-    starting at (0, 0); both arrays are ``(ceil(height/step), ceil(width/step))``.
+    starting at (0, 0); both arrays are ``(ceil(height/step), ceil(width/step))``. They
+    depend on the camera only, so they are computed once per camera and grid and
+    returned read-only.
     """
-    us = (np.arange(0, width, step, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
-    vs = (np.arange(0, height, step, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
+    return _pixel_rays(
+        fx=float(intrinsics.fx),
+        fy=float(intrinsics.fy),
+        cx=float(intrinsics.cx),
+        cy=float(intrinsics.cy),
+        height=height,
+        width=width,
+        step=step,
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_rays(
+    *, fx: float, fy: float, cx: float, cy: float, height: int, width: int, step: int
+) -> tuple[F32, F32]:
+    us = (np.arange(0, width, step, dtype=np.float64) - cx) / fx
+    vs = (np.arange(0, height, step, dtype=np.float64) - cy) / fy
     ray_x = np.broadcast_to(us[None, :], (vs.size, us.size)).astype(np.float32)
     ray_y = np.broadcast_to(vs[:, None], (vs.size, us.size)).astype(np.float32)
+    ray_x.setflags(write=False)
+    ray_y.setflags(write=False)
     return ray_x, ray_y
 
 

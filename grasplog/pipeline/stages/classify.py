@@ -25,13 +25,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from grasplog.errors import ConfigError
+from grasplog.pipeline import frame_cache
+from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
-from grasplog.pipeline.tableplane import fit_table_plane, pixel_rays
+from grasplog.pipeline.stages.segment_classical import ClassicalSegmentConfig, work_step
 from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
 
-#: Stage index of classify in the chain; its plane fit uses ``default_rng((seed, 1))``.
-_STAGE_INDEX = 1
+#: Stage index of segment in the chain: the table plane is the segmenter's (``default_rng((seed, 0))``).
+_SEGMENT_STAGE_INDEX = 0
 
 __all__ = [
     "ClassifyConfig",
@@ -113,6 +115,26 @@ class ClassifyConfig:
 
 def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[Category, Subcategory]:
     """The (category, subcategory) of one object's features."""
+    early = _class_before_profiles(features, config)
+    if early is not None:
+        return early
+    # Flat, thin, not round: the profiles along the long axis decide.
+    has_hole = features.hole_fraction >= config.hole_min_fraction
+    size_mm = features.length_m * 1000.0 if math.isfinite(features.length_m) else math.inf
+    if (
+        features.tone_split >= config.blade_min_tone_split
+        or features.width_ratio >= config.blade_min_width_ratio
+    ):
+        return "blade", "blade_with_grasp"
+    if size_mm <= config.short_max_mm or has_hole or features.end_ratio >= config.round_min_end_ratio:
+        return "blade", "round_grasp"
+    return "long", "long"
+
+
+def _class_before_profiles(
+    features: ShapeFeatures, config: ClassifyConfig
+) -> tuple[Category, Subcategory] | None:
+    """The class when it is decided without the axis profiles (width, end, tone), else None."""
     has_hole = features.hole_fraction >= config.hole_min_fraction
     centred_hole = has_hole and features.hole_offset <= config.hole_max_offset
     round_outline = (
@@ -142,14 +164,7 @@ def classify_features(features: ShapeFeatures, config: ClassifyConfig) -> tuple[
     thin = features.elongation >= config.long_min_elongation or features.thinness <= config.long_max_thinness
     if not thin:
         return "blade", "blade_with_grasp"
-    if (
-        features.tone_split >= config.blade_min_tone_split
-        or features.width_ratio >= config.blade_min_width_ratio
-    ):
-        return "blade", "blade_with_grasp"
-    if size_mm <= config.short_max_mm or has_hole or features.end_ratio >= config.round_min_end_ratio:
-        return "blade", "round_grasp"
-    return "long", "long"
+    return None
 
 
 def _with_class(det: Detection, category: Category, subcategory: Subcategory) -> Detection:
@@ -172,25 +187,32 @@ class ShapeClassifier:
         self.config = config
         self.context = context
 
-    def features(self, observation: Observation, detections: DetectionArray) -> tuple[ShapeFeatures, ...]:
-        """The features of every detection, in order."""
-        from grasplog.pipeline.depthmap import depth_in_color_frame
+    def features(
+        self, observation: Observation, detections: DetectionArray, *, lazy: bool = False
+    ) -> tuple[ShapeFeatures, ...]:
+        """The features of every detection, in order.
 
-        depth_m = depth_in_color_frame(observation) if observation.depth is not None else None
+        With ``lazy``, an object whose class is decided before the axis profiles (see
+        :func:`classify_features`) gets them as 1, 1, 0, 1 instead of measured: the
+        classes are the same, the profiles' cost is saved.
+        """
+        # The colour-grid depth is shared with the depth and grasp stages (computed once per frame).
+        depth_m = color_depth_m(observation) if observation.depth is not None else None
         intr = observation.calibration.color
         rgb = np.ascontiguousarray(observation.color.rgb())
         plane = None
         if depth_m is not None and detections.detections:
-            step = 4
-            ray_x, ray_y = pixel_rays(intr, height=depth_m.shape[0], width=depth_m.shape[1], step=step)
-            plane = fit_table_plane(
-                np.ascontiguousarray(depth_m[::step, ::step]),
-                ray_x,
-                ray_y,
-                rng=np.random.default_rng((self.context.seed, _STAGE_INDEX)),
-                iterations=48,
-                inlier_m=0.006,
-                max_samples=800,
+            # The frame's table plane as the classical segmenter fits it with its defaults
+            # (computed once per frame: a hit when segment.classical ran on this frame).
+            seg = ClassicalSegmentConfig()
+            plane = frame_cache.work_grid_plane(
+                observation,
+                step=work_step(observation.color.width, seg),
+                seed=self.context.seed,
+                stage_index=_SEGMENT_STAGE_INDEX,
+                iterations=seg.ransac_iterations,
+                inlier_m=seg.plane_inlier_mm / 1000.0,
+                max_samples=seg.ransac_samples,
             )
             if plane is not None and plane.inlier_fraction < self.config.min_table_fraction:
                 plane = None
@@ -202,13 +224,18 @@ class ShapeClassifier:
                 color_rgb=rgb,
                 ring_px=self.config.ring_px,
                 plane=plane,
+                bbox_px=det.bbox_px,
+                profiles_if=self._needs_profiles if lazy else None,
             )
             for det in detections.detections
         )
 
+    def _needs_profiles(self, features: ShapeFeatures) -> bool:
+        return _class_before_profiles(features, self.config) is None
+
     def __call__(self, observation: Observation, detections: DetectionArray) -> DetectionArray:
         """The detections with category and subcategory set from their shape."""
-        feats = self.features(observation, detections)
+        feats = self.features(observation, detections, lazy=True)
         out = tuple(
             _with_class(det, *classify_features(f, self.config))
             for det, f in zip(detections.detections, feats, strict=True)

@@ -22,7 +22,8 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline.masks import bbox_of_mask, crop_box, replace_masks
+from grasplog.pipeline.masks import bbox_of_mask, crop_box, replace_masks, tight_box_within
+from grasplog.pipeline.pieces import plate_distance
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.types import BoolMask, DetectionArray, Observation
 
@@ -82,10 +83,18 @@ class MorphologyRefineConfig:
 def background_alpha(
     image_rgb: npt.NDArray[np.uint8], background_rgb: npt.NDArray[np.uint8], *, full_difference: float
 ) -> npt.NDArray[np.float32]:
-    """Seed 000 eq. 1 solved for α: ``min(1, ‖I − B‖ / full_difference)`` per pixel, float32."""
-    diff = image_rgb.astype(np.float32) - background_rgb.astype(np.float32)
-    dist = np.sqrt((diff * diff).sum(axis=2))
-    return np.asarray(np.minimum(dist / np.float32(full_difference), np.float32(1.0)), dtype=np.float32)
+    """Seed 000 eq. 1 solved for α: ``min(1, ‖I − B‖ / full_difference)`` per pixel, float32.
+
+    The distance is :func:`grasplog.pipeline.pieces.plate_distance` (squares of 8-bit
+    differences are exact in float32): the same values as float arithmetic on the
+    difference, without float copies of both images.
+    """
+    return _alpha(plate_distance(image_rgb, background_rgb), full_difference)
+
+
+def _alpha(distance: npt.NDArray[np.float32], full_difference: float) -> npt.NDArray[np.float32]:
+    """``min(1, distance / full_difference)`` in float32."""
+    return np.asarray(np.minimum(distance / np.float32(full_difference), np.float32(1.0)), dtype=np.float32)
 
 
 def _kernel(size: int, shape: KernelShape) -> npt.NDArray[np.uint8]:
@@ -125,9 +134,12 @@ class MorphologyRefiner:
         """The detections with refined masks; ids, classes and scores unchanged."""
         cfg = self.config
         width, height = detections.width, detections.height
+        # Every mask is handled inside its box (found within the detection's box when that
+        # holds it): only the full-frame outputs are frame-sized.
+        boxes = [tight_box_within(det.mask, det.bbox_px) for det in detections.detections]
         claimed = np.zeros((height, width), dtype=np.int32)
-        for det in detections.detections:
-            claimed[det.mask] = det.instance_id
+        for det, (bx0, by0, bx1, by1) in zip(detections.detections, boxes, strict=True):
+            claimed[by0:by1, bx0:bx1][det.mask[by0:by1, bx0:bx1]] = det.instance_id
         taken = np.zeros((height, width), dtype=np.bool_)
         image = observation.color.rgb()
         plate = observation.background
@@ -137,34 +149,41 @@ class MorphologyRefiner:
             and plate.pixels.shape == observation.color.pixels.shape
             and image.shape[:2] == (height, width)
         )
+        plate_rgb = plate.rgb() if use_matte and plate is not None else None
         grow = max(cfg.dilate_px, cfg.kernel_px, cfg.matte_margin_px if use_matte else 0) + 2
         masks: list[BoolMask] = []
-        for det in detections.detections:
-            if not np.any(det.mask):
+        out_boxes: list[tuple[int, int, int, int]] = []
+        for det, box in zip(detections.detections, boxes, strict=True):
+            bx0, by0, bx1, by1 = box
+            if bx1 <= bx0:
                 masks.append(det.mask)
+                out_boxes.append(box)
                 continue
-            taken |= det.mask
-            x0, y0, x1, y1 = crop_box(bbox_of_mask(det.mask), margin_px=grow, width=width, height=height)
-            sub = det.mask[y0:y1, x0:x1].astype(np.uint8)
-            free = (claimed[y0:y1, x0:x1] == 0) | (claimed[y0:y1, x0:x1] == det.instance_id)
-            free &= ~taken[y0:y1, x0:x1] | det.mask[y0:y1, x0:x1]
-            if use_matte and plate is not None:
+            taken[by0:by1, bx0:bx1] |= det.mask[by0:by1, bx0:bx1]
+            x0, y0, x1, y1 = crop_box(box, margin_px=grow, width=width, height=height)
+            mask_crop = det.mask[y0:y1, x0:x1]
+            sub = mask_crop.astype(np.uint8)
+            claimed_crop = claimed[y0:y1, x0:x1]
+            free = (claimed_crop == 0) | (claimed_crop == det.instance_id)
+            free &= ~taken[y0:y1, x0:x1] | mask_crop
+            if plate_rgb is not None:
                 alpha = background_alpha(
-                    np.ascontiguousarray(image[y0:y1, x0:x1]),
-                    np.ascontiguousarray(plate.rgb()[y0:y1, x0:x1]),
-                    full_difference=cfg.matte_full_difference,
+                    image[y0:y1, x0:x1], plate_rgb[y0:y1, x0:x1], full_difference=cfg.matte_full_difference
                 )
                 near = cv2.dilate(sub, _kernel(2 * cfg.matte_margin_px + 1, "ellipse")) > 0
                 matte = (alpha >= np.float32(cfg.alpha_threshold)) & near & free
                 if np.count_nonzero(matte) >= 0.5 * np.count_nonzero(sub):
                     sub = matte.astype(np.uint8)
             refined = refine_mask(np.ascontiguousarray(sub), cfg).astype(np.bool_) & free
-            if not np.any(refined):
+            rx0, ry0, rx1, ry1 = bbox_of_mask(refined)
+            if rx1 <= rx0:
                 masks.append(det.mask)
+                out_boxes.append(box)
                 continue
             full = np.zeros((height, width), dtype=np.bool_)
             full[y0:y1, x0:x1] = refined
             # What this instance took is no longer free for the next ones.
-            taken |= full
+            taken[y0:y1, x0:x1] |= refined
             masks.append(full)
-        return replace_masks(detections, masks)
+            out_boxes.append((x0 + rx0, y0 + ry0, x0 + rx1, y0 + ry1))
+        return replace_masks(detections, masks, boxes=out_boxes)

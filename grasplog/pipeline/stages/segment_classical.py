@@ -26,15 +26,16 @@ the mask that is measured above the table (depth support).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError
+from grasplog.pipeline import frame_cache
 from grasplog.pipeline.crowd import join_bands, split_by_height_edges
-from grasplog.pipeline.depthmap import depth_on_color_grid
-from grasplog.pipeline.masks import bbox_of_mask, label_boxes, ordered_detections, upsample_label_crop
+from grasplog.pipeline.masks import bbox_of_mask, label_boxes, ordered_detections, upsample_label_box
 from grasplog.pipeline.pieces import (
     depth_cuts,
     drop_small,
@@ -184,6 +185,21 @@ class TableSegmentation:
     step: int
 
 
+def _every_step_px(image: npt.NDArray[np.uint8], step: int) -> npt.NDArray[np.uint8]:
+    """``image[::step, ::step]`` as a contiguous array.
+
+    When ``step`` divides both sides, nearest-neighbour resizing picks exactly those
+    pixels (source x = step·x) and is several times faster than a strided copy.
+    """
+    height, width = image.shape[:2]
+    if step > 1 and height % step == 0 and width % step == 0:
+        return np.asarray(
+            cv2.resize(image, (width // step, height // step), interpolation=cv2.INTER_NEAREST),
+            dtype=np.uint8,
+        )
+    return np.ascontiguousarray(image[::step, ::step])
+
+
 def work_step(width: int, config: ClassicalSegmentConfig) -> int:
     """The sampling step of the work grid for a frame ``width`` px wide."""
     return max(1, round(width / config.work_width_px))
@@ -200,34 +216,37 @@ def segment_table_scene(
     config: ClassicalSegmentConfig,
     seed: int,
     background_rgb: npt.NDArray[np.uint8] | None = None,
+    plane: TablePlane | Literal["fit"] | None = "fit",
 ) -> TableSegmentation:
     """Labels on the work grid of a colour frame and its depth in colour pixels (m, 0 = missing).
 
     ``depth_m`` is either full size (H×W like ``color_rgb``) or already sampled on the
     work grid (every :func:`work_step`-th pixel). ``background_rgb`` is the background
-    plate (the empty table, same size as the colour), or None.
+    plate (the empty table, same size as the colour), or None. ``plane`` is the table
+    plane when the caller already fitted it the way step 1 does (same grid, rays, seed
+    and parameters: :func:`grasplog.pipeline.frame_cache.work_grid_plane`), or ``"fit"``.
     """
     from grasplog.types import CameraIntrinsics
 
     height, width = color_rgb.shape[:2]
     step = work_step(width, config)
     z = np.ascontiguousarray(depth_m if depth_m.shape != (height, width) else depth_m[::step, ::step])
-    color = np.ascontiguousarray(color_rgb[::step, ::step])
+    color = _every_step_px(color_rgb, step)
     plate = None
     if background_rgb is not None and config.use_background and background_rgb.shape == color_rgb.shape:
-        plate = np.ascontiguousarray(background_rgb[::step, ::step])
+        plate = _every_step_px(background_rgb, step)
     intr = CameraIntrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
     ray_x, ray_y = pixel_rays(intr, height=height, width=width, step=step)
-    rng = np.random.default_rng((seed, _STAGE_INDEX))
-    plane = fit_table_plane(
-        z,
-        ray_x,
-        ray_y,
-        rng=rng,
-        iterations=config.ransac_iterations,
-        inlier_m=config.plane_inlier_mm / 1000.0,
-        max_samples=config.ransac_samples,
-    )
+    if isinstance(plane, str):  # "fit"
+        plane = fit_table_plane(
+            z,
+            ray_x,
+            ray_y,
+            rng=np.random.default_rng((seed, _STAGE_INDEX)),
+            iterations=config.ransac_iterations,
+            inlier_m=config.plane_inlier_mm / 1000.0,
+            max_samples=config.ransac_samples,
+        )
     empty = np.zeros(z.shape, dtype=np.int32)
     if plane is None:
         return TableSegmentation(
@@ -335,7 +354,18 @@ class ClassicalSegmenter:
             raise StageSkipped(msg)
         intr = observation.calibration.color
         width, height = observation.color.width, observation.color.height
-        depth_grid_m = depth_on_color_grid(observation, step=work_step(width, self.config))
+        step = work_step(width, self.config)
+        # The work-grid depth and its table plane are shared with the classifier (frame_cache).
+        depth_grid_m = frame_cache.grid_depth_m(observation, step=step)
+        plane = frame_cache.work_grid_plane(
+            observation,
+            step=step,
+            seed=self.context.seed,
+            stage_index=_STAGE_INDEX,
+            iterations=self.config.ransac_iterations,
+            inlier_m=self.config.plane_inlier_mm / 1000.0,
+            max_samples=self.config.ransac_samples,
+        )
         rgb = np.ascontiguousarray(observation.color.rgb())
         result = segment_table_scene(
             rgb,
@@ -349,6 +379,7 @@ class ClassicalSegmenter:
             background_rgb=None
             if observation.background is None
             else np.ascontiguousarray(observation.background.rgb()),
+            plane=plane,
         )
         plate = observation.background
         plate_rgb = None
@@ -374,26 +405,42 @@ class ClassicalSegmenter:
         )
 
     def _plate_refine(
-        self, mask: Mask, *, color_rgb: npt.NDArray[np.uint8], plate_rgb: npt.NDArray[np.uint8], step: int
-    ) -> Mask:
-        """The mask's edge and holes at full resolution from the plate difference."""
-        height, width = mask.shape
-        x0, y0, x1, y1 = bbox_of_mask(mask)
+        self,
+        crop: Mask,
+        origin: tuple[int, int],
+        *,
+        color_rgb: npt.NDArray[np.uint8],
+        plate_rgb: npt.NDArray[np.uint8],
+        step: int,
+    ) -> tuple[Mask, tuple[int, int]]:
+        """The mask's edge and holes at full resolution from the plate difference.
+
+        The mask is ``crop`` placed at ``origin`` (x0, y0) in the frame (empty elsewhere);
+        so is the result.
+        """
+        height, width = color_rgb.shape[:2]
+        bx0, by0, bx1, by1 = bbox_of_mask(crop)
+        if bx1 <= bx0:
+            return crop, origin
+        ox, oy = origin
         g = step + 2
-        x0, y0, x1, y1 = max(0, x0 - g), max(0, y0 - g), min(width, x1 + g), min(height, y1 + g)
+        x0, y0 = max(0, ox + bx0 - g), max(0, oy + by0 - g)
+        x1, y1 = min(width, ox + bx1 + g), min(height, oy + by1 + g)
         fg = plate_foreground(
             np.ascontiguousarray(color_rgb[y0:y1, x0:x1]),
             np.ascontiguousarray(plate_rgb[y0:y1, x0:x1]),
             threshold=self.config.plate_threshold,
         )
-        sub = mask[y0:y1, x0:x1].astype(np.uint8)
+        # The mask on this window: the crop's part of it (every mask pixel lies in its box).
+        sub = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
+        cx0, cy0 = max(x0, ox + bx0), max(y0, oy + by0)
+        cx1, cy1 = min(x1, ox + bx1), min(y1, oy + by1)
+        sub[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0] = crop[cy0 - oy : cy1 - oy, cx0 - ox : cx1 - ox]
         grown = cv2.dilate(sub, np.ones((2 * step + 1, 2 * step + 1), np.uint8)) > 0
         new = grown & fg
         if np.count_nonzero(new) < 0.6 * np.count_nonzero(sub):
-            return mask
-        out = np.zeros_like(mask)
-        out[y0:y1, x0:x1] = new
-        return out
+            return crop, origin
+        return new, (x0, y0)
 
     def _detections(
         self,
@@ -409,25 +456,36 @@ class ClassicalSegmenter:
         if n == 0:
             return ()
         thr = self.config.height_threshold_mm / 1000.0
-        h0 = np.nan_to_num(result.heights_m, nan=-1.0)
+        heights = result.heights_m  # NaN (no depth) is never above the threshold
         dets: list[Detection] = []
         for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
             piece = labels[y0:y1, x0:x1] == label
-            support = float(np.count_nonzero(piece & (h0[y0:y1, x0:x1] > thr))) / float(
+            support = float(np.count_nonzero(piece & (heights[y0:y1, x0:x1] > thr))) / float(
                 np.count_nonzero(piece)
             )
-            mask = upsample_label_crop(
+            # Masks are built on their boxes and pasted into a full frame once, at the end.
+            crop, origin = upsample_label_box(
                 labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height
             )
             if plate_rgb is not None:
-                mask = self._plate_refine(mask, color_rgb=color_rgb, plate_rgb=plate_rgb, step=step)
-            area = int(np.count_nonzero(mask))
+                crop, origin = self._plate_refine(
+                    crop,
+                    origin,
+                    color_rgb=color_rgb,
+                    plate_rgb=plate_rgb,
+                    step=step,
+                )
+            area = int(np.count_nonzero(crop))
             if area < self.config.min_area_px:
                 continue
+            cx0, cy0, cx1, cy1 = bbox_of_mask(crop)
+            ox, oy = origin
+            mask = np.zeros((height, width), dtype=np.bool_)
+            mask[oy + cy0 : oy + cy1, ox + cx0 : ox + cx1] = crop[cy0:cy1, cx0:cx1]
             dets.append(
                 Detection(
                     instance_id=label,
-                    bbox_px=bbox_of_mask(mask),
+                    bbox_px=(ox + cx0, oy + cy0, ox + cx1, oy + cy1),
                     category="columnar",
                     subcategory="plain",
                     score=round(0.5 + 0.5 * support, 6),
