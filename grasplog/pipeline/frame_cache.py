@@ -148,18 +148,19 @@ def work_grid_plane(
     iterations: int,
     inlier_m: float,
     max_samples: int,
+    max_refine_points: int = 6000,
 ) -> TablePlane | None:
     """The table plane fitted on every ``step``-th colour pixel (:func:`grid_depth_m`), once per frame.
 
     The classical segmenter's fit: RANSAC with ``default_rng((seed, stage_index))``,
     ``iterations`` hypotheses, ``inlier_m`` band and ``max_samples`` samples, then least
-    squares (see :func:`~grasplog.pipeline.tableplane.fit_table_plane`), with the colour
+    squares on at most about ``max_refine_points`` points (see :func:`~grasplog.pipeline.tableplane.fit_table_plane`), with the colour
     intrinsics scaled to the image. Every stage asking with the same arguments gets the
     same plane; None without depth or with fewer than 3 valid points.
     """
     if observation.depth is None:
         return None
-    key = ("work_plane", step, seed, stage_index, iterations, inlier_m, max_samples)
+    key = ("work_plane", step, seed, stage_index, iterations, inlier_m, max_samples, max_refine_points)
     with _LOCK:
         values = _entry(observation)
         if key in values:
@@ -185,6 +186,7 @@ def work_grid_plane(
         iterations=iterations,
         inlier_m=inlier_m,
         max_samples=max_samples,
+        max_refine_points=max_refine_points,
     )
     with _LOCK:
         _entry(observation)[key] = plane

@@ -15,8 +15,10 @@ from grasplog.types import BoolMask, Detection, DetectionArray
 
 __all__ = [
     "bbox_of_mask",
+    "box_holds",
     "crop_box",
     "label_boxes",
+    "merge_windows",
     "ordered_detections",
     "replace_masks",
     "tight_box_within",
@@ -188,3 +190,36 @@ def replace_masks(
         detections=tuple(out),
         frame_id=detections.frame_id,
     )
+
+
+def _area(box: tuple[int, int, int, int]) -> int:
+    return (box[2] - box[0]) * (box[3] - box[1])
+
+
+def box_holds(outer: tuple[int, int, int, int], inner: tuple[int, int, int, int]) -> bool:
+    """Whether box ``inner`` (x0, y0, x1, y1; end exclusive) lies inside box ``outer``."""
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and inner[2] <= outer[2] and inner[3] <= outer[3]
+
+
+def merge_windows(windows: list[tuple[int, int, int, int]]) -> list[tuple[int, int, int, int]]:
+    """Boxes holding every window: two are joined while their joint box has no more pixels than both.
+
+    Deterministic (the first joinable pair in list order is joined first); every window
+    lies inside one of the returned boxes.
+    """
+    boxes = list(dict.fromkeys(windows))
+    joined = True
+    while joined:
+        joined = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                union = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                if _area(union) <= _area(a) + _area(b):
+                    boxes[i] = union
+                    del boxes[j]
+                    joined = True
+                    break
+            if joined:
+                break
+    return boxes

@@ -51,7 +51,7 @@ def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> M
     The bin of a pixel is ``(L >> 5)·256 + (a >> 4)·16 + (b >> 4)`` (8×16×16 bins).
     """
     # The bin index by a per-channel look-up and a channel sum (exact small integers).
-    idx = cv2.transform(cv2.LUT(np.ascontiguousarray(lab), _BIN_LUT), _ONES_1X3)
+    idx = np.asarray(cv2.transform(cv2.LUT(np.ascontiguousarray(lab), _BIN_LUT), _ONES_1X3), dtype=np.uint16)
     counts = np.bincount(idx[table], minlength=2048).astype(np.float64).reshape(8, 16, 16)
     total = counts.sum()
     if total <= 0:
@@ -65,7 +65,7 @@ def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> M
             for db in range(3):
                 smooth += padded[dl : dl + 8, da : da + 16, db : db + 16]
     rare_bins = (smooth / (27.0 * total) < share).reshape(-1)
-    return np.asarray(rare_bins[idx], dtype=np.bool_)
+    return np.asarray(np.take(rare_bins, idx), dtype=np.bool_)
 
 
 #: Squares of 0..255 as float32 (exact): a look-up table for ``cv2.LUT``.
@@ -100,7 +100,10 @@ def plate_foreground(
 
     The squares and products of 8-bit levels are exact in float32, so they come from a
     look-up table and ``cv2.multiply`` on the 8-bit images (no float copies of the
-    frames); ``cv2.transform`` sums the channels far faster than a numpy reduction.
+    frames); ``cv2.transform`` sums the channels far faster than a numpy reduction. The
+    chromatic distortion ``|c − r·p|`` (``r = c·p / (|p|² + 1)``) is expanded as
+    ``|c|² − r·(2 c·p − r·|p|²)`` from those exact sums (no three-channel residual): it
+    differs from the per-channel formula by far less than a thousandth of a level.
     """
     color = np.ascontiguousarray(color_rgb)
     plate = np.ascontiguousarray(plate_rgb)
@@ -118,12 +121,12 @@ def plate_foreground(
     height, width = far.shape
     x0, y0, x1, y1 = max(0, x0 - 1), max(0, y0 - 1), min(width, x1 + 1), min(height, y1 + 1)
     color, plate = color[y0:y1, x0:x1], plate[y0:y1, x0:x1]
-    bb = cv2.transform(cv2.LUT(plate, _SQUARES_F32), ones) + np.float32(1.0)
-    ratio = cv2.transform(cv2.multiply(color, plate, dtype=cv2.CV_32F), ones) / bb
-    # img − ratio·bg per channel, each product and difference rounded as numpy would.
-    scaled = cv2.multiply(plate, cv2.merge([ratio, ratio, ratio]), dtype=cv2.CV_32F)
-    resid = cv2.subtract(color, scaled, dtype=cv2.CV_32F)
-    distortion = cv2.blur(cv2.sqrt(cv2.transform(cv2.multiply(resid, resid), ones)), (3, 3))
+    plate_sq = cv2.transform(cv2.LUT(plate, _SQUARES_F32), ones)
+    dot = cv2.transform(cv2.multiply(color, plate, dtype=cv2.CV_32F), ones)
+    ratio = dot / (plate_sq + np.float32(1.0))
+    # |c − r·p|² = |c|² − r·(2 c·p − r·|p|²), clipped at 0 against rounding.
+    resid_sq = cv2.transform(cv2.LUT(color, _SQUARES_F32), ones) - ratio * (dot + dot - ratio * plate_sq)
+    distortion = cv2.blur(cv2.sqrt(np.maximum(resid_sq, np.float32(0.0))), (3, 3))
     shadow = (ratio > 0.2) & (ratio < 0.95) & (distortion < np.float32(threshold / 4.0))
     far[y0:y1, x0:x1] &= ~shadow
     return far
@@ -295,8 +298,8 @@ def _merge_once(
     band of missing depth) counts for neither side.
 
     Only pixels on a piece's outline can meet another label, so the border sums run over
-    those (in row-major order, as a pass over the whole box would add them). Returns the
-    labels and whether any pieces were joined.
+    those (all eight neighbour directions in one pass). Returns the labels and whether
+    any pieces were joined.
     """
     n = int(labels.max())
     if n < 2:
@@ -348,30 +351,31 @@ def _merge_once(
     o_height = np.ascontiguousarray(heights_m).reshape(-1)[outline]
     o_ok = np.isfinite(o_height)
     o_h = np.where(o_ok, o_height, np.float32(0.0)).astype(np.float64)
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        # Orientation 1: "me" in rows [0, rows - dy), cols [max(0, -dx), cols - max(0, dx));
-        # orientation 2: "me" shifted by (dy, dx), its neighbour back by (dy, dx).
-        for sign in (1, -1):
-            sy, sx = sign * dy, sign * dx
-            if sy == 0:
-                at = np.flatnonzero(has[0, sx])
-            elif sx == 0:
-                at = np.flatnonzero(has[sy, 0])
-            else:
-                at = np.flatnonzero(has[sy, 0] & has[0, sx])
-            me = o_label[at]
-            q = outline[at] + (sy * cols + sx)
-            # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
-            them = flat[q].astype(np.int64)
-            unlabelled = them == 0
-            them[unlabelled] = -fg_flat[q[unlabelled]].astype(np.int64)
-            sel = them != me
-            at = at[sel]
-            key = me[sel] * width + (them[sel] + 1)
-            size = counts_flat.size
-            counts_flat += np.bincount(key, minlength=size)
-            h_sum_flat += np.bincount(key, weights=o_h[at], minlength=size)
-            h_cnt_flat += np.bincount(key, weights=o_ok[at].astype(np.float64), minlength=size)
+    # Every (outline pixel, neighbour) pair of the eight directions, gathered at once.
+    at_parts, q_parts = [], []
+    for sy, sx in ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, -1), (1, -1), (-1, 1)):
+        if sy == 0:
+            at_d = np.flatnonzero(has[0, sx])
+        elif sx == 0:
+            at_d = np.flatnonzero(has[sy, 0])
+        else:
+            at_d = np.flatnonzero(has[sy, 0] & has[0, sx])
+        at_parts.append(at_d)
+        q_parts.append(outline[at_d] + (sy * cols + sx))
+    at = np.concatenate(at_parts)
+    q = np.concatenate(q_parts)
+    me = o_label[at]
+    # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
+    them = flat[q].astype(np.int64)
+    unlabelled = them == 0
+    them[unlabelled] = -fg_flat[q[unlabelled]].astype(np.int64)
+    sel = them != me
+    at = at[sel]
+    key = me[sel] * width + (them[sel] + 1)
+    size = counts_flat.size
+    counts_flat += np.bincount(key, minlength=size)
+    h_sum_flat += np.bincount(key, weights=o_h[at], minlength=size)
+    h_cnt_flat += np.bincount(key, weights=o_ok[at].astype(np.float64), minlength=size)
     counts = counts_flat.reshape(n + 1, width)
     h_sum = h_sum_flat.reshape(n + 1, width)
     h_cnt = h_cnt_flat.reshape(n + 1, width)
@@ -389,9 +393,12 @@ def _merge_once(
     parent = list(range(n + 1))
     homes: dict[int, list[tuple[float, int, float]]] = {}
     any_join = False
-    for a_label, b_col in zip(*np.nonzero(counts[:, 2:]), strict=True):
-        a, b = int(a_label), int(b_col) + 1
-        if a == 0 or b <= a or _find(parent, a) == _find(parent, b):
+    # Each neighbouring pair once (a < b), in row-major order of the pair table.
+    pair_a, pair_b = np.nonzero(counts[:, 2:])
+    pair_b += 1
+    once = (pair_a > 0) & (pair_b > pair_a)
+    for a, b in zip(pair_a[once].tolist(), pair_b[once].tolist(), strict=True):
+        if _find(parent, a) == _find(parent, b):
             continue
         ma, mb = means_l[a], means_l[b]
         d0, d1, d2 = ma[0] - mb[0], ma[1] - mb[1], ma[2] - mb[2]
@@ -466,7 +473,14 @@ def split_by_cores(
     """
     out = labels.copy()
     next_label = int(labels.max()) + 1
+    need = max(min_core_px, 1.0)
+    rows, cols = labels.shape
     for label, (bx0, by0, bx1, by1) in sorted(label_boxes(labels).items()):
+        # Off the grid's edge, a piece is ringed by zeros, so its distance-transform peak
+        # is at most (short side + 1) / 2 steps of 0.955 px: a narrower box has no core.
+        inside_grid = bx0 >= 1 and by0 >= 1 and bx1 <= cols - 1 and by1 <= rows - 1
+        if inside_grid and (min(bx1 - bx0, by1 - by0) + 1) / 2.0 < need:
+            continue
         x0, y0 = max(0, bx0 - 1), max(0, by0 - 1)
         x1, y1 = min(labels.shape[1], bx1 + 1), min(labels.shape[0], by1 + 1)
         sub = (labels[y0:y1, x0:x1] == label).astype(np.uint8)

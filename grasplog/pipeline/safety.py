@@ -80,6 +80,36 @@ class SafetyEnvelope:
         ``workspace=False`` skips the workspace checks (for a trajectory's start, the
         pose the arm is already in: it must be allowed to move out of it).
         """
+        return self._check_joints(names, positions_rad, workspace=workspace, memo=None)
+
+    def _check_joints(
+        self,
+        names: Sequence[str],
+        positions_rad: Sequence[float],
+        *,
+        workspace: bool,
+        memo: dict[tuple[tuple[str, ...], bytes, bool], str] | None,
+    ) -> str:
+        """:meth:`check_joints`, answered from ``memo`` when the same target was judged before.
+
+        One :meth:`judge` checks each move command's target twice (as a command and as its
+        trajectory point): the key is the names, the positions' float64 bytes and the
+        workspace flag, so a hit gives the very string a new check would.
+        """
+        key = None
+        if memo is not None:
+            key = (tuple(names), np.asarray(positions_rad, dtype=np.float64).tobytes(), workspace)
+            hit = memo.get(key)
+            if hit is not None:
+                return hit
+        reason = self._check_joints_now(names, positions_rad, workspace=workspace)
+        if memo is not None and key is not None:
+            memo[key] = reason
+        return reason
+
+    def _check_joints_now(
+        self, names: Sequence[str], positions_rad: Sequence[float], *, workspace: bool
+    ) -> str:
         if tuple(names) != self.robot.joint_names:
             return f"joint names {tuple(names)} are not the {self.robot.name}'s {self.robot.joint_names}"
         q = np.asarray(positions_rad, dtype=np.float64)
@@ -131,6 +161,11 @@ class SafetyEnvelope:
 
     def check_command(self, command: ArmCommand) -> str:
         """Static checks of one command (no timing), or ``""`` when it is safe."""
+        return self._check_command(command, memo=None)
+
+    def _check_command(
+        self, command: ArmCommand, *, memo: dict[tuple[tuple[str, ...], bytes, bool], str] | None
+    ) -> str:
         if command.kind == "stop":
             return ""
         if command.kind == "gripper":
@@ -146,7 +181,7 @@ class SafetyEnvelope:
         if reason:
             return reason
         if command.kind == "move_joints":
-            return self.check_joints(command.joint_names, command.target_rad)
+            return self._check_joints(command.joint_names, command.target_rad, workspace=True, memo=memo)
         if command.kind == "move_cartesian":
             return self.check_pose(command.pose_base)
         return f"unknown command kind {command.kind!r}"
@@ -168,11 +203,18 @@ class SafetyEnvelope:
 
     def check_trajectory(self, trajectory: JointTrajectory) -> tuple[str, ...]:
         """One reason per point (``""`` when safe): static checks and speed from the previous point."""
+        return self._check_trajectory(trajectory, memo=None)
+
+    def _check_trajectory(
+        self, trajectory: JointTrajectory, *, memo: dict[tuple[tuple[str, ...], bytes, bool], str] | None
+    ) -> tuple[str, ...]:
         reasons: list[str] = []
         previous = None
         previous_t = 0
         for index, point in enumerate(trajectory.points):
-            reason = self.check_joints(trajectory.joint_names, point.positions_rad, workspace=index > 0)
+            reason = self._check_joints(
+                trajectory.joint_names, point.positions_rad, workspace=index > 0, memo=memo
+            )
             width = point.gripper_width_m
             if not reason and math.isinf(width):
                 reason = "gripper width holds Inf"
@@ -196,7 +238,9 @@ class SafetyEnvelope:
         With a ``trajectory``, command ``k`` executes trajectory point ``k + 1`` (point
         0 is the start) and is refused when that point is.
         """
-        point_reasons = self.check_trajectory(trajectory) if trajectory is not None else ()
+        # Joint targets already judged as trajectory points are not judged again as commands.
+        memo: dict[tuple[tuple[str, ...], bytes, bool], str] = {}
+        point_reasons = self._check_trajectory(trajectory, memo=memo) if trajectory is not None else ()
         if trajectory is not None and len(point_reasons) != len(commands) + 1:
             msg = f"the plan has {len(commands)} commands for {len(point_reasons)} trajectory points; expected one command per point after the first"
             raise ValueError(msg)
@@ -211,7 +255,9 @@ class SafetyEnvelope:
             elif start_reason:
                 reason = f"the trajectory's start is unsafe: {start_reason}"
             else:
-                reason = self.check_command(command) or (point_reasons[k + 1] if point_reasons else "")
+                reason = self._check_command(command, memo=memo) or (
+                    point_reasons[k + 1] if point_reasons else ""
+                )
             if reason:
                 if refused_at < 0:
                     refused_at = k

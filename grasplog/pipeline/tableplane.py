@@ -197,6 +197,11 @@ def fit_table_plane(
 def plane_heights_m(depth_m: F32, ray_x: F32, ray_y: F32, plane: TablePlane) -> F32:
     """Signed height above ``plane`` (m) of every grid pixel; NaN where depth is missing."""
     nx, ny, nz = (np.float32(v) for v in plane.normal)
-    along = ray_x * nx + ray_y * ny + nz
-    heights = depth_m * along + np.float32(plane.offset_m)
-    return np.where(depth_m > 0, heights, np.float32(np.nan)).astype(np.float32)
+    # (ray_x·nx + ray_y·ny + nz)·depth + offset, in place (the same roundings, fewer copies).
+    heights: F32 = ray_x * nx
+    heights += ray_y * ny
+    heights += nz
+    heights *= depth_m
+    heights += np.float32(plane.offset_m)
+    heights[~(depth_m > 0)] = np.float32(np.nan)
+    return heights

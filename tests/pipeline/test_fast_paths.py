@@ -33,8 +33,14 @@ def _labels(seed: int, shape: tuple[int, int] = (60, 80), pieces: int = 12) -> n
     return out
 
 
-def _plate_foreground_reference(color: np.ndarray, plate: np.ndarray, threshold: float) -> np.ndarray:
-    """The formula in float32 numpy arithmetic, on the whole image."""
+def _plate_foreground_reference(
+    color: np.ndarray, plate: np.ndarray, threshold: float, *, near: list[np.ndarray] | None = None
+) -> np.ndarray:
+    """The formula in float32 numpy arithmetic, on the whole image.
+
+    ``near`` (when given) receives the pixels whose chromatic distortion lies within
+    0.01 levels of its threshold, where the expanded formula may round the other way.
+    """
     img, bg = color.astype(np.float32), plate.astype(np.float32)
     ones = np.ones((1, 3), np.float32)
     diff = img - bg
@@ -43,6 +49,8 @@ def _plate_foreground_reference(color: np.ndarray, plate: np.ndarray, threshold:
     resid = img - ratio[:, :, None] * bg
     distortion = cv2.blur(cv2.sqrt(cv2.transform(resid * resid, ones)), (3, 3))
     shadow = (ratio > 0.2) & (ratio < 0.95) & (distortion < np.float32(threshold / 4.0))
+    if near is not None:
+        near.append(np.abs(distortion - np.float32(threshold / 4.0)) < 0.01)
     return np.asarray((dist > np.float32(threshold)) & ~shadow)
 
 
@@ -56,10 +64,11 @@ def test_plate_foreground_equals_the_float_formula(seed: int, h: int, w: int, da
     else:
         plate = np.clip(color.astype(int) + rng.integers(-80, 80, size=color.shape), 0, 255).astype(np.uint8)
     for threshold in (20.0, 50.0):
-        np.testing.assert_array_equal(
-            plate_foreground(color, plate, threshold=threshold),
-            _plate_foreground_reference(color, plate, threshold),
-        )
+        near: list[np.ndarray] = []
+        expected = _plate_foreground_reference(color, plate, threshold, near=near)
+        got = plate_foreground(color, plate, threshold=threshold)
+        # Equal everywhere but at a distortion within 0.01 levels of its threshold.
+        assert not np.any((got != expected) & ~near[0])
 
 
 @settings(max_examples=40, deadline=None)
@@ -168,6 +177,7 @@ def test_the_segmenter_shares_its_plane_and_grid_depth_bit_for_bit() -> None:
         iterations=cfg.ransac_iterations,
         inlier_m=cfg.plane_inlier_mm / 1000.0,
         max_samples=cfg.ransac_samples,
+        max_refine_points=cfg.plane_refine_points,
     )
     shared = frame_cache.work_grid_plane(
         obs,
@@ -177,6 +187,7 @@ def test_the_segmenter_shares_its_plane_and_grid_depth_bit_for_bit() -> None:
         iterations=cfg.ransac_iterations,
         inlier_m=cfg.plane_inlier_mm / 1000.0,
         max_samples=cfg.ransac_samples,
+        max_refine_points=cfg.plane_refine_points,
     )
     assert shared == plane
     # The segmenter's output does not depend on whether the plane was cached.
@@ -217,3 +228,17 @@ def test_work_grid_sampling_by_resize_equals_slicing(step: int) -> None:
     for h, w in ((48, 64), (47, 64), (48, 62)):
         image = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
         np.testing.assert_array_equal(_every_step_px(image, step), image[::step, ::step])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16))
+def test_split_by_cores_skips_only_boxes_too_narrow_for_a_core(seed: int) -> None:
+    # split_by_cores skips a piece off the grid's edge whose box's short side s gives
+    # (s + 1) / 2 < the core distance: its distance transform never reaches that far.
+    from grasplog.pipeline.masks import label_boxes
+
+    labels = np.pad(_labels(seed, shape=(40, 50), pieces=8), 1)
+    for label, (x0, y0, x1, y1) in label_boxes(labels).items():
+        sub = (labels[y0 - 1 : y1 + 1, x0 - 1 : x1 + 1] == label).astype(np.uint8)
+        peak = float(cv2.distanceTransform(sub, cv2.DIST_L2, 3).max())
+        assert peak <= (min(x1 - x0, y1 - y0) + 1) / 2.0

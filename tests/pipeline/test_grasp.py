@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -309,3 +310,33 @@ def test_a_bottle_lying_on_others_is_not_taken_for_a_standing_one() -> None:
     assert top.base_z_m > 0.05
     grasps = {g.instance_id: g for g in _stage()(scene.observation, detections, depths).grasps}
     assert "+top" not in grasps[top.instance_id].rule
+
+
+def test_metric_openings_use_the_segmenters_table_plane_cached_or_not(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.pipeline import frame_cache
+    from grasplog.pipeline.stages.depth import ImputationDepthConfig, ImputationDepthStage
+    from grasplog.pipeline.stages.segment_classical import default_table_plane
+
+    scene = make_scene(seed=3, preset="isolated")
+    obs, detections = scene.observation, scene.ground_truth_detections()
+    depths = ImputationDepthStage(ImputationDepthConfig(), StageContext())(obs, detections)
+    frame_cache.clear()
+    asked: list[int] = []
+    fit = frame_cache.work_grid_plane
+
+    def counted(observation: Observation, **kwargs: Any) -> Any:
+        asked.append(kwargs["step"])
+        return fit(observation, **kwargs)
+
+    monkeypatch.setattr(frame_cache, "work_grid_plane", counted)
+    cold = _stage()(obs, detections, depths)
+    assert asked == [2]  # the classical segmenter's work grid at 640 px, its default fit
+    plane = default_table_plane(obs, seed=0)
+    assert plane is not None
+    assert plane.inlier_fraction > 0.5
+    assert _stage()(obs, detections, depths) == cold  # a cache hit gives the same grasps
+    frame_cache.clear()
+    assert _stage()(obs, detections, depths) == cold

@@ -193,3 +193,28 @@ def test_every_floor_link_moves_with_the_arm() -> None:
     assert {"link4", "link5", "link6", "end_link", "tool0"} <= floor_links
     assert not {"base_link", "link1", "link2", "link3"} & floor_links
     np.testing.assert_array_equal(envelope._vmax, [6.5] * 6)
+
+
+def test_judge_checks_each_joint_target_once_with_the_same_reasons(
+    envelope: SafetyEnvelope, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Command k executes trajectory point k + 1: its target is judged once, as the point.
+    under = (0.0, 2.0, -2.0, 0.0, 0.0, 0.0)  # elbow below the table
+    targets = (_with(HOME, 0, HOME[0] + 0.1), _with(HOME, 0, HOME[0] + 0.2), under)
+    commands = tuple(_move(q, sequence=k) for k, q in enumerate(targets))
+    trajectory = _trajectory((HOME, 0.0), *((q, 2.0 * (k + 1)) for k, q in enumerate(targets)))
+    calls: list[tuple[float, ...]] = []
+    forward = ROBOT.frame_transforms
+
+    def counted(q: object) -> object:
+        calls.append(tuple(np.asarray(q, dtype=np.float64).tolist()))
+        return forward(q)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ROBOT, "frame_transforms", counted)
+    judged = envelope.judge(commands, trajectory=trajectory)
+    assert sorted(calls) == sorted(targets)  # the start skips the workspace; no target twice
+    assert [c.accepted for c in judged] == [True, True, False]
+    # The same reasons as judging the command and its point separately.
+    alone = envelope.check_command(commands[2]) or envelope.check_trajectory(trajectory)[3]
+    assert judged[2].reason == alone
+    assert "link_3" in alone

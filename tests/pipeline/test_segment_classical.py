@@ -378,3 +378,83 @@ def test_two_touching_bottles_of_different_colours_are_two_instances() -> None:
     assert len(dets) == 2
     for t in truth:
         assert max(iou(d.mask, t) for d in dets) >= 0.9
+
+
+@pytest.mark.parametrize("seed", [20_000, 20_003, 20_007])
+def test_the_default_plane_fit_matches_an_exhaustive_one(seed: int) -> None:
+    """32 hypotheses on 600 samples and ~3000 refinement points find the plane 256 on 8000 samples and all points do."""
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.pipeline import frame_cache
+    from grasplog.pipeline.stages.segment_classical import default_table_plane, work_step
+
+    obs = make_scene(seed=seed, preset="bench-v1").observation
+    cfg = ClassicalSegmentConfig()
+    assert (cfg.ransac_iterations, cfg.ransac_samples, cfg.plane_refine_points) == (32, 600, 3000)
+    frame_cache.clear()
+    fast = default_table_plane(obs, seed=0)
+    step = work_step(obs.color.width, cfg)
+    grid = frame_cache.grid_depth_m(obs, step=step)
+    intr = obs.calibration.color
+    ray_x, ray_y = pixel_rays(intr, height=obs.color.height, width=obs.color.width, step=step)
+    full = fit_table_plane(
+        grid,
+        ray_x,
+        ray_y,
+        rng=np.random.default_rng(seed),
+        iterations=256,
+        inlier_m=cfg.plane_inlier_mm / 1000.0,
+        max_samples=8000,
+        max_refine_points=grid.size,
+    )
+    assert fast is not None
+    assert full is not None
+    angle = math.acos(min(1.0, float(np.dot(fast.normal, full.normal))))
+    assert angle < math.radians(0.1)  # measured: under 0.02°
+    assert fast.offset_m == pytest.approx(full.offset_m, abs=3e-4)  # measured: under 0.1 mm
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**16), n=st.integers(1, 6))
+def test_plate_refinement_on_joined_windows_equals_one_window_each(seed: int, n: int) -> None:
+    from grasplog.pipeline.masks import bbox_of_mask, merge_windows
+    from grasplog.pipeline.pieces import plate_foreground
+
+    rng = np.random.default_rng(seed)
+    h, w, step = 60, 80, 2
+    plate = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    color = plate.copy()
+    pieces = []
+    for k in range(1, n + 1):  # overlapping rectangles of another colour, some at the frame's edge
+        x0, y0 = int(rng.integers(-4, w - 8)), int(rng.integers(-4, h - 8))
+        x1, y1 = x0 + int(rng.integers(6, 40)), y0 + int(rng.integers(6, 30))
+        color[max(0, y0) : y1, max(0, x0) : x1] = rng.integers(0, 256, size=3, dtype=np.uint8)
+        ox, oy = max(0, x0 - 3), max(0, y0 - 3)
+        crop = np.zeros((min(h, y1 + 3) - oy, min(w, x1 + 3) - ox), dtype=np.bool_)
+        crop[max(0, y0) - oy + 1 : min(h, y1) - oy - 1, max(0, x0) - ox + 1 : min(w, x1) - ox - 1] = True
+        pieces.append((k, 1.0, crop, (ox, oy)))
+    seg = ClassicalSegmenter(ClassicalSegmentConfig(plate_threshold=30.0), StageContext())
+    joined = seg._plate_refine_all(pieces, color_rgb=color, plate_rgb=plate, step=step)
+    for (_, _, crop, origin), (_, _, got, at) in zip(pieces, joined, strict=True):
+        box = bbox_of_mask(crop)
+        window = seg._plate_window(box, origin, step=step, width=w, height=h)
+        assert window is not None
+        x0, y0, x1, y1 = window
+        alone = plate_foreground(color[y0:y1, x0:x1], plate[y0:y1, x0:x1], threshold=30.0)
+        want, want_at = seg._plate_refine(
+            crop, origin, crop_box=box, window=window, plate_fg=alone, plate_origin=(x0, y0), step=step
+        )
+        assert at == want_at
+        np.testing.assert_array_equal(got, want)
+    windows = [seg._plate_window(bbox_of_mask(c), o, step=step, width=w, height=h) for _, _, c, o in pieces]
+    groups = merge_windows([b for b in windows if b is not None])
+    assert sum((b[2] - b[0]) * (b[3] - b[1]) for b in groups) <= sum(
+        (b[2] - b[0]) * (b[3] - b[1]) for b in windows if b is not None
+    )
+
+
+def test_windows_join_only_when_no_pixels_are_added() -> None:
+    from grasplog.pipeline.masks import merge_windows
+
+    assert merge_windows([(0, 0, 10, 10), (5, 0, 15, 10)]) == [(0, 0, 15, 10)]  # 150 ≤ 200 px
+    assert merge_windows([(0, 0, 10, 10), (20, 20, 30, 30)]) == [(0, 0, 10, 10), (20, 20, 30, 30)]
+    assert merge_windows([(0, 0, 4, 4), (0, 0, 4, 4)]) == [(0, 0, 4, 4)]

@@ -25,15 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline import frame_cache
 from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
-from grasplog.pipeline.stages.segment_classical import ClassicalSegmentConfig, work_step
+from grasplog.pipeline.stages.segment_classical import default_table_plane
 from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
-
-#: Stage index of segment in the chain: the table plane is the segmenter's (``default_rng((seed, 0))``).
-_SEGMENT_STAGE_INDEX = 0
 
 __all__ = [
     "ClassifyConfig",
@@ -204,16 +200,7 @@ class ShapeClassifier:
         if depth_m is not None and detections.detections:
             # The frame's table plane as the classical segmenter fits it with its defaults
             # (computed once per frame: a hit when segment.classical ran on this frame).
-            seg = ClassicalSegmentConfig()
-            plane = frame_cache.work_grid_plane(
-                observation,
-                step=work_step(observation.color.width, seg),
-                seed=self.context.seed,
-                stage_index=_SEGMENT_STAGE_INDEX,
-                iterations=seg.ransac_iterations,
-                inlier_m=seg.plane_inlier_mm / 1000.0,
-                max_samples=seg.ransac_samples,
-            )
+            plane = default_table_plane(observation, seed=self.context.seed)
             if plane is not None and plane.inlier_fraction < self.config.min_table_fraction:
                 plane = None
         return tuple(

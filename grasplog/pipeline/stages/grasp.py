@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline.frame_cache import color_depth_m, table_plane
+from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.grasp_metric import (
     Footprint,
     band_extent_m,
@@ -59,6 +59,7 @@ from grasplog.pipeline.grasp_rules import (
     visible_body_center,
 )
 from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.stages.segment_classical import default_table_plane
 from grasplog.pipeline.tableplane import TablePlane
 from grasplog.types import (
     CameraIntrinsics,
@@ -76,9 +77,6 @@ AngleMethod = Literal["rules", "rotation_search"]
 CategoryAngle = Literal["global", "rules", "rotation_search"]
 OpeningMethod = Literal["metric", "pinhole"]
 ColumnarCenter = Literal["rule", "top"]
-
-#: Stage index of grasp in the chain; its table-plane RANSAC uses ``default_rng((seed, 4))``.
-_STAGE_INDEX = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -401,7 +399,8 @@ class RulesGraspStage:
         depth_of = {obj.instance_id: obj.depth_m for obj in depths.objects}
         metric = cfg.opening == "metric" and observation.depth is not None and bool(detections.detections)
         depth_map = color_depth_m(observation) if metric else None
-        plane = table_plane(observation, seed=self.context.seed, stage_index=_STAGE_INDEX) if metric else None
+        # The classical segmenter's plane (fine grid; shared with classify, so usually a cache hit).
+        plane = default_table_plane(observation, seed=self.context.seed) if metric else None
         grasps = []
         for det in detections.detections:
             depth_m = depth_of.get(det.instance_id, math.nan)

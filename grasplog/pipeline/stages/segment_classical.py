@@ -35,7 +35,14 @@ import numpy.typing as npt
 from grasplog.errors import ConfigError
 from grasplog.pipeline import frame_cache
 from grasplog.pipeline.crowd import join_bands, split_by_height_edges
-from grasplog.pipeline.masks import bbox_of_mask, label_boxes, ordered_detections, upsample_label_box
+from grasplog.pipeline.masks import (
+    bbox_of_mask,
+    box_holds,
+    label_boxes,
+    merge_windows,
+    ordered_detections,
+    upsample_label_box,
+)
 from grasplog.pipeline.pieces import (
     depth_cuts,
     drop_small,
@@ -55,6 +62,7 @@ __all__ = [
     "ClassicalSegmentConfig",
     "ClassicalSegmenter",
     "TableSegmentation",
+    "default_table_plane",
     "segment_table_scene",
     "work_step",
 ]
@@ -65,6 +73,8 @@ Mask = npt.NDArray[np.bool_]
 
 #: Stage index of segment in the chain; the RANSAC generator is ``default_rng((seed, 0))``.
 _STAGE_INDEX = 0
+#: Margin (work px) around the foreground's box in which depth and colour cuts are found.
+_CUT_MARGIN_PX = 8
 
 
 @dataclass(frozen=True)
@@ -79,10 +89,12 @@ class ClassicalSegmentConfig:
     """Pixels higher than this above the table are not objects (mm)."""
     plane_inlier_mm: float = 6.0
     """RANSAC inlier distance of the table plane (mm)."""
-    ransac_iterations: int = 64
+    ransac_iterations: int = 32
     """RANSAC plane hypotheses per frame."""
-    ransac_samples: int = 1200
-    """Depth points sampled for RANSAC (the least-squares refinement uses all)."""
+    ransac_samples: int = 600
+    """Depth points sampled for RANSAC (scored against every hypothesis)."""
+    plane_refine_points: int = 3000
+    """At most about this many depth points (a regular subsample) refine the plane by least squares."""
     depth_jump_mm: float = 12.0
     """A depth step larger than this between neighbouring work pixels separates objects (mm)."""
     depth_jump_rel: float = 0.02
@@ -147,6 +159,7 @@ class ClassicalSegmentConfig:
             ("plane_inlier_mm", self.plane_inlier_mm > 0),
             ("ransac_iterations", self.ransac_iterations >= 1),
             ("ransac_samples", self.ransac_samples >= 3),
+            ("plane_refine_points", self.plane_refine_points >= 3),
             ("depth_jump_mm", self.depth_jump_mm > 0),
             ("depth_jump_rel", self.depth_jump_rel >= 0),
             ("plate_threshold", self.plate_threshold > 0),
@@ -173,6 +186,9 @@ class ClassicalSegmentConfig:
         if bad:
             msg = f"segment (classical) parameter(s) out of range: {', '.join(bad)}; see `grasplog config` for their meaning"
             raise ConfigError(msg)
+
+
+_DEFAULTS = ClassicalSegmentConfig()
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -203,6 +219,26 @@ def _every_step_px(image: npt.NDArray[np.uint8], step: int) -> npt.NDArray[np.ui
 def work_step(width: int, config: ClassicalSegmentConfig) -> int:
     """The sampling step of the work grid for a frame ``width`` px wide."""
     return max(1, round(width / config.work_width_px))
+
+
+def default_table_plane(observation: Observation, *, seed: int) -> TablePlane | None:
+    """The frame's table plane as the classical segmenter fits it with its default config.
+
+    Computed once per observation (:func:`grasplog.pipeline.frame_cache.work_grid_plane`):
+    a cache hit when ``segment.classical`` with its defaults, or another stage asking
+    this, already ran on the frame; the same plane either way. None without depth.
+    """
+    cfg = _DEFAULTS
+    return frame_cache.work_grid_plane(
+        observation,
+        step=work_step(observation.color.width, cfg),
+        seed=seed,
+        stage_index=_STAGE_INDEX,
+        iterations=cfg.ransac_iterations,
+        inlier_m=cfg.plane_inlier_mm / 1000.0,
+        max_samples=cfg.ransac_samples,
+        max_refine_points=cfg.plane_refine_points,
+    )
 
 
 def segment_table_scene(
@@ -246,6 +282,7 @@ def segment_table_scene(
             iterations=config.ransac_iterations,
             inlier_m=config.plane_inlier_mm / 1000.0,
             max_samples=config.ransac_samples,
+            max_refine_points=config.plane_refine_points,
         )
     empty = np.zeros(z.shape, dtype=np.int32)
     if plane is None:
@@ -280,12 +317,28 @@ def segment_table_scene(
     else:
         thin = cv2.morphologyEx((low & (rare | ~near_high)).astype(np.uint8), cv2.MORPH_OPEN, open2) > 0
     fg = high | thin
-    cuts = depth_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
-    cuts |= gap_cuts(z, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel, window=5)
-    if config.color_edges:
-        # Colour edges part objects that meet without a depth step (bottles side by side);
-        # the pieces of one object they cut apart are joined again by merge_pieces.
-        cuts |= cv2.Canny(color, config.canny_low, config.canny_high) > 0
+    # Cuts only matter on foreground pixels: they are found in the foreground's box grown
+    # by _CUT_MARGIN_PX (depth steps and gaps see 2 px around a pixel, so they are exactly
+    # those of the whole grid there; a Canny edge chain could only differ by leaving the margin).
+    cuts = np.zeros(fg.shape, dtype=np.bool_)
+    fx0, fy0, fx1, fy1 = bbox_of_mask(fg)
+    if fx1 > fx0:
+        rows, cols = fg.shape
+        fx0, fy0 = max(0, fx0 - _CUT_MARGIN_PX), max(0, fy0 - _CUT_MARGIN_PX)
+        fx1, fy1 = min(cols, fx1 + _CUT_MARGIN_PX), min(rows, fy1 + _CUT_MARGIN_PX)
+        z_box = z[fy0:fy1, fx0:fx1]
+        box_cuts = depth_cuts(z_box, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel)
+        box_cuts |= gap_cuts(
+            z_box, jump_m=config.depth_jump_mm / 1000.0, jump_rel=config.depth_jump_rel, window=5
+        )
+        if config.color_edges:
+            # Colour edges part objects that meet without a depth step (bottles side by side);
+            # the pieces of one object they cut apart are joined again by merge_pieces.
+            box_cuts |= (
+                cv2.Canny(np.ascontiguousarray(color[fy0:fy1, fx0:fx1]), config.canny_low, config.canny_high)
+                > 0
+            )
+        cuts[fy0:fy1, fx0:fx1] = box_cuts
     _, cc = cv2.connectedComponents((fg & ~cuts).astype(np.uint8), connectivity=4)
     labels: I32 = np.asarray(cc, dtype=np.int32)
     min_area_work = max(1, config.min_area_px // (step * step))
@@ -365,6 +418,7 @@ class ClassicalSegmenter:
             iterations=self.config.ransac_iterations,
             inlier_m=self.config.plane_inlier_mm / 1000.0,
             max_samples=self.config.ransac_samples,
+            max_refine_points=self.config.plane_refine_points,
         )
         rgb = np.ascontiguousarray(observation.color.rgb())
         result = segment_table_scene(
@@ -404,33 +458,50 @@ class ClassicalSegmenter:
             frame_id=observation.color.frame_id,
         )
 
+    @staticmethod
+    def _plate_window(
+        crop_box: tuple[int, int, int, int], origin: tuple[int, int], *, step: int, width: int, height: int
+    ) -> tuple[int, int, int, int] | None:
+        """The frame window (x0, y0, x1, y1) the plate refinement of a mask looks at, or None when empty.
+
+        The mask's box grown by ``step + 2`` px: the refined mask reaches ``step`` px beyond
+        the box, and its plate difference needs one more pixel of neighbours (the 3×3
+        means) and a pixel of slack.
+        """
+        bx0, by0, bx1, by1 = crop_box  # the mask's box in its crop (bbox_of_mask)
+        if bx1 <= bx0:
+            return None
+        ox, oy = origin
+        g = step + 2
+        return (
+            max(0, ox + bx0 - g),
+            max(0, oy + by0 - g),
+            min(width, ox + bx1 + g),
+            min(height, oy + by1 + g),
+        )
+
     def _plate_refine(
         self,
         crop: Mask,
         origin: tuple[int, int],
         *,
-        color_rgb: npt.NDArray[np.uint8],
-        plate_rgb: npt.NDArray[np.uint8],
+        crop_box: tuple[int, int, int, int],
+        window: tuple[int, int, int, int],
+        plate_fg: Mask,
+        plate_origin: tuple[int, int],
         step: int,
     ) -> tuple[Mask, tuple[int, int]]:
         """The mask's edge and holes at full resolution from the plate difference.
 
         The mask is ``crop`` placed at ``origin`` (x0, y0) in the frame (empty elsewhere);
-        so is the result.
+        so is the result. ``plate_fg`` is :func:`plate_foreground` on a frame region
+        holding ``window`` (:meth:`_plate_window`), placed at ``plate_origin``.
         """
-        height, width = color_rgb.shape[:2]
-        bx0, by0, bx1, by1 = bbox_of_mask(crop)
-        if bx1 <= bx0:
-            return crop, origin
+        x0, y0, x1, y1 = window
+        px, py = plate_origin
+        fg = plate_fg[y0 - py : y1 - py, x0 - px : x1 - px]
         ox, oy = origin
-        g = step + 2
-        x0, y0 = max(0, ox + bx0 - g), max(0, oy + by0 - g)
-        x1, y1 = min(width, ox + bx1 + g), min(height, oy + by1 + g)
-        fg = plate_foreground(
-            np.ascontiguousarray(color_rgb[y0:y1, x0:x1]),
-            np.ascontiguousarray(plate_rgb[y0:y1, x0:x1]),
-            threshold=self.config.plate_threshold,
-        )
+        bx0, by0, bx1, by1 = crop_box
         # The mask on this window: the crop's part of it (every mask pixel lies in its box).
         sub = np.zeros((y1 - y0, x1 - x0), dtype=np.uint8)
         cx0, cy0 = max(x0, ox + bx0), max(y0, oy + by0)
@@ -441,6 +512,49 @@ class ClassicalSegmenter:
         if np.count_nonzero(new) < 0.6 * np.count_nonzero(sub):
             return crop, origin
         return new, (x0, y0)
+
+    def _plate_refine_all(
+        self,
+        pieces: list[tuple[int, float, Mask, tuple[int, int]]],
+        *,
+        color_rgb: npt.NDArray[np.uint8],
+        plate_rgb: npt.NDArray[np.uint8],
+        step: int,
+    ) -> list[tuple[int, float, Mask, tuple[int, int]]]:
+        """Every piece's mask refined by the plate difference (:meth:`_plate_refine`).
+
+        The plate difference is computed once per group of windows whose joint box costs
+        no more pixels than the windows apart (overlapping objects: a stack, a crowd).
+        Every pixel a refinement uses lies a pixel or more inside its own window, where
+        the 3×3 means see the same neighbours in any larger region, so the masks are
+        those of one computation per window.
+        """
+        height, width = color_rgb.shape[:2]
+        crop_boxes = [bbox_of_mask(crop) for _, _, crop, _ in pieces]
+        windows = [
+            self._plate_window(box, origin, step=step, width=width, height=height)
+            for box, (_, _, _, origin) in zip(crop_boxes, pieces, strict=True)
+        ]
+        groups = merge_windows([w for w in windows if w is not None])
+        plates: list[tuple[tuple[int, int, int, int], Mask]] = []
+        for gx0, gy0, gx1, gy1 in groups:
+            fg = plate_foreground(
+                np.ascontiguousarray(color_rgb[gy0:gy1, gx0:gx1]),
+                np.ascontiguousarray(plate_rgb[gy0:gy1, gx0:gx1]),
+                threshold=self.config.plate_threshold,
+            )
+            plates.append(((gx0, gy0, gx1, gy1), fg))
+        out = []
+        for (label, support, crop, origin), box, window in zip(pieces, crop_boxes, windows, strict=True):
+            if window is None:
+                out.append((label, support, crop, origin))
+                continue
+            (gx0, gy0, _, _), fg = next(p for p in plates if box_holds(p[0], window))
+            refined, at = self._plate_refine(
+                crop, origin, crop_box=box, window=window, plate_fg=fg, plate_origin=(gx0, gy0), step=step
+            )
+            out.append((label, support, refined, at))
+        return out
 
     def _detections(
         self,
@@ -457,7 +571,7 @@ class ClassicalSegmenter:
             return ()
         thr = self.config.height_threshold_mm / 1000.0
         heights = result.heights_m  # NaN (no depth) is never above the threshold
-        dets: list[Detection] = []
+        pieces: list[tuple[int, float, Mask, tuple[int, int]]] = []
         for label, (x0, y0, x1, y1) in sorted(label_boxes(labels).items()):
             piece = labels[y0:y1, x0:x1] == label
             support = float(np.count_nonzero(piece & (heights[y0:y1, x0:x1] > thr))) / float(
@@ -467,14 +581,11 @@ class ClassicalSegmenter:
             crop, origin = upsample_label_box(
                 labels, label, box_work=(x0, y0, x1, y1), step=step, width=width, height=height
             )
-            if plate_rgb is not None:
-                crop, origin = self._plate_refine(
-                    crop,
-                    origin,
-                    color_rgb=color_rgb,
-                    plate_rgb=plate_rgb,
-                    step=step,
-                )
+            pieces.append((label, support, crop, origin))
+        if plate_rgb is not None:
+            pieces = self._plate_refine_all(pieces, color_rgb=color_rgb, plate_rgb=plate_rgb, step=step)
+        dets: list[Detection] = []
+        for label, support, crop, origin in pieces:
             area = int(np.count_nonzero(crop))
             if area < self.config.min_area_px:
                 continue
