@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 import torch.nn.functional as F  # noqa: N812 - the conventional alias
+from scipy.ndimage import find_objects
 
 from grasplog.errors import ModelError
 from grasplog.pipeline.learned.model import ModelSpec, split_outputs
@@ -228,6 +229,35 @@ def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
     return torch.stack([ys[order], xs[order]], dim=1)
 
 
+def _split_pixel_major(spec: ModelSpec, raw: torch.Tensor) -> dict[str, torch.Tensor]:
+    """:func:`split_outputs` of one frame without transposing the whole output.
+
+    The network runs channels-last, so its output is pixel-major in memory; softmax over
+    its channel axis, or converting all of it to NCHW, costs 2-5 ms per frame at 256×192.
+    The single-channel maps are copied out (h×w each) and ``pixels`` keeps the pixel-major
+    (h·w × C) rows, from which only the labelled pixels' class logits are gathered.
+    """
+    nhwc = raw[0].float().permute(1, 2, 0)  # a view; contiguous when raw is channels-last
+    h, w, c = nhwc.shape
+    parts = split_outputs(spec, nhwc.permute(2, 0, 1)[None])
+    out: dict[str, torch.Tensor] = {
+        name: parts[name].contiguous() for name in ("fg", "center", "offset", "core") if name in parts
+    }
+    out["pixels"] = nhwc.reshape(h * w, c)
+    return out
+
+
+def _class_means(
+    logits: npt.NDArray[np.float32], flat: npt.NDArray[np.int64], n: int, denom: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """Mean softmax (n × classes) over each instance's pixels (``logits``: pixels × classes)."""
+    z = logits - logits.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    e /= e.sum(axis=1, keepdims=True)
+    sums = np.stack([np.bincount(flat, weights=col, minlength=n + 1)[1:] for col in e.T], axis=1)
+    return np.asarray(sums / denom[:, None])
+
+
 def decode_outputs(
     spec: ModelSpec,
     raw: torch.Tensor,
@@ -237,7 +267,7 @@ def decode_outputs(
     params: DecodeParams,
 ) -> list[RawInstance]:
     """Instances of one frame from the network output ``raw`` (1×C×h×w), highest score first."""
-    out = split_outputs(spec, raw.float())
+    out = _split_pixel_major(spec, raw)
     fg = torch.sigmoid(out["fg"][0, 0])
     h, w = fg.shape
     if params.grouping == "core":
@@ -304,21 +334,23 @@ def _instances(
     n = int(flat.max())
     if n == 0:
         return []
-    area = torch.bincount(flat, minlength=n + 1)[1:].float()
-    sub_prob = torch.softmax(out["subcategory"][0], dim=0).reshape(len(spec.subcategories), -1)
-    kind_prob = torch.softmax(out["kind"][0], dim=0).reshape(len(spec.kinds), -1)
-    onehot = torch.zeros((n + 1, h * w), dtype=torch.float32)
-    onehot[flat, torch.arange(h * w)] = 1.0
-    onehot = onehot[1:]
-    denom = area.clamp(min=1.0)[:, None]
-    sub_mean = onehot @ sub_prob.T / denom
-    kind_mean = onehot @ kind_prob.T / denom
+    flat_np = flat.numpy()
+    area = np.bincount(flat_np, minlength=n + 1)[1:].astype(np.float64)
+    denom = np.maximum(area, 1.0)
+    labelled = np.flatnonzero(flat_np)
+    rows = out["pixels"].numpy()[labelled]  # labelled pixels × channels
+    first = 4 + int(spec.has_core)
+    n_sub = len(spec.subcategories)
+    sub_mean = _class_means(rows[:, first : first + n_sub], flat_np[labelled], n, denom)
+    kind_mean = _class_means(rows[:, first + n_sub :], flat_np[labelled], n, denom)
+    confidence: npt.NDArray[np.float64]
     if peak_heat is not None:
-        confidence = peak_heat
+        confidence = peak_heat.numpy().astype(np.float64)
     else:  # mean foreground probability of the instance
-        confidence = (onehot @ fg.reshape(-1)) / denom[:, 0]
+        fg_flat = fg.reshape(-1).numpy().astype(np.float64)
+        confidence = np.bincount(flat_np, weights=fg_flat, minlength=n + 1)[1:] / denom
         if core_peak is not None:
-            confidence = confidence * torch.from_numpy(core_peak)
+            confidence = confidence * core_peak
 
     label_np = labels.numpy().astype(np.uint16)
     grown = cv2.dilate(label_np, np.ones((3, 3), np.uint8))
@@ -330,14 +362,16 @@ def _instances(
     sx = frame_width / w
     min_area_out = params.min_area_px / (sx * sy)
     instances: list[RawInstance] = []
+    boxes = find_objects(label_np, max_label=n)
     for k in range(n):
-        if float(area[k]) < min_area_out:
+        box = boxes[k]
+        if float(area[k]) < min_area_out or box is None:
             continue
-        rows, cols = np.nonzero(label_np == k + 1)
-        y0 = max(0, int(rows.min() * sy) - 2)
-        y1 = min(frame_height, int((rows.max() + 1) * sy) + 2)
-        x0 = max(0, int(cols.min() * sx) - 2)
-        x1 = min(frame_width, int((cols.max() + 1) * sx) + 2)
+        rows, cols = box
+        y0 = max(0, int(rows.start * sy) - 2)
+        y1 = min(frame_height, int(rows.stop * sy) + 2)
+        x0 = max(0, int(cols.start * sx) - 2)
+        x1 = min(frame_width, int(cols.stop * sx) + 2)
         crop = (label_full[y0:y1, x0:x1] == k + 1) & fg_full_mask[y0:y1, x0:x1]
         if int(crop.sum()) < params.min_area_px:
             continue
@@ -351,8 +385,9 @@ def _instances(
             x0 + int(crop_cols[-1]) + 1,
             y0 + int(crop_rows[-1]) + 1,
         )
-        sub_p, sub_i = torch.max(sub_mean[k], dim=0)
-        kind_p, kind_i = torch.max(kind_mean[k], dim=0)
+        sub_i = int(np.argmax(sub_mean[k]))
+        kind_i = int(np.argmax(kind_mean[k]))
+        sub_p, kind_p = sub_mean[k, sub_i], kind_mean[k, kind_i]
         instances.append(
             RawInstance(
                 mask=mask,
