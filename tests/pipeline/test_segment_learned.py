@@ -90,7 +90,8 @@ def test_core_target_peaks_inside_each_object_and_dips_where_they_touch() -> Non
     t = encode_targets(spec, ids, {1: (0, 0), 2: (0, 0)})
     assert t.core[10, 12] == pytest.approx(1.0, abs=0.1)
     assert t.core[10, 28] == pytest.approx(1.0, abs=0.1)
-    assert t.core[10, 19] < 0.25 and t.core[10, 20] < 0.25  # the seam between them
+    assert t.core[10, 19] < 0.25  # the seam between them
+    assert t.core[10, 20] < 0.25
     assert np.all(t.core[ids == 0] == 0)
 
 
