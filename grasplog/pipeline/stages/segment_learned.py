@@ -35,17 +35,17 @@ class LearnedSegmentConfig:
     weights: str = "segmenter-v3"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
     score_threshold: float = 0.1
-    """Detections scoring below this (centre strength × class confidence) are dropped; benchmarks use 0.05."""
+    """Detections scoring below this (seed strength × class confidence) are dropped; benchmarks use 0.05."""
     fg_threshold: float = 0.5
     """Foreground probability above which a pixel belongs to an object."""
     center_threshold: float = 0.1
-    """Smallest object-centre heatmap peak that starts an instance."""
+    """With centers/components: smallest object-centre heatmap peak that starts an instance."""
     min_area_px: int = 80
     """Smallest instance kept (colour-frame pixels)."""
     max_instances: int = 48
     """At most this many instances per frame."""
     vote_weight: float = 1.0
-    """Weight of the offset-vote density beside the centre heatmap when finding instances (0 = heatmap only)."""
+    """With centers/components: weight of the offset-vote density beside the centre heatmap when finding instances (0 = heatmap only)."""
     grouping: Literal["auto", "centers", "components", "core"] = "auto"
     """auto: core when the network has a core head, else centers; centers: pixels join the centre they vote for; components: connected foreground regions, split by votes; core: seeds from the distance-to-edge channel."""
     merge_fraction: float = 0.2
