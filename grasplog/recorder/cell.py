@@ -38,6 +38,10 @@ PIPELINE_DELAY_NS: Final = 1_000_000
 MOTION_TIMEOUT_NS: Final = 20 * _NS_PER_S
 
 
+#: A live session closes its open chunks after this long without a message (s).
+LIVE_IDLE_FLUSH_S = 1.0
+
+
 @dataclass(slots=True)
 class RecordReport:
     """What a recording did (counts, virtual and wall durations, how it ended)."""
@@ -155,6 +159,8 @@ class Cell:
                 # live session keeps the writer's bounded queue and counts its drops.
                 queue_size=1 << 20 if lossless else 1024,
                 queue_bytes=1 << 31 if lossless else 512 * 1024 * 1024,
+                # A stalled live stream must not keep its last messages in memory.
+                idle_flush_s=None if lossless else LIVE_IDLE_FLUSH_S,
             )
             self.arm = SimulatedArm(self.robot, rate_hz=100, start_ns=clock.now_ns())
             key = secrets.token_bytes(32)

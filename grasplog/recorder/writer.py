@@ -10,6 +10,10 @@ the file, so a reader sees it too); nothing is lost silently.
 
 Chunk boundaries depend only on log times and sizes, and schema/channel ids follow the
 order of first use, so the same messages with the same log times give the same bytes.
+A live recording may add ``idle_flush_s``: when no message has arrived for that long
+(the writer thread's monotonic wait), the open chunks are closed, so a stalled stream
+cannot hold its last messages in memory; this makes chunk boundaries depend on timing,
+so it is off by default and off for every virtual-clock session (demo, replay).
 """
 
 from __future__ import annotations
@@ -164,6 +168,8 @@ class SessionWriter:
         queue_bytes: Payload bytes the queue holds before it drops.
         diagnostics_interval_ns: Log-time period of ``/diagnostics`` messages; 0 = only
             one at close.
+        idle_flush_s: Close the open chunks once no message has arrived for this long
+            (s, live sessions); None = never (the bytes then depend on log times only).
     """
 
     def __init__(
@@ -181,6 +187,7 @@ class SessionWriter:
         queue_size: int = 1024,
         queue_bytes: int = 512 * 1024 * 1024,
         diagnostics_interval_ns: int = 1_000_000_000,
+        idle_flush_s: float | None = None,
     ) -> None:
         if color_encoding not in ("raw", "jpeg"):
             msg = f"color_encoding must be 'raw' or 'jpeg', got {color_encoding!r}"
@@ -191,8 +198,12 @@ class SessionWriter:
         if chunk_interval_ns <= 0 or chunk_size <= 0 or queue_size <= 0 or queue_bytes <= 0:
             msg = "chunk_interval_ns, chunk_size, queue_size and queue_bytes must be > 0"
             raise ConfigError(msg)
+        if idle_flush_s is not None and not idle_flush_s > 0:
+            msg = f"idle_flush_s must be > 0 seconds or None, got {idle_flush_s}"
+            raise ConfigError(msg)
         for topic in compression or {}:
             topics.spec_for(topic)
+        self._idle_flush_s = idle_flush_s
         self.path = os.fspath(path)
         self._clock = clock
         self._overrides = dict(compression or {})
@@ -458,13 +469,22 @@ class SessionWriter:
 
     def _run(self) -> None:
         while True:
+            idle = False
             with self._cond:
                 while not self._queue and not self._stopping:
-                    self._cond.wait()
-                if not self._queue:
+                    if not self._cond.wait(timeout=self._idle_flush_s):
+                        idle = True
+                        break
+                if not self._queue and not idle:
                     return
                 batch = list(self._queue)
                 self._queue.clear()
+            if idle:
+                try:
+                    self._flush_open_chunks()
+                except Exception as err:  # noqa: BLE001 - any failure stops the writer, kept as SessionWriteError
+                    self._fail(err)
+                    return
             for item in batch:
                 try:
                     self._process(item)
@@ -475,6 +495,11 @@ class SessionWriter:
                     with self._cond:
                         self._queued_msgs -= 1
                         self._queued_bytes -= len(item.data)
+
+    def _flush_open_chunks(self) -> None:
+        """Close every open chunk (writer thread; the stream has stalled)."""
+        for group, _start_ns in list(self._file.open_groups()):
+            self._file.close_chunk(group)
 
     def _channel(self, topic: str) -> int:
         channel = self._channels.get(topic)

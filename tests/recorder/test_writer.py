@@ -359,3 +359,33 @@ def test_write_encoded_copies_bytes_unchanged(tiny_session: Path, tmp_path: Path
     assert [c for c in copied if c[0] != topics.DIAGNOSTICS] == [
         o for o in original if o[0] != topics.DIAGNOSTICS
     ]
+
+
+@pytest.mark.parametrize(("idle_flush_s", "on_disk"), [(0.05, 5), (None, 0)])
+def test_a_stalled_live_stream_reaches_the_disk(
+    tmp_path: Path, idle_flush_s: float | None, on_disk: int
+) -> None:
+    """With ``idle_flush_s`` the open chunk is written once messages stop; without, it waits."""
+    path = tmp_path / "stalled.mcap"
+    w = SessionWriter(path, clock=VirtualClock(START_NS), session_info=INFO, idle_flush_s=idle_flush_s)
+    try:
+        for i in range(5):  # well inside one chunk interval
+            t = START_NS + i * 1_000_000
+            w.write(topics.JOINT_STATES, ArmState(t, ("a",), (float(i),)), log_time_ns=t)
+        time.sleep(0.5)  # the stream stalls
+        snapshot = tmp_path / "snapshot.mcap"
+        snapshot.write_bytes(path.read_bytes())  # what a crash now would leave
+    finally:
+        w.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reader = SessionReader(snapshot)
+    with reader:
+        assert sum(1 for _ in reader.messages([topics.JOINT_STATES])) == on_disk
+    with SessionReader(path) as full:
+        assert sum(1 for _ in full.messages([topics.JOINT_STATES])) == 5
+
+
+def test_idle_flush_must_be_positive(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="idle_flush_s"):
+        SessionWriter(tmp_path / "x.mcap", clock=VirtualClock(START_NS), session_info=INFO, idle_flush_s=0.0)
