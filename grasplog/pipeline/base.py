@@ -98,5 +98,7 @@ def instance_image(detections: DetectionArray) -> InstanceImage:
     """The mono16 instance-id image of a detection set (later instances paint over)."""
     ids = np.zeros((detections.height, detections.width), dtype=np.uint16)
     for det in detections.detections:
-        ids[det.mask] = np.uint16(det.instance_id)
+        # ``copyto`` with ``where`` paints the same pixels as boolean indexing, without
+        # gathering the mask's indices first.
+        np.copyto(ids, np.uint16(det.instance_id), where=det.mask)
     return InstanceImage(stamp_ns=detections.stamp_ns, ids=ids, frame_id=detections.frame_id)

@@ -62,7 +62,7 @@ def join_bands(labels: I32, heights_m: F32, *, step_m: float, fill: float, max_j
         keys = key_a.astype(np.int64) * (int(out.max()) + 1) + key_b
         order = np.argsort(keys, kind="stable")
         uniq, starts, counts = np.unique(keys[order], return_index=True, return_counts=True)
-        boxes = label_boxes(out)
+        boxes: dict[int, tuple[int, int, int, int]] | None = None  # found when first needed
         areas = np.bincount(out.reshape(-1))
         joined = False
         for idx in sorted(range(uniq.size), key=lambda i: (-int(counts[i]), int(uniq[i]))):
@@ -79,6 +79,8 @@ def join_bands(labels: I32, heights_m: F32, *, step_m: float, fill: float, max_j
             level = abs(float(median(va[ok])) - float(median(vb[ok])))
             if level > step_m:
                 continue
+            if boxes is None:
+                boxes = label_boxes(out)
             if _fills_one_band(out, boxes, a, b, border_px=float(counts[idx]), fill=fill):
                 out[out == b] = a
                 joined = True

@@ -227,10 +227,15 @@ def _plane_at(
     design = np.column_stack((u - u0, v - v0, np.ones_like(z)))
     keep = np.ones(z.size, dtype=bool)
     coeffs: FloatArray | None = None  # the median of z when no fit runs (computed only then)
-    for _ in range(params.fit_iterations):
+    for i in range(params.fit_iterations):
         if int(keep.sum()) < 3:
             break
-        coeffs = _least_squares(design[keep], z[keep])
+        # The first fit keeps every point: the arrays themselves, not copies (the same values).
+        coeffs = (
+            _least_squares(design, np.ascontiguousarray(z))
+            if i == 0
+            else _least_squares(design[keep], z[keep])
+        )
         residual = np.abs(design @ coeffs - z)
         mad = float(median(residual[keep]))
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * mad)
@@ -270,8 +275,9 @@ def _surface_fill(
     a = design(fu, fv)
     keep = np.ones(fz.size, dtype=bool)
     coeffs: FloatArray = np.zeros(6)
-    for _ in range(params.fit_iterations):
-        coeffs = _least_squares(a[keep], fz[keep])
+    for i in range(params.fit_iterations):
+        # The first fit keeps every point: the arrays themselves, not copies (the same values).
+        coeffs = _least_squares(a, np.ascontiguousarray(fz)) if i == 0 else _least_squares(a[keep], fz[keep])
         residual = np.abs(a @ coeffs - fz)
         band = max(params.plane_inlier_m, 3.0 * 1.4826 * float(median(residual[keep])))
         new_keep = residual <= band

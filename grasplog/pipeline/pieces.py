@@ -8,6 +8,7 @@ piece ids (0 = none), heights are metres above the table (NaN = no depth), colou
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -56,14 +57,13 @@ def table_color_rare(lab: npt.NDArray[np.uint8], table: Mask, share: float) -> M
     total = counts.sum()
     if total <= 0:
         return np.zeros(lab.shape[:2], dtype=np.bool_)
-    # Let each bin lend to its neighbours so quantisation does not flag table pixels.
+    # Let each bin lend to its neighbours so quantisation does not flag table pixels: the
+    # 3×3×3 box sum, one axis at a time (sums of whole counts are exact in any order).
     padded = np.zeros((10, 18, 18), dtype=np.float64)
     padded[1:-1, 1:-1, 1:-1] = counts
-    smooth = np.zeros_like(counts)
-    for dl in range(3):
-        for da in range(3):
-            for db in range(3):
-                smooth += padded[dl : dl + 8, da : da + 16, db : db + 16]
+    along_b = padded[:, :, :-2] + padded[:, :, 1:-1] + padded[:, :, 2:]
+    along_a = along_b[:, :-2] + along_b[:, 1:-1] + along_b[:, 2:]
+    smooth = along_a[:-2] + along_a[1:-1] + along_a[2:]
     rare_bins = (smooth / (27.0 * total) < share).reshape(-1)
     return np.asarray(np.take(rare_bins, idx), dtype=np.bool_)
 
@@ -199,6 +199,8 @@ _RING3 = np.ones((3, 3), dtype=np.uint8)
 def _grow_in_place(lab16: npt.NDArray[np.uint16], allowed: Mask, iterations: int) -> None:
     """:func:`propagate`'s growth, written into ``lab16`` (uint16 labels, 0 = none)."""
     free = allowed & (lab16 == 0)
+    if not free.any():
+        return
     for _ in range(iterations):
         grown = cv2.dilate(lab16, _RING3)
         take = free & (grown > 0)
@@ -225,6 +227,46 @@ def _box_of_labels(labels: npt.NDArray[np.integer]) -> tuple[int, int, int, int]
     return (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class _Labelled:
+    """What :func:`_merge_once` reads of a label grid that its joins leave as they are.
+
+    ``box``: the labelled pixels' box grown by a pixel (x0, y0, x1, y1); ``on``: the
+    labelled pixels' flat indices in that box (row-major); ``channels``: their CIELAB
+    colours in :func:`lab_float`'s units (L·(100/255), a − 128, b − 128; float32).
+    """
+
+    box: tuple[int, int, int, int]
+    on: npt.NDArray[np.intp]
+    channels: tuple[F32, F32, F32]
+
+
+def _labelled(labels: I32, lab: npt.NDArray[np.uint8]) -> _Labelled:
+    x0, y0, x1, y1 = _box_of_labels(labels)
+    x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
+    x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
+    on = np.flatnonzero(labels[y0:y1, x0:x1])
+    lab_l, lab_a, lab_b = (np.ascontiguousarray(lab[y0:y1, x0:x1, c]).reshape(-1)[on] for c in range(3))
+    channels = (
+        lab_l.astype(np.float32) * np.float32(100.0 / 255.0),
+        lab_a.astype(np.float32) - np.float32(128.0),
+        lab_b.astype(np.float32) - np.float32(128.0),
+    )
+    return _Labelled(box=(x0, y0, x1, y1), on=on, channels=channels)
+
+
+def _half_widths(labels: I32, edge: Mask, on: npt.NDArray[np.intp], on_labels: I32, n: int) -> list[float]:
+    """Each label's largest inscribed radius (px, + 1), pixels next to another label counting as edge.
+
+    Indexed by label (0 for a label not present; label 0 is never judged).
+    """
+    inner = cv2.distanceTransform(((labels > 0) & ~edge).astype(np.uint8), cv2.DIST_L2, 3) + np.float32(1.0)
+    half_width = np.zeros(n + 1, dtype=np.float64)
+    np.maximum.at(half_width, on_labels, inner.reshape(-1)[on].astype(np.float64))
+    widths: list[float] = half_width.tolist()
+    return widths
+
+
 def _find(parent: list[int], i: int) -> int:
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -247,8 +289,11 @@ def merge_pieces(
     passes: int = 2,
 ) -> I32:
     """Apply :func:`_merge_once` until nothing changes (pieces grown by a merge are judged again)."""
+    # A merge relabels pieces but never unlabels a pixel: the box of the labelled pixels,
+    # which pixels are labelled and their colours stay those of the first pass.
+    shared: _Labelled | None = None
     for _ in range(passes):
-        labels, joined = _merge_once(
+        labels, joined, shared = _merge_once(
             labels,
             heights_m,
             fg,
@@ -259,6 +304,7 @@ def merge_pieces(
             color_delta=color_delta,
             end_contact=end_contact,
             one_home=one_home,
+            shared=shared,
         )
         # Every join unites two pieces present in the grid, so no join = the same piece count.
         if not joined:
@@ -278,7 +324,8 @@ def _merge_once(
     color_delta: float,
     end_contact: float,
     one_home: bool = False,
-) -> tuple[I32, bool]:
+    shared: _Labelled | None = None,
+) -> tuple[I32, bool, _Labelled | None]:
     """Join pieces that are one object broken by missing depth or seen over its own rim.
 
     Pieces are judged by the pixels along their common border (8-neighbours). A piece
@@ -298,38 +345,34 @@ def _merge_once(
     band of missing depth) counts for neither side.
 
     Only pixels on a piece's outline can meet another label, so the border sums run over
-    those (all eight neighbour directions in one pass). Returns the labels and whether
-    any pieces were joined.
+    those (all eight neighbour directions in one pass). Returns the labels, whether
+    any pieces were joined and, for the next pass on the returned labels, ``shared``
+    (what a join does not change; None when nothing was computed).
     """
     n = int(labels.max())
     if n < 2:
-        return labels, False
+        return labels, False, shared
     full_labels = labels
+    if shared is None:
+        shared = _labelled(labels, lab)
     # Work inside the box holding every piece (plus a pixel): objects cover a small part of a frame.
-    x0, y0, x1, y1 = _box_of_labels(labels)
-    x0, y0 = max(0, x0 - 1), max(0, y0 - 1)
-    x1, y1 = min(labels.shape[1], x1 + 1), min(labels.shape[0], y1 + 1)
+    x0, y0, x1, y1 = shared.box
+    on, channels = shared.on, shared.channels
     labels = np.ascontiguousarray(labels[y0:y1, x0:x1])
     heights_m = heights_m[y0:y1, x0:x1]
     fg = fg[y0:y1, x0:x1]
     flat = labels.reshape(-1)
-    on = np.flatnonzero(flat)
     on_labels = flat[on]
     areas = np.bincount(on_labels, minlength=n + 1)  # label 0 is never judged
     safe = np.maximum(areas, 1).astype(np.float64)
-    # Mean colours over the labelled pixels (row-major, as over the whole box; label 0 unused),
-    # in lab_float's units: L·(100/255) and a, b − 128, each in float32.
-    lab_l, lab_a, lab_b = (np.ascontiguousarray(lab[y0:y1, x0:x1, c]).reshape(-1)[on] for c in range(3))
-    channels = (
-        lab_l.astype(np.float32) * np.float32(100.0 / 255.0),
-        lab_a.astype(np.float32) - np.float32(128.0),
-        lab_b.astype(np.float32) - np.float32(128.0),
-    )
     means = np.stack([np.bincount(on_labels, weights=ch, minlength=n + 1) / safe for ch in channels], axis=1)
-    labels_f = labels.astype(np.float32)
+    # 16 bits hold every label of a work grid (< 65536 pieces); float32 holds 2**24 exactly.
+    labels_m: npt.NDArray[np.uint16] | F32 = (
+        labels.astype(np.uint16) if n < 65536 else labels.astype(np.float32)
+    )
     kernel = np.ones((3, 3), np.uint8)
     # A pixel next to another label (8-neighbours); also the distance transform's edge below.
-    edge = cv2.dilate(labels_f, kernel) != cv2.erode(labels_f, kernel)
+    edge = cv2.dilate(labels_m, kernel) != cv2.erode(labels_m, kernel)
     fg_flat = np.ascontiguousarray(fg).reshape(-1)
     width = n + 2
     counts_flat = np.zeros((n + 1) * width, dtype=np.float64)
@@ -346,7 +389,9 @@ def _merge_once(
         (-1, 0): o_row > 0,
         (1, 0): o_row < rows - 1,
     }
-    o_label = flat[outline].astype(np.int64)
+    # Pair keys (label·(n + 2) + neighbour code + 1) fit in 32 bits for fewer than 46000 labels.
+    key_type = np.int32 if n < 46000 else np.int64
+    o_label = flat[outline].astype(key_type)
     # Heights (m, 0 where unknown) and their validity at the outline pixels only.
     o_height = np.ascontiguousarray(heights_m).reshape(-1)[outline]
     o_ok = np.isfinite(o_height)
@@ -366,12 +411,12 @@ def _merge_once(
     q = np.concatenate(q_parts)
     me = o_label[at]
     # Neighbour code: -1 unlabelled foreground (neutral), 0 table, k a piece.
-    them = flat[q].astype(np.int64)
-    unlabelled = them == 0
-    them[unlabelled] = -fg_flat[q[unlabelled]].astype(np.int64)
+    them = flat[q].astype(key_type)
+    them -= fg_flat[q] & (them == 0)
     sel = them != me
     at = at[sel]
-    key = me[sel] * width + (them[sel] + 1)
+    key = (me * width + them)[sel]
+    key += 1
     size = counts_flat.size
     counts_flat += np.bincount(key, minlength=size)
     h_sum_flat += np.bincount(key, weights=o_h[at], minlength=size)
@@ -380,16 +425,11 @@ def _merge_once(
     h_sum = h_sum_flat.reshape(n + 1, width)
     h_cnt = h_cnt_flat.reshape(n + 1, width)
     rim = counts[:, 1:].sum(axis=1)  # table and pieces, not the neutral band
-    # Each piece's largest inscribed radius: pixels next to another label count as edge.
-    inner = cv2.distanceTransform(((labels > 0) & ~edge).astype(np.uint8), cv2.DIST_L2, 3) + np.float32(1.0)
-    # Per label, the largest ``inner`` (0 for a label not present; label 0 is never judged).
-    half_width = np.zeros(n + 1, dtype=np.float64)
-    np.maximum.at(half_width, on_labels, inner.reshape(-1)[on].astype(np.float64))
     # Python numbers for the pair loop (numpy scalars cost more; the arithmetic is the same).
     means_l: list[list[float]] = means.tolist()
     areas_l: list[int] = areas.tolist()
     rim_l: list[float] = rim.tolist()
-    half_l: list[float] = half_width.tolist()
+    half_l: list[float] = []  # each piece's largest inscribed radius, computed when first needed
     parent = list(range(n + 1))
     homes: dict[int, list[tuple[float, int, float]]] = {}
     any_join = False
@@ -425,6 +465,8 @@ def _merge_once(
             # a knife's blade and handle); side by side they share a long one. Each border
             # pixel counts about three times over the four neighbour directions.
             border_px = counts.item(a, b + 1) / 3.0
+            if not half_l:
+                half_l = _half_widths(labels, edge, on, on_labels, n)
             width_px = 2.0 * min(half_l[a], half_l[b])
             joined = 0.6 * width_px <= border_px <= end_contact * width_px
         if joined:
@@ -448,12 +490,12 @@ def _merge_once(
                     any_join = True
                 parent[_find(parent, small)] = _find(parent, big)
     if not any_join:
-        return full_labels, False
+        return full_labels, False, shared
     remap = np.array([_find(parent, i) for i in range(n + 1)], dtype=np.int32)
     # Outside the box every label is 0, which maps to itself.
     out = full_labels.copy()
     out[y0:y1, x0:x1] = remap[labels]
-    return out, True
+    return out, True, shared
 
 
 def split_by_cores(

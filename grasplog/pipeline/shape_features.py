@@ -222,15 +222,16 @@ def _plane_heights(
 ) -> npt.NDArray[np.float32]:
     """Heights (m) above the frame's table plane of a strided crop; NaN off the mask or depth."""
     heights = np.full(depth_m.shape, np.nan, dtype=np.float32)
-    mv, mu = np.nonzero(mask & (depth_m > 0))
-    zm = depth_m[mv, mu].astype(np.float64)
+    measured = mask & (depth_m > 0)
+    mv, mu = np.nonzero(measured)
+    zm = depth_m[measured].astype(np.float64)  # row-major, as mv and mu
     nx, ny, nz = plane.normal
-    along = (
-        (mu * stride + x0 - intrinsics.cx) / intrinsics.fx * nx
-        + (mv * stride + y0 - intrinsics.cy) / intrinsics.fy * ny
-        + nz
-    )
-    heights[mv, mu] = (zm * along + plane.offset_m).astype(np.float32)
+    # The ray terms per column and per row, then gathered: the same operations per pixel.
+    rows, cols = depth_m.shape
+    col_term = (np.arange(cols) * stride + x0 - intrinsics.cx) / intrinsics.fx * nx
+    row_term = (np.arange(rows) * stride + y0 - intrinsics.cy) / intrinsics.fy * ny
+    along = col_term[mu] + row_term[mv] + nz
+    heights[measured] = (zm * along + plane.offset_m).astype(np.float32)
     return heights
 
 

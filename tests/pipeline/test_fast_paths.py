@@ -242,3 +242,39 @@ def test_split_by_cores_skips_only_boxes_too_narrow_for_a_core(seed: int) -> Non
         sub = (labels[y0 - 1 : y1 + 1, x0 - 1 : x1 + 1] == label).astype(np.uint8)
         peak = float(cv2.distanceTransform(sub, cv2.DIST_L2, 3).max())
         assert peak <= (min(x1 - x0, y1 - y0) + 1) / 2.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_merge_passes_sharing_the_labelled_pixels_equal_passes_from_scratch(seed: int) -> None:
+    from grasplog.pipeline.pieces import _merge_once, merge_pieces
+
+    # A grid of 8×8 px pieces, some at the same height and colour as a neighbour (they join).
+    rng = np.random.default_rng(seed)
+    labels = np.zeros((70, 90), dtype=np.int32)
+    heights = np.full(labels.shape, np.nan, dtype=np.float32)
+    lab = np.zeros((*labels.shape, 3), dtype=np.uint8)
+    label = 0
+    for y in range(3, 60, 8):
+        for x in range(5, 80, 8):
+            label += 1
+            labels[y : y + 8, x : x + 8] = label
+            heights[y : y + 8, x : x + 8] = np.float32(rng.choice([0.03, 0.05, 0.09]))
+            lab[y : y + 8, x : x + 8] = rng.choice([60, 120, 200], size=3)
+    labels[rng.random(labels.shape) < 0.03] = 0  # depth holes inside pieces
+    fg = labels > 0
+    kwargs: dict[str, float] = {
+        "step_m": 0.012,
+        "enclosed_fraction": 0.7,
+        "fragment_fraction": 0.35,
+        "color_delta": 8.0,
+        "end_contact": 1.3,
+    }
+    scratch = labels
+    for _ in range(3):
+        scratch, joined, _ = _merge_once(scratch, heights, fg, lab=lab, one_home=True, **kwargs)  # type: ignore[arg-type]
+        if not joined:
+            break
+    shared = merge_pieces(labels, heights, fg, lab=lab, one_home=True, passes=3, **kwargs)  # type: ignore[arg-type]
+    assert int(scratch.max()) > 0
+    assert np.array_equal(shared, scratch)
+    assert len(np.unique(shared)) < len(np.unique(labels))

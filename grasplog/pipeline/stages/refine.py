@@ -14,6 +14,7 @@ as it came.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -97,8 +98,12 @@ def _alpha(distance: npt.NDArray[np.float32], full_difference: float) -> npt.NDA
     return np.asarray(np.minimum(distance / np.float32(full_difference), np.float32(1.0)), dtype=np.float32)
 
 
+@functools.lru_cache(maxsize=16)
 def _kernel(size: int, shape: KernelShape) -> npt.NDArray[np.uint8]:
-    return np.asarray(cv2.getStructuringElement(_SHAPES[shape], (size, size)), dtype=np.uint8)
+    """The structuring element (read-only, shared between calls)."""
+    kernel = np.asarray(cv2.getStructuringElement(_SHAPES[shape], (size, size)), dtype=np.uint8)
+    kernel.setflags(write=False)
+    return kernel
 
 
 def refine_mask(mask_u8: npt.NDArray[np.uint8], config: MorphologyRefineConfig) -> npt.NDArray[np.uint8]:
