@@ -36,6 +36,10 @@ jaws need along that axis (pixels).
   jaws can only close where its body is seen whole, so a centre whose jaws' band is not
   on the full-width body moves to the middle of the longest visible run of full-width
   body (``+visible``), the closing axis kept across the body.
+- :func:`curvature_axis` (before that, on a plain columnar object): a lying cylinder's
+  height changes across its axis, not along it; the strongest curvature of a quadratic
+  fitted to its depth (:func:`depth_curvature`) turns a rule's axis that is far from it
+  (``+curvature``): a short visible piece of a partly hidden bottle has no long sides.
 
 A rule that cannot work on its input (LSD finding no segment, a mug with no handle
 visible) returns None and the caller falls back to ``rotation_search``.
@@ -49,16 +53,20 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from grasplog.pipeline.rotation_search import rotation_search
 from grasplog.types import BoolMask, FloatArray, normalize_angle_rad
 
 __all__ = [
     "BladeGraspPart",
+    "DepthCurvature",
     "ObjectView",
     "RuleGrasp",
     "blade_quadrant",
     "circle_inner_contour",
+    "curvature_axis",
+    "depth_curvature",
     "line_segments",
     "long_lsd",
     "mug_handle",
@@ -682,3 +690,116 @@ def visible_body_center(
     across_mid = (float(across.min()) + float(across.max())) / 2.0
     along_mid = low + (start + end) / 2.0
     return (along_mid * -s + across_mid * c, along_mid * c + across_mid * s)
+
+
+@dataclass(frozen=True, slots=True)
+class DepthCurvature:
+    """The principal curvatures of an object's depth over its mask (a quadratic fit).
+
+    Attributes:
+        angle_rad: Image direction of the strongest curvature (from +u towards +v, in
+            [-π/2, π/2)): across a lying cylinder's axis, i.e. its closing axis.
+        k_max_m_per_px2: The strongest curvature of depth (m / px², d²z/ds² along ``angle_rad``).
+        k_min_m_per_px2: The curvature across it (m / px²; ≈ 0 along a cylinder's axis).
+    """
+
+    angle_rad: float
+    k_max_m_per_px2: float
+    k_min_m_per_px2: float
+
+
+def depth_curvature(
+    view: ObjectView,
+    depth_crop_m: npt.NDArray[np.floating[Any]],
+    *,
+    erode_px: int = 2,
+    max_points: int = 1500,
+) -> DepthCurvature | None:
+    """Fit ``z = a u² + b uv + c v² + d u + e v + f`` to the depth on the (eroded) mask; its Hessian's axes.
+
+    A lying cylinder's height changes across its axis, not along it: the depth's
+    strongest curvature points across the body, whatever the outline shows (a short
+    visible piece of a partly hidden bottle is as long as it is wide). ``depth_crop_m``
+    is the depth (m, NaN or ≤ 0 missing) on the colour grid cropped like ``view``. The
+    mask is eroded by ``erode_px`` first (silhouette pixels mix depths). None with fewer
+    than 12 valid pixels or an ill-conditioned fit.
+    """
+    mask = view.mask_u8
+    if erode_px > 0:
+        mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * erode_px + 1,) * 2))
+    # A regular grid of at most about ``max_points`` of the mask's pixels.
+    step = max(1, math.ceil(math.sqrt(view.points_px.shape[0] / max_points)))
+    rows, cols = np.nonzero(mask[::step, ::step])
+    if rows.size < 12:
+        return None
+    rows *= step
+    cols *= step
+    z = depth_crop_m[rows, cols].astype(np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    u = cols[valid].astype(np.float64)
+    v = rows[valid].astype(np.float64)
+    z = z[valid]
+    if z.size < 12:
+        return None
+    # Centred and scaled to about ±1 so that the normal equations are well conditioned.
+    scale = max(1.0, float(np.abs(u - u.mean()).max()), float(np.abs(v - v.mean()).max()))
+    u = (u - u.mean()) / scale
+    v = (v - v.mean()) / scale
+    design = np.column_stack((u * u, u * v, v * v, u, v, np.ones_like(u)))
+    normal = design.T @ design
+    if np.linalg.cond(normal) > 1e10:
+        return None
+    coef = np.linalg.solve(normal, design.T @ (z - float(z.mean())))
+    a, b, c = (float(coef[k]) / (scale * scale) for k in range(3))
+    # The Hessian [[2a, b], [b, 2c]]: its eigenvalues and the direction of the larger |one|.
+    mean, diff = a + c, math.hypot(a - c, b)
+    k_1, k_2 = mean + diff, mean - diff
+    theta = 0.5 * math.atan2(b, a - c)  # direction of k_1
+    if abs(k_2) > abs(k_1):
+        k_1, k_2, theta = k_2, k_1, theta + _HALF_PI
+    return DepthCurvature(angle_rad=normalize_angle_rad(theta), k_max_m_per_px2=k_1, k_min_m_per_px2=k_2)
+
+
+def curvature_axis(
+    view: ObjectView,
+    found: RuleGrasp,
+    depth_crop_m: npt.NDArray[np.floating[Any]],
+    *,
+    max_ratio: float = 0.3,
+    min_turn_deg: float = 45.0,
+    min_sag_m: float = 0.003,
+) -> RuleGrasp | None:
+    """``found`` turned to close across a lying cylinder's body seen in depth, or None to keep it.
+
+    The depth's strongest curvature (:func:`depth_curvature`) is the closing axis of a
+    lying cylinder: it must be convex towards the camera (a body's top, nearest on its
+    axis), clearly anisotropic (the weaker curvature at most ``max_ratio`` of the
+    stronger; a standing bottle's cap or a box is not) and at least ``min_turn_deg``
+    from the rule's axis (an outline's edges mislead on a short visible piece of a partly
+    hidden bottle: its base, cap or an occluder's cut run across the body), and bend the
+    surface by at least ``min_sag_m`` over half the object's extent across (a flat top's
+    fit is noise). The rule's
+    centre is kept (rule suffix ``+curvature``); the opening is measured along the new axis.
+    """
+    curv = depth_curvature(view, depth_crop_m)
+    if curv is None or not curv.k_max_m_per_px2 > 0:
+        return None
+    if abs(curv.k_min_m_per_px2) > max_ratio * curv.k_max_m_per_px2:
+        return None
+    if abs(normalize_angle_rad(curv.angle_rad - found.angle_rad)) < math.radians(min_turn_deg):
+        return None
+    # The height the fitted curvature gives over half the object's extent across: a flat
+    # top's fit is noise, a lying body's is its radius' worth.
+    across = view.points_px @ np.array([math.cos(curv.angle_rad), math.sin(curv.angle_rad)])
+    half_px = (float(across.max()) - float(across.min()) + 1.0) / 2.0
+    if 0.5 * curv.k_max_m_per_px2 * half_px * half_px < min_sag_m:
+        return None
+    crop = (found.center_px[0] - view.origin_px[0], found.center_px[1] - view.origin_px[1])
+    turned = _finish(view, crop, curv.angle_rad, found.rule + "+curvature")
+    return RuleGrasp(
+        center_px=turned.center_px,
+        angle_rad=turned.angle_rad,
+        width_px=turned.width_px,
+        rule=turned.rule,
+        quality=found.quality,
+    )

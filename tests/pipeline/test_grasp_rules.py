@@ -12,8 +12,11 @@ from hypothesis import strategies as st
 
 from grasplog.pipeline.grasp_rules import (
     ObjectView,
+    RuleGrasp,
     blade_quadrant,
     circle_inner_contour,
+    curvature_axis,
+    depth_curvature,
     line_segments,
     long_lsd,
     mug_handle,
@@ -331,3 +334,69 @@ def test_a_hex_keys_short_arm_is_not_its_body(axis_deg: float) -> None:
     at = np.array(moved) + np.array(view.origin_px) - center
     assert float(at @ direction) == pytest.approx(-70.0, abs=4.0)  # the middle of -100 … -40
     assert abs(float(at @ normal)) <= 1.5
+
+
+def _lying_cylinder(
+    *, axis_deg: float, radius_px: float, piece_px: float, m_per_px: float = 0.001
+) -> tuple[np.ndarray, np.ndarray]:
+    """A short visible piece of a lying cylinder: its mask and its depth (m) on the image grid.
+
+    The piece is ``piece_px`` long along the cylinder's axis and ``2 radius_px`` wide
+    across it (an occluder hides the rest); the depth is nearest on the axis.
+    """
+    rows, cols = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]].astype(np.float64)
+    c, s = math.cos(math.radians(axis_deg)), math.sin(math.radians(axis_deg))
+    rel_u, rel_v = cols - 240.0, rows - 180.0
+    along, across = rel_u * c + rel_v * s, -rel_u * s + rel_v * c
+    mask = (np.abs(across) < radius_px - 0.5) & (np.abs(along) <= piece_px / 2)
+    height_m = np.sqrt(np.clip(radius_px**2 - across**2, 0.0, None)) * m_per_px
+    depth_m = np.where(mask, 0.6 - height_m, 0.6).astype(np.float32)
+    return mask.astype(np.uint8), depth_m
+
+
+def _crop(depth_m: np.ndarray, view: ObjectView) -> np.ndarray:
+    x0, y0 = view.origin_px
+    height, width = view.mask_u8.shape
+    return depth_m[y0 : y0 + height, x0 : x0 + width]
+
+
+@given(axis_deg=st.floats(-180, 180), radius_px=st.floats(20, 40), piece_px=st.floats(16, 30))
+@settings(max_examples=40, deadline=None)
+def test_curvature_turns_a_short_piece_of_a_lying_cylinder_across_its_body(
+    axis_deg: float, radius_px: float, piece_px: float
+) -> None:
+    img, depth_m = _lying_cylinder(axis_deg=axis_deg, radius_px=radius_px, piece_px=piece_px)
+    view = _view(img)
+    curv = depth_curvature(view, _crop(depth_m, view))
+    assert curv is not None
+    across_rad = math.radians(axis_deg + 90.0)
+    assert _axis_error_deg(curv.angle_rad, across_rad) < 5.0
+    assert curv.k_max_m_per_px2 > 0
+    assert abs(curv.k_min_m_per_px2) < 0.3 * curv.k_max_m_per_px2
+    # The outline's longest edges are the piece's cuts, across the body: LSD closes along it.
+    found = long_lsd(view, lsd=LSD, rule="columnar.lsd")
+    assert found is not None
+    assert _axis_error_deg(found.angle_rad, math.radians(axis_deg)) < 20.0
+    turned = curvature_axis(view, found, _crop(depth_m, view))
+    assert turned is not None
+    assert turned.rule == "columnar.lsd+curvature"
+    assert _axis_error_deg(turned.angle_rad, across_rad) < 5.0
+    # The opening along the new axis is the body's diameter.
+    assert turned.width_px == pytest.approx(2 * radius_px, abs=3.0)
+
+
+def test_curvature_keeps_a_right_axis_and_ignores_flat_or_round_tops() -> None:
+    img, depth_m = _lying_cylinder(axis_deg=30.0, radius_px=30.0, piece_px=120.0)
+    view = _view(img)
+    found = long_lsd(view, lsd=LSD, rule="columnar.lsd")
+    assert found is not None
+    assert _axis_error_deg(found.angle_rad, math.radians(120.0)) < 3.0
+    assert curvature_axis(view, found, _crop(depth_m, view)) is None  # already across the body
+    wrong = RuleGrasp(found.center_px, math.radians(30.0), found.width_px, "columnar.lsd")
+    assert curvature_axis(view, wrong, _crop(depth_m, view)) is not None
+    # A flat box top and a dome (a standing bottle's cap) have no lying-cylinder axis.
+    flat = np.full(depth_m.shape, 0.5, dtype=np.float32)
+    assert curvature_axis(view, wrong, _crop(flat, view)) is None
+    rows, cols = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]].astype(np.float64)
+    dome = (0.5 + 1e-5 * ((cols - 240.0) ** 2 + (rows - 180.0) ** 2)).astype(np.float32)
+    assert curvature_axis(view, wrong, _crop(dome, view)) is None

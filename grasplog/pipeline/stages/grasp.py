@@ -6,6 +6,10 @@ rotation search. With ``visible_body`` a long or plain columnar object's centre 
 jaws would not close on its full-width visible body (the object is partly hidden: a
 bottle crossed by another) moves to its longest visible full-width run
 (:func:`grasplog.pipeline.grasp_rules.visible_body_center`, rule suffix ``+visible``).
+With ``curvature_axis`` a plain columnar object's closing axis first turns to its
+depth's strongest curvature when the rule's axis is far from it (a lying bottle's short
+visible piece, whose outline's edges are its cuts;
+:func:`grasplog.pipeline.grasp_rules.curvature_axis`, rule suffix ``+curvature``).
 The opening in metres is measured on the object's 3-D points
 (``opening = "metric"``, :mod:`grasplog.pipeline.grasp_metric`): the points standing on
 the table plane, projected onto it, within the jaws' band along the closing axis. When
@@ -51,6 +55,7 @@ from grasplog.pipeline.grasp_rules import (
     RuleGrasp,
     blade_quadrant,
     circle_inner_contour,
+    curvature_axis,
     long_lsd,
     mug_handle,
     object_view,
@@ -131,6 +136,12 @@ class RulesGraspConfig:
     """Long and plain columnar objects: a centre not on the full-width visible body moves to its longest visible run (partly hidden objects)."""
     visible_full_ratio: float = 0.85
     """With visible_body: a slice along the body is full when it holds this share of the body's width."""
+    curvature_axis: bool = True
+    """Plain columnar objects with rule angles: the closing axis turns to the depth's strongest curvature when the rule's is far from it (a lying bottle's short visible piece)."""
+    curvature_max_ratio: float = 0.3
+    """With curvature_axis: the weaker curvature is at most this share of the stronger (a cylinder, not a cap or box)."""
+    curvature_min_turn_deg: float = 45.0
+    """With curvature_axis: only a rule's axis at least this far from the curvature's is turned (deg)."""
 
     def validate(self) -> None:
         """Raise ConfigError when a parameter is out of range."""
@@ -163,6 +174,12 @@ class RulesGraspConfig:
             problems.append(f"min_height_mm must be >= 0 mm, got {self.min_height_mm}")
         if not 0 < self.visible_full_ratio <= 1:
             problems.append(f"visible_full_ratio must be in (0, 1], got {self.visible_full_ratio}")
+        if not 0 < self.curvature_max_ratio < 1:
+            problems.append(f"curvature_max_ratio must be in (0, 1), got {self.curvature_max_ratio}")
+        if not 0 <= self.curvature_min_turn_deg <= 90:
+            problems.append(
+                f"curvature_min_turn_deg must be in [0, 90] deg, got {self.curvature_min_turn_deg}"
+            )
         if self.footprint_erode_px < 0:
             problems.append(f"footprint_erode_px must be >= 0, got {self.footprint_erode_px}")
         if problems:
@@ -200,9 +217,35 @@ class RulesGraspStage:
         self.context = context
         self._lsd: Any = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
 
-    def rule_grasp(self, view: ObjectView, det: Detection) -> RuleGrasp:
-        """The grasp of one object's view by its category's rule (image pixels)."""
-        return self._on_visible_body(view, det, self._category_rule(view, det))
+    def rule_grasp(
+        self, view: ObjectView, det: Detection, *, depth_m: npt.NDArray[np.float32] | None = None
+    ) -> RuleGrasp:
+        """The grasp of one object's view by its category's rule (image pixels).
+
+        ``depth_m`` is the whole depth map on the colour grid (m; NaN or 0 missing), for
+        the curvature axis of plain columnar objects (``curvature_axis``); None skips it.
+        """
+        found = self._category_rule(view, det)
+        if (
+            self.config.curvature_axis
+            and depth_m is not None
+            and det.category == "columnar"
+            and det.subcategory != "with_handle"
+            # Seed 002's rotation search is kept as it is (the baseline).
+            and self.config.angle_for("columnar") == "rules"
+        ):
+            x0, y0 = view.origin_px
+            height, width = view.mask_u8.shape
+            turned = curvature_axis(
+                view,
+                found,
+                depth_m[y0 : y0 + height, x0 : x0 + width],
+                max_ratio=self.config.curvature_max_ratio,
+                min_turn_deg=self.config.curvature_min_turn_deg,
+            )
+            if turned is not None:
+                found = turned
+        return self._on_visible_body(view, det, found)
 
     def _on_visible_body(self, view: ObjectView, det: Detection, found: RuleGrasp) -> RuleGrasp:
         """``found`` moved onto the object's visible full-width body when its jaws would miss it."""
@@ -399,6 +442,15 @@ class RulesGraspStage:
         depth_of = {obj.instance_id: obj.depth_m for obj in depths.objects}
         metric = cfg.opening == "metric" and observation.depth is not None and bool(detections.detections)
         depth_map = color_depth_m(observation) if metric else None
+        # The curvature axis needs the depth map even with pinhole openings.
+        rule_depth = depth_map
+        if (
+            rule_depth is None
+            and cfg.curvature_axis
+            and observation.depth is not None
+            and detections.detections
+        ):
+            rule_depth = color_depth_m(observation)
         # The classical segmenter's plane (fine grid; shared with classify, so usually a cache hit).
         plane = default_table_plane(observation, seed=self.context.seed) if metric else None
         grasps = []
@@ -411,7 +463,7 @@ class RulesGraspStage:
             view = object_view(det.mask, bbox_px=det.bbox_px, jaw_px=jaw_px, margin_px=cfg.crop_margin_px)
             if view is None:
                 continue
-            found = self.rule_grasp(view, det)
+            found = self.rule_grasp(view, det, depth_m=rule_depth)
             if has_depth:
                 measured = None
                 footprint = self._footprint(det, depth_map=depth_map, plane=plane, intrinsics=intrinsics)
