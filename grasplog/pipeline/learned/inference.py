@@ -234,15 +234,13 @@ def _split_pixel_major(spec: ModelSpec, raw: torch.Tensor) -> dict[str, torch.Te
 
     The network runs channels-last, so its output is pixel-major in memory; softmax over
     its channel axis, or converting all of it to NCHW, costs 2-5 ms per frame at 256×192.
-    The single-channel maps are copied out (h×w each) and ``pixels`` keeps the pixel-major
-    (h·w × C) rows, from which only the labelled pixels' class logits are gathered.
+    The maps stay strided views (the element-wise ops that read them write fresh tensors)
+    and ``pixels`` holds the pixel-major (h·w × C) rows, from which only the labelled
+    pixels' class logits are gathered.
     """
     nhwc = raw[0].float().permute(1, 2, 0)  # a view; contiguous when raw is channels-last
     h, w, c = nhwc.shape
-    parts = split_outputs(spec, nhwc.permute(2, 0, 1)[None])
-    out: dict[str, torch.Tensor] = {
-        name: parts[name].contiguous() for name in ("fg", "center", "offset", "core") if name in parts
-    }
+    out = split_outputs(spec, nhwc.permute(2, 0, 1)[None])
     out["pixels"] = nhwc.reshape(h * w, c)
     return out
 
