@@ -168,6 +168,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         augment=not args.no_augment,
         replace_background=not args.no_background_replacement,
+        instance_weights=args.instance_weights,
         show_progress=True,
     )
     report = train_segmenter(options)
@@ -390,6 +391,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true", help="ablation: no augmentation")
     p.add_argument(
         "--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds"
+    )
+    p.add_argument(
+        "--instance-weights",
+        action="store_true",
+        help="weigh the loss by instance size and mask boundary (small objects and edges count more)",
     )
 
     p = _add(

@@ -213,6 +213,8 @@ class TrainOptions:
         threads: Torch intra-op threads (results are bit-identical only at a fixed count).
         augment: Geometric and photometric augmentation (the ablation switches it off).
         replace_background: Composite objects onto new backgrounds (seed 000 eq. 1).
+        instance_weights: Weigh the loss per pixel by instance size and boundary
+            (``segmenter_loss(balanced=True)``), so small objects and mask edges count.
         show_progress: Progress bar on stderr.
         batch_size: Samples per optimiser step.
         crop_px: (width, height) of the random training crop at input resolution.
@@ -230,6 +232,7 @@ class TrainOptions:
     threads: int = 2
     augment: bool = True
     replace_background: bool = True
+    instance_weights: bool = False
     show_progress: bool = False
     batch_size: int = 8
     crop_px: tuple[int, int] = (192, 160)
@@ -488,7 +491,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 for group in optimizer.param_groups:
                     group["lr"] = lr_at(step)
                 raw = model(x)
-                loss, parts = segmenter_loss(spec, raw, batch)
+                loss, parts = segmenter_loss(spec, raw, batch, balanced=options.instance_weights)
                 if not math.isfinite(parts.total):
                     msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
                     raise DatasetError(msg)
@@ -563,5 +566,7 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         "learning_rate": options.learning_rate,
         "presets": list(options.presets),
         "scene_factory": "synthetic" if options.scene_factory is None else "custom",
+        # only when on, so runs without it keep the bytes of files made before it existed
+        **({"instance_weights": True} if options.instance_weights else {}),
         **options.extra_meta,
     }

@@ -29,6 +29,9 @@ import torch.nn.functional as F  # noqa: N812 - the conventional alias
 from grasplog.pipeline.learned.model import ModelSpec, split_outputs
 
 __all__ = [
+    "BALANCE_AREA_PX",
+    "BALANCE_MAX",
+    "BOUNDARY_WEIGHT",
     "CORE_OBJECT_WEIGHT",
     "IGNORE_INDEX",
     "LossParts",
@@ -44,6 +47,14 @@ IGNORE_INDEX = -100
 #: Weight of object pixels against background pixels in the core loss.
 CORE_OBJECT_WEIGHT = 4.0
 
+#: Instance weighting (``segmenter_loss(balanced=True)``): an object of area A output
+#: pixels weighs ``clip(sqrt(BALANCE_AREA_PX / A), 1, BALANCE_MAX)`` per pixel, so a nut
+#: (~30 output px) counts ~6× a bottle's pixel; pixels on an instance boundary (either
+#: side) weigh ``BOUNDARY_WEIGHT`` times more, since small objects are mostly boundary.
+BALANCE_AREA_PX = 1024.0
+BALANCE_MAX = 6.0
+BOUNDARY_WEIGHT = 2.0
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Targets:
@@ -55,6 +66,7 @@ class Targets:
     subcategory: npt.NDArray[np.int64]
     kind: npt.NDArray[np.int64]
     core: npt.NDArray[np.float32]
+    weight: npt.NDArray[np.float32]
 
 
 def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
@@ -93,6 +105,7 @@ def encode_targets(
     sub = np.full((h, w), IGNORE_INDEX, np.int64)
     kind = np.full((h, w), IGNORE_INDEX, np.int64)
     core = np.zeros((h, w), np.float32)
+    weight = np.ones((h, w), np.float32)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     for instance_id, (sub_i, kind_i) in sorted(classes.items()):
         mask = ids == instance_id
@@ -102,6 +115,7 @@ def encode_targets(
         cy = float(rows.mean())
         cx = float(cols.mean())
         fg[mask] = 1.0
+        weight[mask] = np.float32(min(BALANCE_MAX, max(1.0, (BALANCE_AREA_PX / rows.size) ** 0.5)))
         sub[mask] = sub_i
         kind[mask] = kind_i
         if spec.has_core:
@@ -116,7 +130,11 @@ def encode_targets(
             -((yy[y0:y1, x0:x1] - iy) ** 2 + (xx[y0:y1, x0:x1] - ix) ** 2) / np.float32(2 * sigma_px**2)
         )
         np.maximum(heat[y0:y1, x0:x1], g, out=heat[y0:y1, x0:x1])
-    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core)
+    labels = np.where(np.isin(ids, list(classes)), ids, 0).astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    boundary = cv2.dilate(labels, kernel) != cv2.erode(labels, kernel)
+    weight[boundary] *= np.float32(BOUNDARY_WEIGHT)
+    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core, weight=weight)
 
 
 def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
@@ -128,6 +146,7 @@ def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
         "subcategory": torch.from_numpy(np.stack([t.subcategory for t in targets])),
         "kind": torch.from_numpy(np.stack([t.kind for t in targets])),
         "core": torch.from_numpy(np.stack([t.core for t in targets]))[:, None],
+        "weight": torch.from_numpy(np.stack([t.weight for t in targets]))[:, None],
     }
 
 
@@ -152,17 +171,39 @@ def _focal(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
+def _weighted_ce(logits: torch.Tensor, target: torch.Tensor, pixel_weight: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy over labelled pixels, each weighted by ``pixel_weight`` (N×h×w)."""
+    ce = F.cross_entropy(logits, target, ignore_index=IGNORE_INDEX, reduction="none")
+    w = pixel_weight * (target != IGNORE_INDEX)
+    return (ce * w).sum() / w.sum().clamp(min=1e-6)
+
+
 def segmenter_loss(
-    spec: ModelSpec, raw: torch.Tensor, batch: dict[str, torch.Tensor]
+    spec: ModelSpec, raw: torch.Tensor, batch: dict[str, torch.Tensor], *, balanced: bool = False
 ) -> tuple[torch.Tensor, LossParts]:
-    """The training loss of network output ``raw`` against stacked targets."""
+    """The training loss of network output ``raw`` against stacked targets.
+
+    ``balanced`` weighs the foreground, class and core terms per pixel by ``batch["weight"]``
+    (instance weighting and boundary emphasis, see :data:`BALANCE_AREA_PX`); otherwise
+    every pixel counts the same (segmenter-v2 and -v3).
+    """
     out = split_outputs(spec, raw)
-    fg_loss = F.binary_cross_entropy_with_logits(out["fg"], batch["fg"])
+    if balanced:
+        pixel_w = batch["weight"]
+        fg_loss = (
+            F.binary_cross_entropy_with_logits(out["fg"], batch["fg"], weight=pixel_w, reduction="sum")
+            / pixel_w.sum()
+        )
+    else:
+        fg_loss = F.binary_cross_entropy_with_logits(out["fg"], batch["fg"])
     center_loss = _focal(out["center"], batch["heat"])
     weight = batch["fg"]
     offset_loss = (torch.abs(out["offset"] - batch["offset"]) * weight).sum() / weight.sum().clamp(min=1)
     has_fg = bool((batch["subcategory"] != IGNORE_INDEX).any())
-    if has_fg:
+    if has_fg and balanced:
+        sub_loss = _weighted_ce(out["subcategory"], batch["subcategory"], pixel_w[:, 0])
+        kind_loss = _weighted_ce(out["kind"], batch["kind"], pixel_w[:, 0])
+    elif has_fg:
         sub_loss = F.cross_entropy(out["subcategory"], batch["subcategory"], ignore_index=IGNORE_INDEX)
         kind_loss = F.cross_entropy(out["kind"], batch["kind"], ignore_index=IGNORE_INDEX)
     else:
@@ -179,6 +220,8 @@ def segmenter_loss(
         fg_loss = fg_loss + dice.mean()
         total = total + dice.mean()
         core_weight = 1.0 + (CORE_OBJECT_WEIGHT - 1.0) * weight
+        if balanced:
+            core_weight = core_weight * pixel_w
         core_loss = (
             F.binary_cross_entropy_with_logits(
                 out["core"], batch["core"], weight=core_weight, reduction="sum"
