@@ -160,7 +160,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
         raise InputError(msg)
     options = TrainOptions(
-        spec=ModelSpec(input_width=args.input_width),
+        spec=ModelSpec(input_width=args.input_width, depth_feature=args.depth_feature),
         output=Path(args.output),
         scenes=args.scenes,
         epochs=args.epochs,
@@ -391,6 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true", help="ablation: no augmentation")
     p.add_argument(
         "--no-background-replacement", action="store_true", help="ablation: keep the rendered backgrounds"
+    )
+    p.add_argument(
+        "--depth-feature",
+        choices=("plane", "median"),
+        default="plane",
+        help="depth channel: height above the fitted table plane (default) or median depth minus depth (segmenter-v3)",
     )
     p.add_argument(
         "--instance-weights",

@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 __all__ = [
     "EVAL_SEED_BASE",
     "HELD_OUT_BACKGROUNDS",
+    "NO_HEIGHT",
     "TRAIN_BACKGROUNDS",
     "TRAIN_PRESETS",
     "SceneFactory",
@@ -81,12 +82,20 @@ class TrainingSample:
         depth_mm: h×w uint16 depth on the colour grid in millimetres, 0 = missing.
         ids: h×w uint8 instance ids, 0 = background.
         classes: instance id → (subcategory index, kind index) in the model spec's lists.
+        height_mm: h×w int16 height above the table plane in millimetres,
+            :data:`NO_HEIGHT` = missing; None = not known (the network input then
+            falls back to the median-depth feature).
     """
 
     rgb: npt.NDArray[np.uint8]
     depth_mm: npt.NDArray[np.uint16]
     ids: npt.NDArray[np.uint8]
     classes: dict[int, tuple[int, int]]
+    height_mm: npt.NDArray[np.int16] | None = None
+
+
+#: :attr:`TrainingSample.height_mm` of a pixel without depth.
+NO_HEIGHT: Final = -32768
 
 
 #: ``factory(seed, preset, spec)`` → a sample at the spec's input resolution.
@@ -125,12 +134,22 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
         cv2.resize(np.ascontiguousarray(rgb_full), (in_w, in_h), interpolation=cv2.INTER_AREA), np.uint8
     )
     ids = np.asarray(cv2.resize(ids_full, (in_w, in_h), interpolation=cv2.INTER_NEAREST), np.uint8)
+    height_mm = None
     if depth_m is None:
         depth_mm = np.zeros((in_h, in_w), np.uint16)
     else:
         small = cv2.resize(depth_m, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
         depth_mm = np.clip(np.rint(small * 1000.0), 0, 65535).astype(np.uint16)
-    return TrainingSample(rgb=rgb, depth_mm=depth_mm, ids=ids, classes=classes)
+        if spec.depth_feature == "plane":
+            from grasplog.pipeline.stages.segment_learned import table_heights_m
+
+            # the plane the pipeline's default segment stage would fit (pipeline seed 0)
+            heights = table_heights_m(observation, seed=0)
+            if heights is not None:
+                h_small = cv2.resize(heights, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
+                mm = np.clip(np.rint(np.nan_to_num(h_small, nan=0.0) * 1000.0), -32000, 32000)
+                height_mm = np.where(np.isfinite(h_small), mm, NO_HEIGHT).astype(np.int16)
+    return TrainingSample(rgb=rgb, depth_mm=depth_mm, ids=ids, classes=classes, height_mm=height_mm)
 
 
 def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
@@ -328,7 +347,7 @@ def augment_sample(
     crop_px: tuple[int, int],
 ) -> TrainingSample:
     """One random augmentation + crop of a sample (labels transformed with the pixels)."""
-    rgb, depth, ids = sample.rgb, sample.depth_mm, sample.ids
+    rgb, depth, ids, height = sample.rgb, sample.depth_mm, sample.ids, sample.height_mm
     h, w = ids.shape
     if replace_background and rng.random() < 0.8:
         alpha = (ids > 0).astype(np.float32)
@@ -361,6 +380,11 @@ def augment_sample(
             np.uint16,
         )
         depth[~inside] = np.uint16(round(table_mm))
+        if height is not None:  # outside the frame is table: height 0
+            height = np.asarray(
+                cv2.warpAffine(height, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0),
+                np.int16,
+            )
         ids = np.asarray(
             cv2.warpAffine(ids, M, (w, h), flags=cv2.INTER_NEAREST, borderMode=const, borderValue=0), np.uint8
         )
@@ -376,6 +400,8 @@ def augment_sample(
             holes = rng.random((h // 8 + 1, w // 8 + 1)) < rng.uniform(0.02, 0.2)
             holes_full = cv2.resize(holes.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
             depth = np.where(holes_full, np.uint16(0), depth)
+            if height is not None:
+                height = np.where(holes_full, np.int16(NO_HEIGHT), height)
     cw, ch = min(crop_px[0], w), min(crop_px[1], h)
     x0 = int(rng.integers(0, w - cw + 1))
     y0 = int(rng.integers(0, h - ch + 1))
@@ -385,6 +411,7 @@ def augment_sample(
         depth_mm=np.ascontiguousarray(depth[sl]),
         ids=np.ascontiguousarray(ids[sl]),
         classes=sample.classes,
+        height_mm=None if height is None else np.ascontiguousarray(height[sl]),
     )
 
 
@@ -398,7 +425,14 @@ def _network_input(spec: ModelSpec, sample: TrainingSample) -> npt.NDArray[np.fl
     # whose width is the crop's.
     from dataclasses import replace
 
-    return prepare_input(replace(spec, input_width=w), sample.rgb, depth_m)
+    height_m = None
+    if sample.height_mm is not None:
+        height_m = np.where(
+            sample.height_mm == NO_HEIGHT,
+            np.float32(np.nan),
+            sample.height_mm.astype(np.float32) * np.float32(0.001),
+        ).astype(np.float32)
+    return prepare_input(replace(spec, input_width=w), sample.rgb, depth_m, height_m=height_m)
 
 
 # --------------------------------------------------------------------------- training

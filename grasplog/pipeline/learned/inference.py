@@ -2,9 +2,11 @@
 
 Pre-processing resizes the colour frame to the network's input width (area filter) and
 the depth on the colour grid with nearest neighbour (missing depth stays missing), and
-builds five channels: RGB in [-0.5, 0.5], height above the table
-``(table_depth_m - depth_m) / spec.depth_scale_m`` (the table depth is the median of the
-valid depth; clipped to [-1, 4]), and a depth-valid flag.
+builds five channels: RGB in [-0.5, 0.5], height above the table / ``spec.depth_scale_m``
+(clipped to [-1, 4]), and a depth-valid flag. The height is the one above the fitted
+table plane (``spec.depth_feature == "plane"``, given as ``height_m``), or the median
+valid depth minus the depth (``"median"``, segmenter-v2/-v3, and the fallback when no
+plane was found).
 
 Decoding (bottom-up, Panoptic-DeepLab style) works at the network's output resolution:
 centre peaks are local maxima of the centre heatmap above ``center_threshold``; every
@@ -64,6 +66,11 @@ class DecodeParams:
             rejoin its largest piece.
         core_threshold: With ``core``, the core probability a seed pixel exceeds.
         min_seed_px: With ``core``, seeds smaller than this (output pixels) are ignored.
+        seam_core: With ``core``, two neighbouring instances merge when the mean core
+            probability along their shared seam reaches this (0 = never merge). Between
+            two objects the seam is both objects' edge, where the core is ~0; inside one
+            object that the threshold cut into several seeds (scissors, wrenches, long
+            thin tools) the seam crosses the body, where it is not.
     """
 
     fg_threshold: float = 0.5
@@ -76,6 +83,7 @@ class DecodeParams:
     merge_fraction: float = 0.2
     core_threshold: float = 0.5
     min_seed_px: int = 2
+    seam_core: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -102,8 +110,18 @@ def prepare_input(
     spec: ModelSpec,
     rgb: npt.NDArray[np.uint8],
     depth_m: npt.NDArray[np.float32] | None,
+    *,
+    height_m: npt.NDArray[np.float32] | None = None,
 ) -> npt.NDArray[np.float32]:
-    """The 5×h×w float32 network input of one frame (RGB H×W×3 uint8, depth H×W metres or None)."""
+    """The 5×h×w float32 network input of one frame.
+
+    Args:
+        spec: The network spec (input width, depth feature and scale).
+        rgb: H×W×3 uint8 colour.
+        depth_m: H×W depth on the colour grid (m, 0 = missing), or None.
+        height_m: H×W height above the table plane (m, NaN = missing), used when
+            ``spec.depth_feature == "plane"``; None falls back to the median feature.
+    """
     height, width = rgb.shape[:2]
     in_w, in_h = input_size(spec, width, height)
     small = cv2.resize(rgb, (in_w, in_h), interpolation=cv2.INTER_AREA)
@@ -112,6 +130,15 @@ def prepare_input(
     out[:3] -= np.float32(0.5)
     if depth_m is None:
         out[3:] = 0.0
+        return out
+    if spec.depth_feature == "plane" and height_m is not None:
+        hm = cv2.resize(
+            height_m.astype(np.float32, copy=False), (in_w, in_h), interpolation=cv2.INTER_NEAREST
+        )
+        valid = np.isfinite(hm)
+        height_rel = np.clip(np.where(valid, hm, 0.0) / np.float32(spec.depth_scale_m), -1.0, 4.0)
+        out[3] = np.where(valid, height_rel, np.float32(0.0))
+        out[4] = valid
         return out
     d = cv2.resize(depth_m.astype(np.float32, copy=False), (in_w, in_h), interpolation=cv2.INTER_NEAREST)
     valid = d > 0
@@ -213,7 +240,60 @@ def _core_labels(
     seed_mask = seed_labels > 0
     to_label[voronoi[seed_mask]] = seed_labels[seed_mask]
     labels = np.where(fg_pixels | seed_mask, to_label[voronoi], 0).astype(np.int32)
+    if params.seam_core > 0 and len(big) > 1:
+        labels, peak = _merge_seams(labels, core, peak, params.seam_core)
     return labels, peak[1:]
+
+
+def _merge_seams(
+    labels: npt.NDArray[np.int32],
+    core: npt.NDArray[np.float32],
+    peak: npt.NDArray[np.float32],
+    seam_core: float,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+    """Merge neighbouring labels whose shared seam has a mean core of at least ``seam_core``.
+
+    A seam is the set of 4-neighbour pixel pairs with two different labels; each pair
+    scores the smaller of its two core values. Merging is transitive (union-find), in
+    label order, so the result does not depend on pair order. ``peak`` (index 0 unused)
+    becomes each merged instance's largest seed peak; labels are renumbered 1..n.
+    """
+    n = len(peak) - 1
+    keys: list[npt.NDArray[np.int64]] = []
+    values: list[npt.NDArray[np.float32]] = []
+    for a, b, ca, cb in (
+        (labels[:, :-1], labels[:, 1:], core[:, :-1], core[:, 1:]),
+        (labels[:-1, :], labels[1:, :], core[:-1, :], core[1:, :]),
+    ):
+        seam = (a > 0) & (b > 0) & (a != b)
+        lo = np.minimum(a[seam], b[seam]).astype(np.int64)
+        hi = np.maximum(a[seam], b[seam]).astype(np.int64)
+        keys.append(lo * (n + 1) + hi)
+        values.append(np.minimum(ca[seam], cb[seam]))
+    key = np.concatenate(keys)
+    if key.size == 0:
+        return labels, peak
+    pairs, inverse = np.unique(key, return_inverse=True)
+    mean = np.bincount(inverse, weights=np.concatenate(values).astype(np.float64)) / np.bincount(inverse)
+    parent = np.arange(n + 1)
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = int(parent[i])
+        return i
+
+    for pair in pairs[mean >= seam_core].tolist():
+        ra, rb = root(pair // (n + 1)), root(pair % (n + 1))
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([root(i) for i in range(n + 1)])
+    kept = np.unique(roots[1:])
+    renumber = np.zeros(n + 1, np.int32)
+    renumber[kept] = np.arange(1, kept.size + 1, dtype=np.int32)
+    merged_peak = np.zeros(kept.size + 1, np.float32)
+    np.maximum.at(merged_peak, renumber[roots[1:]], peak[1:])
+    return renumber[roots][labels], merged_peak
 
 
 def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:

@@ -40,6 +40,7 @@ from grasplog.types import SUBCATEGORIES, Subcategory
 
 __all__ = [
     "DEFAULT_KINDS",
+    "DEPTH_FEATURES",
     "HEADS",
     "SUBCATEGORY_CLASSES",
     "ModelSpec",
@@ -50,6 +51,9 @@ __all__ = [
 
 #: Output heads a network can have (:attr:`ModelSpec.head`).
 HEADS: Final[tuple[str, ...]] = ("centers", "core")
+
+#: What the depth channel measures (:attr:`ModelSpec.depth_feature`).
+DEPTH_FEATURES: Final[tuple[str, ...]] = ("median", "plane")
 
 #: The seven subcategories of seed 000, in head order.
 SUBCATEGORY_CLASSES: Final[tuple[Subcategory, ...]] = SUBCATEGORIES
@@ -88,6 +92,10 @@ class ModelSpec:
         depth_scale_m: The depth channel is (table depth - depth) / this (m).
         head: ``centers`` (centre heatmap + offsets, segmenter-v2) or ``core``
             (the same plus the distance-to-edge channel, decoded from it).
+        depth_feature: ``plane``: the depth channel is the height above the fitted table
+            plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
+            ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
+            only a height when the camera looks straight down.
     """
 
     input_width: int = 512
@@ -99,10 +107,16 @@ class ModelSpec:
     offset_scale: float = 16.0
     depth_scale_m: float = 0.1
     head: str = "core"
+    depth_feature: str = "plane"
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
             msg = f"model head must be one of {', '.join(HEADS)}, got {self.head!r}"
+            raise ModelError(msg)
+        if self.depth_feature not in DEPTH_FEATURES:
+            msg = (
+                f"model depth_feature must be one of {', '.join(DEPTH_FEATURES)}, got {self.depth_feature!r}"
+            )
             raise ModelError(msg)
 
     @property
@@ -135,6 +149,7 @@ class ModelSpec:
             raise ModelError(msg)
         values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         values.setdefault("head", "centers")  # files written before the core head existed
+        values.setdefault("depth_feature", "median")  # ... and before the plane feature
         try:
             return cls(**values)
         except TypeError as err:

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
@@ -25,7 +28,7 @@ if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams
     from grasplog.pipeline.learned.model import SegmenterNet
 
-__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
+__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch", "table_heights_m"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,9 +57,11 @@ class LearnedSegmentConfig:
     """With core: the distance-to-edge probability a seed pixel exceeds."""
     min_seed_px: int = 2
     """With core: seeds smaller than this (network output pixels) are ignored."""
+    seam_core: float = 0.0
+    """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
     def validate(self) -> None:
-        for name in ("score_threshold", "fg_threshold", "center_threshold", "core_threshold"):
+        for name in ("score_threshold", "fg_threshold", "center_threshold", "core_threshold", "seam_core"):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
                 msg = f"segment.{name} must be in [0, 1), got {value}"
@@ -75,6 +80,27 @@ def configure_torch(context: StageContext) -> None:
 
     torch.set_num_threads(context.threads)
     torch.use_deterministic_algorithms(context.deterministic)
+
+
+def table_heights_m(observation: Observation, *, seed: int) -> npt.NDArray[np.float32] | None:
+    """Height (m) above the table plane of every colour pixel, NaN where depth is missing.
+
+    The plane is the classical segmenter's default RANSAC fit (shared per frame through
+    :mod:`grasplog.pipeline.frame_cache`); None without depth or without a plane.
+    """
+    from grasplog.pipeline.frame_cache import color_depth_m
+    from grasplog.pipeline.stages.segment_classical import default_table_plane
+    from grasplog.pipeline.tableplane import pixel_rays, plane_heights_m
+
+    if observation.depth is None:
+        return None
+    plane = default_table_plane(observation, seed=seed)
+    if plane is None:
+        return None
+    depth_m = color_depth_m(observation)
+    height, width = depth_m.shape
+    ray_x, ray_y = pixel_rays(observation.calibration.color, height=height, width=width, step=1)
+    return plane_heights_m(depth_m, ray_x, ray_y, plane)
 
 
 def _resolve_weights(weights: str) -> tuple[Path, str | None, str]:
@@ -107,6 +133,7 @@ class LearnedSegmenter:
 
         configure_torch(context)
         self.config = config
+        self._seed = context.seed
         path, expected, self._model_name = _resolve_weights(config.weights)
         checkpoint = load_checkpoint(path, expected_sha256=expected)
         self._sha256 = checkpoint.sha256
@@ -135,6 +162,7 @@ class LearnedSegmenter:
             merge_fraction=config.merge_fraction,
             core_threshold=config.core_threshold,
             min_seed_px=config.min_seed_px,
+            seam_core=config.seam_core,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
@@ -162,11 +190,16 @@ class LearnedSegmenter:
         from grasplog.pipeline.learned.inference import prepare_input
 
         depth_m = None
+        height_m = None
         if observation.depth is not None:
             from grasplog.pipeline.depthmap import depth_in_color_frame
 
             depth_m = depth_in_color_frame(observation)
-        x = torch.from_numpy(prepare_input(self.spec, observation.color.rgb(), depth_m))[None]
+            if self.spec.depth_feature == "plane":
+                height_m = table_heights_m(observation, seed=self._seed)
+        x = torch.from_numpy(prepare_input(self.spec, observation.color.rgb(), depth_m, height_m=height_m))[
+            None
+        ]
         with torch.inference_mode():
             return self._model(x.contiguous(memory_format=torch.channels_last))
 
