@@ -93,3 +93,19 @@ def test_newer_session_is_refused_by_info(tmp_path: Path, capsys: pytest.Capture
         pass
     assert main(["info", str(path)]) == 2
     assert "upgrade grasplog" in capsys.readouterr().err
+
+
+def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
+    from grasplog.pipeline.learned.weights import load_checkpoint
+
+    out = tmp_path / "seg.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1", "--input-width", "64"]
+    assert main([*args, "--instance-weights", "-o", str(out)]) == 0
+    checkpoint = load_checkpoint(out)
+    assert checkpoint.spec.depth_feature == "plane"
+    assert checkpoint.spec.input_width == 64
+    assert checkpoint.meta["options"]["instance_weights"] is True
+    assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0
+    checkpoint = load_checkpoint(out)
+    assert checkpoint.spec.depth_feature == "median"
+    assert "instance_weights" not in checkpoint.meta["options"]

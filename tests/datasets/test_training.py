@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,10 @@ import torch
 
 from grasplog.datasets.training import (
     EVAL_SEED_BASE,
+    NO_HEIGHT,
     TrainingSample,
     TrainOptions,
+    _network_input,
     augment_sample,
     toy_scene_factory,
     train_scene_seed,
@@ -122,3 +125,32 @@ def test_augmentation_moves_labels_with_pixels() -> None:
     if (on & valid).any():
         assert out.depth_mm[on & valid].max() < 600
     assert np.all(out.depth_mm[~on & valid] == 600)
+
+
+def test_augmentation_moves_table_heights_with_the_labels() -> None:
+    base = _sample()
+    height = np.where(base.ids > 0, 600 - base.depth_mm.astype(np.int32), 0).astype(np.int16)
+    sample = replace(base, height_mm=height)
+    for seed in range(4):
+        out = augment_sample(
+            sample, np.random.default_rng(seed), augment=True, replace_background=True, crop_px=(96, 64)
+        )
+        assert out.height_mm is not None
+        assert out.height_mm.shape == out.ids.shape
+        known = out.height_mm != NO_HEIGHT
+        assert np.all(out.height_mm[(out.ids > 0) & known] > 0)
+        assert np.all(out.height_mm[(out.ids == 0) & known] == 0)
+        # the network reads the heights, not the depth
+        x = _network_input(replace(SPEC, depth_feature="plane"), out)
+        on = (out.ids > 0) & known
+        if on.any():
+            assert np.allclose(x[3][on], out.height_mm[on] / 1000.0 / SPEC.depth_scale_m, atol=1e-6)
+        assert np.all(x[4][~known] == 0)
+
+
+def test_instance_weights_change_the_run_and_are_recorded(tmp_path: Path) -> None:
+    plain = train_segmenter(_options(tmp_path / "a.pt", epochs=1))
+    weighted = train_segmenter(_options(tmp_path / "b.pt", epochs=1, instance_weights=True))
+    assert plain.sha256 != weighted.sha256
+    assert load_checkpoint(weighted.output).meta["options"]["instance_weights"] is True
+    assert "instance_weights" not in load_checkpoint(plain.output).meta["options"]

@@ -16,7 +16,13 @@ from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.learned.inference import DecodeParams, decode_outputs, prepare_input
 from grasplog.pipeline.learned.model import ModelSpec, build_model
-from grasplog.pipeline.learned.targets import encode_targets
+from grasplog.pipeline.learned.targets import (
+    BALANCE_MAX,
+    BOUNDARY_WEIGHT,
+    encode_targets,
+    segmenter_loss,
+    stack_targets,
+)
 from grasplog.pipeline.learned.weights import (
     SHIPPED_WEIGHTS,
     load_checkpoint,
@@ -25,7 +31,11 @@ from grasplog.pipeline.learned.weights import (
     shipped_path,
 )
 from grasplog.pipeline.registry import StageContext
-from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+from grasplog.pipeline.stages.segment_learned import (
+    LearnedSegmentConfig,
+    LearnedSegmenter,
+    table_heights_m,
+)
 from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
 
 SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8, head="centers")
@@ -260,3 +270,109 @@ def test_shipped_segmenter_finds_isolated_objects_at_its_measured_recall() -> No
         total += len(scene.truth)
     assert total == 14
     assert found >= found_at_least
+
+
+def test_instance_weights_favour_small_objects_and_boundaries() -> None:
+    spec = replace(SMALL, head="core")
+    ids = np.zeros((60, 80), np.uint8)
+    ids[5:45, 5:45] = 1  # 1600 px: weight 1 inside
+    ids[50:55, 60:65] = 2  # 25 px: sqrt(1024 / 25) = 6.4, capped at BALANCE_MAX
+    t = encode_targets(spec, ids, {1: (0, 0), 2: (1, 1)})
+    assert t.weight[25, 25] == pytest.approx(1.0)
+    assert t.weight[52, 62] == pytest.approx(BALANCE_MAX)
+    assert t.weight[30, 60] == pytest.approx(1.0)  # plain table
+    assert t.weight[5, 25] == pytest.approx(BOUNDARY_WEIGHT)  # the big square's edge, inside
+    assert t.weight[4, 25] == pytest.approx(BOUNDARY_WEIGHT)  # ... and just outside
+    assert t.weight[50, 60] == pytest.approx(BALANCE_MAX * BOUNDARY_WEIGHT)
+
+
+def test_balanced_loss_weighs_a_missed_small_object_more() -> None:
+    spec = replace(SMALL, head="core")
+    ids = np.zeros((60, 80), np.uint8)
+    ids[5:45, 5:45] = 1
+    ids[50:55, 60:65] = 2
+    classes = {1: (0, 0), 2: (1, 1)}
+    batch = stack_targets([encode_targets(spec, ids, classes)])
+    perfect = _logits_from_targets(spec, ids, classes)
+    missed = perfect.clone()
+    missed[0, 0, 50:55, 60:65] = -8.0  # the small object's foreground is lost
+    plain = segmenter_loss(spec, missed, batch)[1].fg - segmenter_loss(spec, perfect, batch)[1].fg
+    balanced = (
+        segmenter_loss(spec, missed, batch, balanced=True)[1].fg
+        - segmenter_loss(spec, perfect, batch, balanced=True)[1].fg
+    )
+    assert plain > 0
+    assert balanced > 3 * plain
+
+
+def _core_logits(core: np.ndarray, fg: np.ndarray) -> torch.Tensor:
+    spec = replace(SMALL, head="core")
+    h, w = core.shape
+    out = torch.zeros((1, spec.out_channels, h, w))
+    out[0, 0] = torch.from_numpy(np.where(fg, 8.0, -8.0))
+    c = np.clip(core, 1e-4, 1 - 1e-4)
+    out[0, 4] = torch.from_numpy(np.log(c / (1 - c)).astype(np.float32))
+    return out
+
+
+def test_seam_merging_rejoins_one_object_and_keeps_touching_objects_apart() -> None:
+    spec = replace(SMALL, head="core")
+    fg = np.zeros((30, 60), bool)
+    fg[10:20, 2:58] = True
+    core = np.zeros((30, 60), np.float32)
+    core[12:18, 4:56] = 0.4  # a long body ...
+    core[13:17, 8:18] = 0.9  # ... with two thick parts the threshold cuts into two seeds
+    core[13:17, 40:50] = 0.9
+    raw = _core_logits(core, fg)
+    off = DecodeParams(grouping="core", min_area_px=10)
+    assert len(decode_outputs(spec, raw, frame_width=120, frame_height=60, params=off)) == 2
+    on = replace(off, seam_core=0.2)  # the seam crosses the body: 6 of its 10 rows at 0.4
+    (merged,) = decode_outputs(spec, raw, frame_width=120, frame_height=60, params=on)
+    assert merged.mask.sum() == pytest.approx(4 * fg.sum(), rel=0.05)
+    core[:, 28:32] = 0.0  # now two objects meeting at x = 30: the seam is their edges
+    raw = _core_logits(core, fg)
+    assert len(decode_outputs(spec, raw, frame_width=120, frame_height=60, params=on)) == 2
+
+
+def test_plane_depth_feature_reads_the_height_map() -> None:
+    spec = replace(SMALL, depth_feature="plane")
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    depth = np.full((48, 64), 0.6, np.float32)
+    height = np.zeros((48, 64), np.float32)
+    height[10:20, 10:20] = 0.05
+    height[0, :] = np.nan
+    x = prepare_input(spec, rgb, depth, height_m=height)
+    assert x[3, 15, 15] == pytest.approx(0.5)
+    assert x[3, 30, 30] == 0.0
+    assert x[4, 0].sum() == 0
+    assert x[4, 30, 30] == 1.0
+    # a tilted table: depth changes across the frame, the height above the plane does not
+    tilted = np.linspace(0.4, 0.8, 48, dtype=np.float32)[:, None] * np.ones((1, 64), np.float32)
+    flat = prepare_input(spec, rgb, tilted, height_m=np.zeros((48, 64), np.float32))
+    assert np.all(flat[3] == 0.0)
+    assert np.abs(prepare_input(replace(spec, depth_feature="median"), rgb, tilted)[3]).max() > 1.0
+
+
+def test_weights_without_a_depth_feature_load_as_median() -> None:
+    data = SMALL.to_dict()
+    del data["depth_feature"]
+    assert ModelSpec.from_dict(data).depth_feature == "median"
+    assert ModelSpec().depth_feature == "plane"
+    with pytest.raises(ModelError, match="depth_feature"):
+        replace(SMALL, depth_feature="raw")
+
+
+def test_table_heights_are_zero_on_the_table_and_the_objects_stand_above_it() -> None:
+    from grasplog.datasets.presets import scene_spec
+    from grasplog.datasets.synthetic import render_scene
+
+    scene = render_scene(scene_spec("isolated", seed=4, mount="hand"))
+    heights = table_heights_m(scene.observation, seed=0)
+    assert heights is not None
+    objects = np.zeros(heights.shape, bool)
+    for truth in scene.truth:
+        objects |= np.asarray(truth.mask, bool)
+    table = ~objects & np.isfinite(heights)
+    assert abs(float(np.median(heights[table]))) < 0.003
+    on = objects & np.isfinite(heights)
+    assert float(np.median(heights[on])) > 0.005
