@@ -141,7 +141,7 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
         small = cv2.resize(depth_m, (in_w, in_h), interpolation=cv2.INTER_NEAREST)
         depth_mm = np.clip(np.rint(small * 1000.0), 0, 65535).astype(np.uint16)
         if spec.depth_feature == "plane":
-            from grasplog.pipeline.stages.segment_learned import table_heights_m
+            from grasplog.pipeline.table import table_heights_m
 
             # the plane the pipeline's default segment stage would fit (pipeline seed 0)
             heights = table_heights_m(observation, seed=0)

@@ -318,7 +318,7 @@ def test_metric_openings_use_the_segmenters_table_plane_cached_or_not(
     from grasplog.datasets.synthetic import make_scene
     from grasplog.pipeline import frame_cache
     from grasplog.pipeline.stages.depth import ImputationDepthConfig, ImputationDepthStage
-    from grasplog.pipeline.stages.segment_classical import default_table_plane
+    from grasplog.pipeline.table import default_table_plane
 
     scene = make_scene(seed=3, preset="isolated")
     obs, detections = scene.observation, scene.ground_truth_detections()

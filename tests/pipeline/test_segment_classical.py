@@ -385,7 +385,8 @@ def test_the_default_plane_fit_matches_an_exhaustive_one(seed: int) -> None:
     """32 hypotheses on 600 samples and ~3000 refinement points find the plane 256 on 8000 samples and all points do."""
     from grasplog.datasets.synthetic import make_scene
     from grasplog.pipeline import frame_cache
-    from grasplog.pipeline.stages.segment_classical import default_table_plane, work_step
+    from grasplog.pipeline.stages.segment_classical import work_step
+    from grasplog.pipeline.table import default_table_plane
 
     obs = make_scene(seed=seed, preset="bench-v1").observation
     cfg = ClassicalSegmentConfig()

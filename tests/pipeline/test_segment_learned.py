@@ -31,11 +31,8 @@ from grasplog.pipeline.learned.weights import (
     shipped_path,
 )
 from grasplog.pipeline.registry import StageContext
-from grasplog.pipeline.stages.segment_learned import (
-    LearnedSegmentConfig,
-    LearnedSegmenter,
-    table_heights_m,
-)
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+from grasplog.pipeline.table import table_heights_m
 from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
 
 SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8, head="centers")

@@ -28,7 +28,7 @@ from grasplog.errors import ConfigError
 from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
-from grasplog.pipeline.stages.segment_classical import default_table_plane
+from grasplog.pipeline.table import default_table_plane
 from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
 
 __all__ = [

@@ -64,7 +64,7 @@ from grasplog.pipeline.grasp_rules import (
     visible_body_center,
 )
 from grasplog.pipeline.registry import StageContext, register
-from grasplog.pipeline.stages.segment_classical import default_table_plane
+from grasplog.pipeline.table import default_table_plane
 from grasplog.pipeline.tableplane import TablePlane
 from grasplog.types import (
     CameraIntrinsics,

@@ -55,6 +55,7 @@ from grasplog.pipeline.pieces import (
     table_color_rare,
 )
 from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.table import DEFAULT_PLANE_FIT, PLANE_STAGE_INDEX
 from grasplog.pipeline.tableplane import TablePlane, fit_table_plane, pixel_rays, plane_heights_m
 from grasplog.types import Detection, DetectionArray, Observation
 
@@ -62,7 +63,6 @@ __all__ = [
     "ClassicalSegmentConfig",
     "ClassicalSegmenter",
     "TableSegmentation",
-    "default_table_plane",
     "segment_table_scene",
     "work_step",
 ]
@@ -72,7 +72,7 @@ F32 = npt.NDArray[np.float32]
 Mask = npt.NDArray[np.bool_]
 
 #: Stage index of segment in the chain; the RANSAC generator is ``default_rng((seed, 0))``.
-_STAGE_INDEX = 0
+_STAGE_INDEX = PLANE_STAGE_INDEX
 #: Margin (work px) around the foreground's box in which depth and colour cuts are found.
 _CUT_MARGIN_PX = 8
 
@@ -81,19 +81,19 @@ _CUT_MARGIN_PX = 8
 class ClassicalSegmentConfig:
     """Parameters of the model-free segmenter (lengths in mm at the table, sizes in px)."""
 
-    work_width_px: int = 320
+    work_width_px: int = DEFAULT_PLANE_FIT.work_width_px
     """Width the segmenter works at (px); the frame is sampled every round(width / this) px."""
     height_threshold_mm: float = 5.0
     """Minimum height above the table plane of an object pixel (mm)."""
     max_height_mm: float = 600.0
     """Pixels higher than this above the table are not objects (mm)."""
-    plane_inlier_mm: float = 6.0
+    plane_inlier_mm: float = DEFAULT_PLANE_FIT.inlier_mm
     """RANSAC inlier distance of the table plane (mm)."""
-    ransac_iterations: int = 32
+    ransac_iterations: int = DEFAULT_PLANE_FIT.iterations
     """RANSAC plane hypotheses per frame."""
-    ransac_samples: int = 600
+    ransac_samples: int = DEFAULT_PLANE_FIT.samples
     """Depth points sampled for RANSAC (scored against every hypothesis)."""
-    plane_refine_points: int = 3000
+    plane_refine_points: int = DEFAULT_PLANE_FIT.refine_points
     """At most about this many depth points (a regular subsample) refine the plane by least squares."""
     depth_jump_mm: float = 12.0
     """A depth step larger than this between neighbouring work pixels separates objects (mm)."""
@@ -188,9 +188,6 @@ class ClassicalSegmentConfig:
             raise ConfigError(msg)
 
 
-_DEFAULTS = ClassicalSegmentConfig()
-
-
 @dataclass(frozen=True, slots=True, eq=False)
 class TableSegmentation:
     """The work-grid result: labels (0 = none), heights (m, NaN = no depth), the plane, the step."""
@@ -219,26 +216,6 @@ def _every_step_px(image: npt.NDArray[np.uint8], step: int) -> npt.NDArray[np.ui
 def work_step(width: int, config: ClassicalSegmentConfig) -> int:
     """The sampling step of the work grid for a frame ``width`` px wide."""
     return max(1, round(width / config.work_width_px))
-
-
-def default_table_plane(observation: Observation, *, seed: int) -> TablePlane | None:
-    """The frame's table plane as the classical segmenter fits it with its default config.
-
-    Computed once per observation (:func:`grasplog.pipeline.frame_cache.work_grid_plane`):
-    a cache hit when ``segment.classical`` with its defaults, or another stage asking
-    this, already ran on the frame; the same plane either way. None without depth.
-    """
-    cfg = _DEFAULTS
-    return frame_cache.work_grid_plane(
-        observation,
-        step=work_step(observation.color.width, cfg),
-        seed=seed,
-        stage_index=_STAGE_INDEX,
-        iterations=cfg.ransac_iterations,
-        inlier_m=cfg.plane_inlier_mm / 1000.0,
-        max_samples=cfg.ransac_samples,
-        max_refine_points=cfg.plane_refine_points,
-    )
 
 
 def segment_table_scene(

@@ -17,9 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
-import numpy.typing as npt
-
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
@@ -28,7 +25,7 @@ if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams
     from grasplog.pipeline.learned.model import SegmenterNet
 
-__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch", "table_heights_m"]
+__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,27 +77,6 @@ def configure_torch(context: StageContext) -> None:
 
     torch.set_num_threads(context.threads)
     torch.use_deterministic_algorithms(context.deterministic)
-
-
-def table_heights_m(observation: Observation, *, seed: int) -> npt.NDArray[np.float32] | None:
-    """Height (m) above the table plane of every colour pixel, NaN where depth is missing.
-
-    The plane is the classical segmenter's default RANSAC fit (shared per frame through
-    :mod:`grasplog.pipeline.frame_cache`); None without depth or without a plane.
-    """
-    from grasplog.pipeline.frame_cache import color_depth_m
-    from grasplog.pipeline.stages.segment_classical import default_table_plane
-    from grasplog.pipeline.tableplane import pixel_rays, plane_heights_m
-
-    if observation.depth is None:
-        return None
-    plane = default_table_plane(observation, seed=seed)
-    if plane is None:
-        return None
-    depth_m = color_depth_m(observation)
-    height, width = depth_m.shape
-    ray_x, ray_y = pixel_rays(observation.calibration.color, height=height, width=width, step=1)
-    return plane_heights_m(depth_m, ray_x, ray_y, plane)
 
 
 def _resolve_weights(weights: str) -> tuple[Path, str | None, str]:
@@ -196,6 +172,8 @@ class LearnedSegmenter:
 
             depth_m = depth_in_color_frame(observation)
             if self.spec.depth_feature == "plane":
+                from grasplog.pipeline.table import table_heights_m
+
                 height_m = table_heights_m(observation, seed=self._seed)
         x = torch.from_numpy(prepare_input(self.spec, observation.color.rgb(), depth_m, height_m=height_m))[
             None
