@@ -373,3 +373,17 @@ def test_table_heights_are_zero_on_the_table_and_the_objects_stand_above_it() ->
     assert abs(float(np.median(heights[table]))) < 0.003
     on = objects & np.isfinite(heights)
     assert float(np.median(heights[on])) > 0.005
+
+
+def test_a_foreground_region_without_a_seed_joins_no_object() -> None:
+    spec = replace(SMALL, head="core")
+    fg = np.zeros((30, 60), bool)
+    fg[5:15, 5:20] = True  # an object with a core ...
+    fg[22:28, 0:60] = True  # ... and a strip of near table the network calls foreground
+    core = np.zeros((30, 60), np.float32)
+    core[8:12, 9:16] = 0.9
+    raw = _core_logits(core, fg)
+    params = DecodeParams(grouping="core", min_area_px=10)
+    (inst,) = decode_outputs(spec, raw, frame_width=120, frame_height=60, params=params)
+    assert not inst.mask[44:56].any()
+    assert inst.bbox_px[3] <= 32

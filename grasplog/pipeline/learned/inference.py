@@ -240,6 +240,12 @@ def _core_labels(
     seed_mask = seed_labels > 0
     to_label[voronoi[seed_mask]] = seed_labels[seed_mask]
     labels = np.where(fg_pixels | seed_mask, to_label[voronoi], 0).astype(np.int32)
+    # a pixel joins its nearest seed only through the foreground: a foreground region
+    # holding no seed (a strip of near table, a shadow) is not pulled into an object
+    _, regions = cv2.connectedComponents((fg_pixels | seed_mask).astype(np.uint8), connectivity=8)
+    seed_region = np.zeros(len(big) + 1, np.int32)
+    seed_region[seed_labels[seed_mask]] = regions[seed_mask]
+    labels[regions != seed_region[labels]] = 0
     if params.seam_core > 0 and len(big) > 1:
         labels, peak = _merge_seams(labels, core, peak, params.seam_core)
     return labels, peak[1:]
