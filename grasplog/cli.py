@@ -154,13 +154,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from grasplog.datasets.training import TrainOptions, train_segmenter
     from grasplog.pipeline.learned.model import ModelSpec
 
+    if args.fine_channels < 0:
+        msg = f"--fine-channels must be >= 0 (0 = no fine branch), got {args.fine_channels}; try 8"
+        raise InputError(msg)
     if args.input_width < 64 or args.input_width % 32:
         msg = (
             f"--input-width must be a multiple of 32 and at least 64, got {args.input_width}; try 384 or 512"
         )
         raise InputError(msg)
     options = TrainOptions(
-        spec=ModelSpec(input_width=args.input_width, depth_feature=args.depth_feature),
+        spec=ModelSpec(
+            input_width=args.input_width, depth_feature=args.depth_feature, fine_channels=args.fine_channels
+        ),
         output=Path(args.output),
         scenes=args.scenes,
         epochs=args.epochs,
@@ -397,6 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("plane", "median"),
         default="plane",
         help="depth channel: height above the fitted table plane (default) or median depth minus depth (segmenter-v3)",
+    )
+    p.add_argument(
+        "--fine-channels",
+        type=int,
+        default=0,
+        help="channels of a foreground branch at the input resolution that cuts the masks (0 = none; try 8)",
     )
     p.add_argument(
         "--instance-weights",

@@ -519,7 +519,11 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                     ids_out = np.asarray(
                         cv2.resize(sample.ids, out_size, interpolation=cv2.INTER_NEAREST), np.uint8
                     )
-                    targets.append(encode_targets(spec, ids_out, sample.classes))
+                    targets.append(
+                        encode_targets(
+                            spec, ids_out, sample.classes, fine_ids=sample.ids if spec.has_fine else None
+                        )
+                    )
                 x = torch.from_numpy(np.stack(inputs)).contiguous(memory_format=torch.channels_last)
                 batch = stack_targets(targets)
                 for group in optimizer.param_groups:

@@ -154,3 +154,10 @@ def test_instance_weights_change_the_run_and_are_recorded(tmp_path: Path) -> Non
     assert plain.sha256 != weighted.sha256
     assert load_checkpoint(weighted.output).meta["options"]["instance_weights"] is True
     assert "instance_weights" not in load_checkpoint(plain.output).meta["options"]
+
+
+def test_a_network_with_a_fine_branch_trains(tmp_path: Path) -> None:
+    spec = replace(SPEC, fine_channels=4)
+    report = train_segmenter(_options(tmp_path / "f.pt", epochs=3, spec=spec, instance_weights=True))
+    assert report.epoch_losses[-1] < report.epoch_losses[0]
+    assert load_checkpoint(report.output).spec.fine_channels == 4

@@ -15,7 +15,7 @@ import torch
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.learned.inference import DecodeParams, decode_outputs, prepare_input
-from grasplog.pipeline.learned.model import ModelSpec, build_model
+from grasplog.pipeline.learned.model import ModelSpec, build_model, fuse_for_inference, split_outputs
 from grasplog.pipeline.learned.targets import (
     BALANCE_MAX,
     BOUNDARY_WEIGHT,
@@ -387,3 +387,64 @@ def test_a_foreground_region_without_a_seed_joins_no_object() -> None:
     (inst,) = decode_outputs(spec, raw, frame_width=120, frame_height=60, params=params)
     assert not inst.mask[44:56].any()
     assert inst.bbox_px[3] <= 32
+
+
+def test_fused_network_computes_the_same_function() -> None:
+    spec = replace(SMALL, head="core", fine_channels=4)
+    torch.manual_seed(1)
+    net = build_model(spec)
+    for module in net.modules():  # trained-looking batch-norm statistics
+        if isinstance(module, torch.nn.BatchNorm2d):
+            assert module.running_mean is not None
+            assert module.running_var is not None
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.uniform_(0.5, 1.5)
+            module.bias.data.uniform_(-0.2, 0.2)
+    with pytest.raises(ModelError, match="eval mode"):
+        fuse_for_inference(net)
+    net.eval()
+    x = torch.randn(2, 5, 64, 96)
+    with torch.no_grad():
+        plain = net(x)
+        fused = fuse_for_inference(net)
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+        assert torch.allclose(fused(x), plain, rtol=1e-4, atol=1e-5)
+
+
+def test_fine_branch_output_unfolds_to_the_input_resolution() -> None:
+    spec = replace(SMALL, head="core", fine_channels=4)
+    torch.manual_seed(2)
+    out = build_model(spec).eval()(torch.randn(1, 5, 64, 96))
+    assert out.shape == (1, spec.out_channels, 32, 48)
+    parts = split_outputs(spec, out)
+    assert parts["fine_fg"].shape == (1, 1, 64, 96)
+    assert parts["kind"].shape[1] == len(spec.kinds)
+    data = spec.to_dict()
+    del data["fine_channels"]
+    assert ModelSpec.from_dict(data).fine_channels == 0
+
+
+def test_fine_foreground_cuts_the_hole_of_a_small_ring() -> None:
+    spec = replace(SMALL, head="core", fine_channels=4)
+    ids = np.zeros((30, 40), np.uint8)
+    yy, xx = np.mgrid[0:30, 0:40]
+    ids[(yy - 15) ** 2 + (xx - 20) ** 2 <= 25] = 1  # a disc at the output resolution ...
+    fine = np.zeros((60, 80), np.uint8)
+    fy, fx = np.mgrid[0:60, 0:80]
+    r2 = (fy - 30.5) ** 2 + (fx - 40.5) ** 2
+    fine[(r2 <= 100) & (r2 > 16)] = 1  # ... that is a ring at the input resolution
+    classes = {1: (1, 6)}
+    raw = _logits_from_targets(replace(spec, fine_channels=0), ids, classes)
+    fine_logit = torch.from_numpy(np.where(fine > 0, 8.0, -8.0).astype(np.float32))[None, None]
+    raw = torch.cat([raw, torch.nn.functional.pixel_unshuffle(fine_logit, 2)], dim=1)
+    params = DecodeParams(grouping="core", min_area_px=10)
+    (inst,) = decode_outputs(spec, raw, frame_width=80, frame_height=60, params=params)
+    assert not inst.mask[29:33, 39:43].any()  # the hole
+    truth = fine > 0
+    assert (inst.mask & truth).sum() / (inst.mask | truth).sum() > 0.85
+    t = encode_targets(spec, ids, classes, fine_ids=fine)
+    assert t.fine_fg is not None
+    assert t.fine_fg.shape == (60, 80)
+    with pytest.raises(ValueError, match="fine_ids"):
+        encode_targets(spec, ids, classes)

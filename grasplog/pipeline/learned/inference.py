@@ -17,7 +17,8 @@ instead the connected regions where the distance-to-edge channel exceeds
 ``core_threshold``, every foreground pixel joins its nearest seed, and the score is the
 seed's peak core probability × its mean foreground probability × class confidence.
 Instance labels are then upsampled to the frame (nearest) and cut by the bilinearly
-upsampled foreground probability.
+upsampled foreground probability (the fine branch's, at the input resolution, when the
+network has one).
 """
 
 from __future__ import annotations
@@ -426,7 +427,9 @@ def _instances(
     first = 4 + int(spec.has_core)
     n_sub = len(spec.subcategories)
     sub_mean = _class_means(rows[:, first : first + n_sub], flat_np[labelled], n, denom)
-    kind_mean = _class_means(rows[:, first + n_sub :], flat_np[labelled], n, denom)
+    kind_mean = _class_means(
+        rows[:, first + n_sub : first + n_sub + len(spec.kinds)], flat_np[labelled], n, denom
+    )
     confidence: npt.NDArray[np.float64]
     if peak_heat is not None:
         confidence = peak_heat.numpy().astype(np.float64)
@@ -440,7 +443,9 @@ def _instances(
     grown = cv2.dilate(label_np, np.ones((3, 3), np.uint8))
     label_np = np.where(label_np > 0, label_np, grown)
     label_full = cv2.resize(label_np, (frame_width, frame_height), interpolation=cv2.INTER_NEAREST)
-    fg_full = cv2.resize(fg.numpy(), (frame_width, frame_height), interpolation=cv2.INTER_LINEAR)
+    # masks are cut by the finest foreground the network has
+    fg_cut = torch.sigmoid(out["fine_fg"][0, 0]).numpy() if "fine_fg" in out else fg.numpy()
+    fg_full = cv2.resize(fg_cut, (frame_width, frame_height), interpolation=cv2.INTER_LINEAR)
     fg_full_mask = fg_full > params.fg_threshold
     sy = frame_height / h
     sx = frame_width / w

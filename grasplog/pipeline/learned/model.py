@@ -46,6 +46,7 @@ __all__ = [
     "ModelSpec",
     "SegmenterNet",
     "build_model",
+    "fuse_for_inference",
     "split_outputs",
 ]
 
@@ -92,6 +93,11 @@ class ModelSpec:
         depth_scale_m: The depth channel is (table depth - depth) / this (m).
         head: ``centers`` (centre heatmap + offsets, segmenter-v2) or ``core``
             (the same plus the distance-to-edge channel, decoded from it).
+        fine_channels: Channels of the fine foreground branch at the input resolution
+            (0 = none). Its one-channel foreground logit is folded into the output by
+            a 2×2 space-to-depth (4 more channels at the output resolution), so that
+            masks are cut at twice the output resolution: the holes of nuts and
+            washers and the width of hex keys and screws are 1-3 output pixels.
         depth_feature: ``plane``: the depth channel is the height above the fitted table
             plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
             ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
@@ -108,10 +114,14 @@ class ModelSpec:
     depth_scale_m: float = 0.1
     head: str = "core"
     depth_feature: str = "plane"
+    fine_channels: int = 0
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
             msg = f"model head must be one of {', '.join(HEADS)}, got {self.head!r}"
+            raise ModelError(msg)
+        if self.fine_channels < 0:
+            msg = f"model fine_channels must be >= 0, got {self.fine_channels}"
             raise ModelError(msg)
         if self.depth_feature not in DEPTH_FEATURES:
             msg = (
@@ -129,8 +139,14 @@ class ModelSpec:
         return self.head == "core"
 
     @property
+    def has_fine(self) -> bool:
+        """Whether the network has the fine (input-resolution) foreground branch."""
+        return self.fine_channels > 0
+
+    @property
     def out_channels(self) -> int:
-        return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds)
+        fine = 4 if self.has_fine else 0
+        return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + fine
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (tuples become lists)."""
@@ -150,6 +166,7 @@ class ModelSpec:
         values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         values.setdefault("head", "centers")  # files written before the core head existed
         values.setdefault("depth_feature", "median")  # ... and before the plane feature
+        values.setdefault("fine_channels", 0)  # ... and before the fine branch
         try:
             return cls(**values)
         except TypeError as err:
@@ -176,7 +193,8 @@ def _up_add(x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
 class SegmenterNet(nn.Module):
     """Encoder-decoder of :class:`ModelSpec`; ``forward`` maps N×5×H×W to N×C×H/2×W/2.
 
-    H and W must be multiples of 32.
+    H and W must be multiples of 32. With a fine branch the last 4 channels are the
+    input-resolution foreground logit, space-to-depth by 2 (:func:`split_outputs` undoes it).
     """
 
     def __init__(self, spec: ModelSpec) -> None:
@@ -201,7 +219,24 @@ class SegmenterNet(nn.Module):
         self.reduce = nn.Conv2d(d, h, 1)
         self.lat0 = nn.Conv2d(w0, h, 1)
         self.dec0 = _separable(h, h)
-        self.head = nn.Conv2d(h, spec.out_channels, 1)
+        n_fine = 4 if spec.has_fine else 0
+        self.head = nn.Conv2d(h, spec.out_channels - n_fine, 1)
+        if spec.has_fine:
+            f = spec.fine_channels
+            self.fine_reduce = nn.Conv2d(h, f, 1)
+            self.fine_lat = nn.Sequential(
+                nn.Conv2d(spec.in_channels, f, 3, 1, 1, bias=False), nn.BatchNorm2d(f)
+            )
+            self.fine_dec = nn.Sequential(  # depthwise only: every op at this resolution costs ~1 ms
+                nn.ReLU(inplace=True),
+                nn.Conv2d(f, f, 3, 1, 1, groups=f, bias=False),
+                nn.BatchNorm2d(f),
+                nn.ReLU(inplace=True),
+            )
+            self.fine_head = nn.Conv2d(f, 1, 1)
+            with torch.no_grad():
+                assert self.fine_head.bias is not None
+                self.fine_head.bias[0] = -2.5
         with torch.no_grad():  # priors: few pixels are objects, fewer are centres (CenterNet)
             assert self.head.bias is not None
             self.head.bias[0] = -2.5
@@ -221,7 +256,42 @@ class SegmenterNet(nn.Module):
         p = self.dec1(_up_add(p, self.lat1(x1)))
         p = self.dec0(_up_add(self.reduce(p), self.lat0(x0)))
         out: torch.Tensor = self.head(p)
+        if self.spec.has_fine:
+            fine = self.fine_head(self.fine_dec(_up_add(self.fine_reduce(p), self.fine_lat(x))))
+            out = torch.cat([out, F.pixel_unshuffle(fine, 2)], dim=1)
         return out
+
+
+def fuse_for_inference(module: nn.Module) -> nn.Module:
+    """Fold every Conv2d → BatchNorm2d pair of ``module`` (in eval mode) into one conv, in place.
+
+    The same function as the unfused network up to float rounding (about 1e-6 relative),
+    one memory pass less per pair: the forward pass gets ~7 % faster, more at the input
+    resolution. Training must use the unfused network.
+    """
+    if module.training:
+        msg = "fuse_for_inference needs a network in eval mode (call .eval() first)"
+        raise ModelError(msg)
+    _fuse(module)
+    return module
+
+
+def _fuse(module: nn.Module) -> None:
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for name, child in module.named_children():
+        if isinstance(child, nn.Sequential):
+            layers = list(child)
+            for i in range(len(layers) - 1):
+                conv, bn = layers[i], layers[i + 1]
+                if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                    layers[i] = fuse_conv_bn_eval(conv, bn)
+                    layers[i + 1] = nn.Identity()
+            fused = nn.Sequential(*layers).eval()
+            setattr(module, name, fused)
+            _fuse(fused)
+        else:
+            _fuse(child)
 
 
 def build_model(spec: ModelSpec) -> SegmenterNet:
@@ -232,16 +302,20 @@ def build_model(spec: ModelSpec) -> SegmenterNet:
 
 def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]:
     """Name the head's channels: ``fg``, ``center`` (N×1×h×w), ``offset`` (N×2×h×w),
-    ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits)."""
+    ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits), and
+    ``fine_fg`` (N×1×2h×2w, networks with a fine branch only)."""
     n_sub = len(spec.subcategories)
+    n_kind = len(spec.kinds)
     first = 4 + int(spec.has_core)
     parts = {
         "fg": out[:, 0:1],
         "center": out[:, 1:2],
         "offset": out[:, 2:4],
         "subcategory": out[:, first : first + n_sub],
-        "kind": out[:, first + n_sub :],
+        "kind": out[:, first + n_sub : first + n_sub + n_kind],
     }
     if spec.has_core:
         parts["core"] = out[:, 4:5]
+    if spec.has_fine:
+        parts["fine_fg"] = F.pixel_shuffle(out[:, first + n_sub + n_kind :], 2)
     return parts

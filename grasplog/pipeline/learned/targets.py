@@ -67,6 +67,7 @@ class Targets:
     kind: npt.NDArray[np.int64]
     core: npt.NDArray[np.float32]
     weight: npt.NDArray[np.float32]
+    fine_fg: npt.NDArray[np.float32] | None = None
 
 
 def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
@@ -88,6 +89,7 @@ def encode_targets(
     classes: dict[int, tuple[int, int]],
     *,
     sigma_px: float = 2.0,
+    fine_ids: npt.NDArray[np.integer] | None = None,
 ) -> Targets:
     """Targets from an instance-id image at output resolution.
 
@@ -97,6 +99,8 @@ def encode_targets(
         classes: instance id → (subcategory index, kind index); ids missing here are
             treated as background.
         sigma_px: Heatmap Gaussian σ in output pixels.
+        fine_ids: The instance ids at twice the output resolution (the network input),
+            for the fine foreground target of networks with a fine branch.
     """
     h, w = ids.shape
     fg = np.zeros((h, w), np.float32)
@@ -134,11 +138,24 @@ def encode_targets(
     kernel = np.ones((3, 3), np.uint8)
     boundary = cv2.dilate(labels, kernel) != cv2.erode(labels, kernel)
     weight[boundary] *= np.float32(BOUNDARY_WEIGHT)
-    return Targets(fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core, weight=weight)
+    fine_fg = None
+    if spec.has_fine:
+        if fine_ids is None or fine_ids.shape != (2 * h, 2 * w):
+            got = None if fine_ids is None else fine_ids.shape
+            msg = f"a network with a fine branch needs fine_ids of shape {(2 * h, 2 * w)}, got {got}"
+            raise ValueError(msg)
+        fine_fg = np.isin(fine_ids, list(classes)).astype(np.float32)
+    return Targets(
+        fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core, weight=weight, fine_fg=fine_fg
+    )
 
 
 def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
     """A batch of targets as tensors (N×1×h×w, N×2×h×w, N×h×w)."""
+    fine = [t.fine_fg for t in targets if t.fine_fg is not None]
+    extra = (
+        {"fine_fg": torch.from_numpy(np.stack(fine))[:, None]} if fine and len(fine) == len(targets) else {}
+    )
     return {
         "fg": torch.from_numpy(np.stack([t.fg for t in targets]))[:, None],
         "heat": torch.from_numpy(np.stack([t.heat for t in targets]))[:, None],
@@ -147,6 +164,7 @@ def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
         "kind": torch.from_numpy(np.stack([t.kind for t in targets])),
         "core": torch.from_numpy(np.stack([t.core for t in targets]))[:, None],
         "weight": torch.from_numpy(np.stack([t.weight for t in targets]))[:, None],
+        **extra,
     }
 
 
@@ -231,6 +249,26 @@ def segmenter_loss(
         total = total + 2.0 * core_loss
     else:
         core_loss = total.new_zeros(())
+    if spec.has_fine:
+        # the fine foreground: BCE (weighted like the coarse one, weights repeated 2×2) + Dice
+        fine_target = batch["fine_fg"]
+        fine_logit = out["fine_fg"]
+        if balanced:
+            fine_w = F.interpolate(batch["weight"], scale_factor=2.0, mode="nearest")
+            fine_bce = (
+                F.binary_cross_entropy_with_logits(fine_logit, fine_target, weight=fine_w, reduction="sum")
+                / fine_w.sum()
+            )
+        else:
+            fine_bce = F.binary_cross_entropy_with_logits(fine_logit, fine_target)
+        fine_prob = torch.sigmoid(fine_logit)
+        fine_inter = (fine_prob * fine_target).sum(dim=(1, 2, 3))
+        fine_dice = 1.0 - (2.0 * fine_inter + 1.0) / (
+            fine_prob.sum(dim=(1, 2, 3)) + fine_target.sum(dim=(1, 2, 3)) + 1.0
+        )
+        fine_loss = fine_bce + fine_dice.mean()
+        fg_loss = fg_loss + fine_loss
+        total = total + fine_loss
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),

@@ -104,7 +104,7 @@ class LearnedSegmenter:
         import torch
 
         from grasplog.pipeline.learned.inference import DecodeParams
-        from grasplog.pipeline.learned.model import build_model
+        from grasplog.pipeline.learned.model import build_model, fuse_for_inference
         from grasplog.pipeline.learned.weights import load_checkpoint
 
         configure_torch(context)
@@ -121,6 +121,7 @@ class LearnedSegmenter:
             msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
             raise ModelError(msg) from err
         model.eval()
+        fuse_for_inference(model)  # conv + batch norm folded: one memory pass less per layer
         grouping = config.grouping
         if grouping == "auto":
             grouping = "core" if self.spec.has_core else "centers"
