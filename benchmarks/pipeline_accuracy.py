@@ -60,7 +60,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from grasplog.datasets.synthetic import GraspRect, ObjectTruth, Scene, make_scene
-from grasplog.pipeline.config import resolve_config
+from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.core import Pipeline
 from grasplog.pipeline.cornell import GraspRectangle, cornell_match
 from grasplog.pipeline.imputation import METHODS, SEED_METHODS
@@ -220,7 +220,7 @@ VARIANTS = {
 
 
 def evaluate(args: argparse.Namespace) -> Tally:
-    config = resolve_config([{"pipeline": {"threads": 1}}])
+    config = apply_overrides(segmenter=args.segmenter, assignments=["pipeline.threads=1"])
     pipeline = Pipeline(config)
     depth_info = get_stage("depth", "imputation")
     depth_stage = depth_info.factory(depth_info.config_cls(), StageContext(threads=1))
@@ -500,6 +500,9 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--oracle-masks", action="store_true", help="use ground-truth detections")
+    parser.add_argument(
+        "--segmenter", default="classical", help="classical (default), learned or torchscript:PATH"
+    )
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")

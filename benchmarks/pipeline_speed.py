@@ -1,12 +1,13 @@
 """Per-stage latency of the classical pipeline on one core (run on demand).
 
-    .venv/bin/python benchmarks/pipeline_speed.py [--scenes 12] [--runs 5]
+    .venv/bin/python benchmarks/pipeline_speed.py [--scenes 12] [--runs 5] [--segmenter classical]
 
 Pinned to CPU 0 (``os.sched_setaffinity``), every thread count 1 (OpenCV, OpenMP,
 BLAS). Stage latencies are the thread's CPU time (``time.thread_time_ns``): on a shared
 machine, wall time also counts the time other processes hold the core (the wall-clock
 total is printed beside it). bench-v1 scenes are rendered first (not timed) at 640×480 and 1280×720; each
-run passes every scene through the default pipeline and takes each stage's median and
+run passes every scene through the pipeline (its default stages, with ``--segmenter``
+classical unless told otherwise: the target is the classical chain's) and takes each stage's median and
 p95 latency; the figures are the medians over ``--runs`` runs.
 
 Baseline, measured in the same run on the same detections: the seed-faithful grasp
@@ -39,7 +40,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from grasplog.datasets.synthetic import make_scene  # noqa: E402
-from grasplog.pipeline.config import resolve_config  # noqa: E402
+from grasplog.pipeline.config import apply_overrides  # noqa: E402
 from grasplog.pipeline.core import Pipeline  # noqa: E402
 from grasplog.pipeline.rotation_search import rotation_search_warp  # noqa: E402
 from grasplog.pipeline.stages.grasp import RulesGraspStage  # noqa: E402
@@ -61,8 +62,10 @@ def p95(values: list[float]) -> float:
     return ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
 
 
-def measure(width: int, height: int, *, scenes: int, runs: int, first_seed: int) -> dict[str, Any]:
-    config = resolve_config([{"pipeline": {"threads": 1}}])
+def measure(
+    width: int, height: int, *, scenes: int, runs: int, first_seed: int, segmenter: str = "classical"
+) -> dict[str, Any]:
+    config = apply_overrides(segmenter=segmenter, assignments=["pipeline.threads=1"])
     pipeline = Pipeline(config)
     cv2.setNumThreads(1)
     observations = [
@@ -113,11 +116,21 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=12)
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--first-seed", type=int, default=20_000)
+    parser.add_argument(
+        "--segmenter", default="classical", help="classical (the target's chain), learned or torchscript:PATH"
+    )
     args = parser.parse_args()
     os.sched_setaffinity(0, {0})
     results = {}
     for width, height in ((640, 480), (1280, 720)):
-        stats = measure(width, height, scenes=args.scenes, runs=args.runs, first_seed=args.first_seed)
+        stats = measure(
+            width,
+            height,
+            scenes=args.scenes,
+            runs=args.runs,
+            first_seed=args.first_seed,
+            segmenter=args.segmenter,
+        )
         results[f"{width}x{height}"] = stats
         print(f"{width}×{height}: {args.scenes} bench-v1 scenes, median of {args.runs} runs, CPU 0, 1 thread")
         print(f"  {'stage':<24}{'median ms':>10}{'p95 ms':>10}")
