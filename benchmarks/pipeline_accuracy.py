@@ -355,7 +355,7 @@ def _pct(x: float) -> str:
 
 
 def report(tally: Tally, args: argparse.Namespace) -> dict[str, Any]:
-    mode = "oracle masks" if args.oracle_masks else "classical segmenter"
+    mode = "oracle masks" if args.oracle_masks else f"{args.segmenter} segmenter"
     print(f"pipeline accuracy on {args.scenes} bench-v1 scenes (seeds {args.first_seed}..), {mode}")
     recall = tally.matched / tally.visible if tally.visible else math.nan
     miou = statistics.fmean(tally.mask_ious) if tally.mask_ious else math.nan
