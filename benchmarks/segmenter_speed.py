@@ -50,6 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from grasplog.pipeline.depthmap import depth_in_color_frame
     from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
+    from grasplog.pipeline.table import table_heights_m
 
     config = apply_overrides(
         segmenter="learned",
@@ -84,7 +85,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         counts.append(len(dets))
         # the same work split into its parts
         t0 = time.thread_time()
-        x = torch.from_numpy(prepare_input(learned.spec, obs.color.rgb(), depth_in_color_frame(obs)))[None]
+        # the stage's own input: with the plane feature, the heights above the table plane
+        # (the plane itself is cached per frame by then, as in a pipeline where the grasp
+        # stage asks for it too)
+        height_m = table_heights_m(obs, seed=0) if learned.spec.depth_feature == "plane" else None
+        x = torch.from_numpy(
+            prepare_input(learned.spec, obs.color.rgb(), depth_in_color_frame(obs), height_m=height_m)
+        )[None]
         t1 = time.thread_time()
         with torch.inference_mode():
             raw = learned.network(x.contiguous(memory_format=torch.channels_last))
