@@ -213,3 +213,23 @@ def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.Captu
     args = ["plan", "--rgb", inputs["rgb_path"], "--depth", inputs["depth_path"], "--camera", str(CAMERA)]
     assert main([*args, "--segmenter", "classical"]) == 0
     assert json.loads(capsys.readouterr().out)["objects"][0]["category"] == "columnar"
+
+
+@pytest.mark.parametrize(("weights", "floor"), [("segmenter-v5", 0.7), ("segmenter-v3", 0.5)])
+@pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
+def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, floor: float) -> None:
+    """Regression guards at the measured levels (MODELS.md): v5 0.91/0.77, v3 0.57/0.55."""
+    from grasplog.pipeline.camera_file import load_frame
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.registry import get_stage
+
+    config = apply_overrides(segmenter="learned", assignments=[f'segment.weights="{weights}"'])
+    stage = config.stage("segment")
+    segmenter = get_stage("segment", "learned").factory(stage.params, config.context)
+    observation = load_frame(**_inputs(name))
+    truth = _object_pixels(name)
+    best = max(
+        (float((d.mask & truth).sum() / (d.mask | truth).sum()) for d in segmenter.segment(observation)),
+        default=0.0,
+    )
+    assert best >= floor
