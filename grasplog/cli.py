@@ -174,6 +174,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         augment=not args.no_augment,
         replace_background=not args.no_background_replacement,
         instance_weights=args.instance_weights,
+        class_weights=not args.no_class_weights,
         show_progress=True,
     )
     report = train_segmenter(options)
@@ -413,6 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--instance-weights",
         action="store_true",
         help="weigh the loss by instance size and mask boundary (small objects and edges count more)",
+    )
+    p.add_argument(
+        "--no-class-weights",
+        action="store_true",
+        help="with --instance-weights: leave the class terms unweighted (keeps big objects' classes)",
     )
 
     p = _add(

@@ -234,6 +234,8 @@ class TrainOptions:
         replace_background: Composite objects onto new backgrounds (seed 000 eq. 1).
         instance_weights: Weigh the loss per pixel by instance size and boundary
             (``segmenter_loss(balanced=True)``), so small objects and mask edges count.
+        class_weights: With ``instance_weights``, weigh the class terms too (False keeps
+            them unweighted).
         show_progress: Progress bar on stderr.
         batch_size: Samples per optimiser step.
         crop_px: (width, height) of the random training crop at input resolution.
@@ -252,6 +254,7 @@ class TrainOptions:
     augment: bool = True
     replace_background: bool = True
     instance_weights: bool = False
+    class_weights: bool = True
     show_progress: bool = False
     batch_size: int = 8
     crop_px: tuple[int, int] = (192, 160)
@@ -529,7 +532,13 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 for group in optimizer.param_groups:
                     group["lr"] = lr_at(step)
                 raw = model(x)
-                loss, parts = segmenter_loss(spec, raw, batch, balanced=options.instance_weights)
+                loss, parts = segmenter_loss(
+                    spec,
+                    raw,
+                    batch,
+                    balanced=options.instance_weights,
+                    balance_classes=options.class_weights,
+                )
                 if not math.isfinite(parts.total):
                     msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
                     raise DatasetError(msg)
@@ -606,5 +615,6 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         "scene_factory": "synthetic" if options.scene_factory is None else "custom",
         # only when on, so runs without it keep the bytes of files made before it existed
         **({"instance_weights": True} if options.instance_weights else {}),
+        **({"class_weights": False} if not options.class_weights else {}),
         **options.extra_meta,
     }

@@ -448,3 +448,21 @@ def test_fine_foreground_cuts_the_hole_of_a_small_ring() -> None:
     assert t.fine_fg.shape == (60, 80)
     with pytest.raises(ValueError, match="fine_ids"):
         encode_targets(spec, ids, classes)
+
+
+def test_balanced_loss_can_leave_the_class_terms_unweighted() -> None:
+    spec = replace(SMALL, head="core")
+    ids = np.zeros((60, 80), np.uint8)
+    ids[5:45, 5:45] = 1
+    ids[50:55, 60:65] = 2
+    classes = {1: (0, 0), 2: (1, 1)}
+    batch = stack_targets([encode_targets(spec, ids, classes)])
+    raw = _logits_from_targets(spec, ids, classes)
+    raw[0, 5:] = 0.0  # no class knowledge: every pixel's class loss is log(classes)
+    raw[0, 5, 50:55, 60:65] = 4.0  # ... except the small object's, confidently wrong
+    weighted = segmenter_loss(spec, raw, batch, balanced=True)[1]
+    plain = segmenter_loss(spec, raw, batch, balanced=True, balance_classes=False)[1]
+    unbalanced = segmenter_loss(spec, raw, batch)[1]
+    assert plain.subcategory == pytest.approx(unbalanced.subcategory)
+    assert weighted.subcategory > plain.subcategory
+    assert plain.fg == pytest.approx(weighted.fg)

@@ -197,13 +197,20 @@ def _weighted_ce(logits: torch.Tensor, target: torch.Tensor, pixel_weight: torch
 
 
 def segmenter_loss(
-    spec: ModelSpec, raw: torch.Tensor, batch: dict[str, torch.Tensor], *, balanced: bool = False
+    spec: ModelSpec,
+    raw: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    *,
+    balanced: bool = False,
+    balance_classes: bool = True,
 ) -> tuple[torch.Tensor, LossParts]:
     """The training loss of network output ``raw`` against stacked targets.
 
     ``balanced`` weighs the foreground, class and core terms per pixel by ``batch["weight"]``
     (instance weighting and boundary emphasis, see :data:`BALANCE_AREA_PX`); otherwise
-    every pixel counts the same (segmenter-v2 and -v3).
+    every pixel counts the same (segmenter-v2 and -v3). ``balance_classes=False`` keeps
+    the class terms unweighted under ``balanced`` (segmenter-v5's weighted class loss
+    traded big objects' classes for the small tools').
     """
     out = split_outputs(spec, raw)
     if balanced:
@@ -218,7 +225,7 @@ def segmenter_loss(
     weight = batch["fg"]
     offset_loss = (torch.abs(out["offset"] - batch["offset"]) * weight).sum() / weight.sum().clamp(min=1)
     has_fg = bool((batch["subcategory"] != IGNORE_INDEX).any())
-    if has_fg and balanced:
+    if has_fg and balanced and balance_classes:
         sub_loss = _weighted_ce(out["subcategory"], batch["subcategory"], pixel_w[:, 0])
         kind_loss = _weighted_ce(out["kind"], batch["kind"], pixel_w[:, 0])
     elif has_fg:
