@@ -269,12 +269,17 @@ def test_shipped_segmenter_finds_isolated_objects_at_its_measured_recall() -> No
     assert found >= found_at_least
 
 
-def test_instance_weights_favour_small_objects_and_boundaries() -> None:
-    spec = replace(SMALL, head="core")
+def _big_and_small_objects() -> tuple[ModelSpec, np.ndarray, dict[int, tuple[int, int]]]:
+    """A 40×40 px square (weight 1 inside) and a 5×5 px one (sqrt(1024 / 25) = 6.4, capped at BALANCE_MAX)."""
     ids = np.zeros((60, 80), np.uint8)
-    ids[5:45, 5:45] = 1  # 1600 px: weight 1 inside
-    ids[50:55, 60:65] = 2  # 25 px: sqrt(1024 / 25) = 6.4, capped at BALANCE_MAX
-    t = encode_targets(spec, ids, {1: (0, 0), 2: (1, 1)})
+    ids[5:45, 5:45] = 1
+    ids[50:55, 60:65] = 2
+    return replace(SMALL, head="core"), ids, {1: (0, 0), 2: (1, 1)}
+
+
+def test_instance_weights_favour_small_objects_and_boundaries() -> None:
+    spec, ids, classes = _big_and_small_objects()
+    t = encode_targets(spec, ids, classes)
     assert t.weight[25, 25] == pytest.approx(1.0)
     assert t.weight[52, 62] == pytest.approx(BALANCE_MAX)
     assert t.weight[30, 60] == pytest.approx(1.0)  # plain table
@@ -284,11 +289,7 @@ def test_instance_weights_favour_small_objects_and_boundaries() -> None:
 
 
 def test_balanced_loss_weighs_a_missed_small_object_more() -> None:
-    spec = replace(SMALL, head="core")
-    ids = np.zeros((60, 80), np.uint8)
-    ids[5:45, 5:45] = 1
-    ids[50:55, 60:65] = 2
-    classes = {1: (0, 0), 2: (1, 1)}
+    spec, ids, classes = _big_and_small_objects()
     batch = stack_targets([encode_targets(spec, ids, classes)])
     perfect = _logits_from_targets(spec, ids, classes)
     missed = perfect.clone()
@@ -451,11 +452,7 @@ def test_fine_foreground_cuts_the_hole_of_a_small_ring() -> None:
 
 
 def test_balanced_loss_can_leave_the_class_terms_unweighted() -> None:
-    spec = replace(SMALL, head="core")
-    ids = np.zeros((60, 80), np.uint8)
-    ids[5:45, 5:45] = 1
-    ids[50:55, 60:65] = 2
-    classes = {1: (0, 0), 2: (1, 1)}
+    spec, ids, classes = _big_and_small_objects()
     batch = stack_targets([encode_targets(spec, ids, classes)])
     raw = _logits_from_targets(spec, ids, classes)
     raw[0, 5:] = 0.0  # no class knowledge: every pixel's class loss is log(classes)

@@ -189,6 +189,21 @@ def _focal(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
+def _bce(logit: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """Binary cross-entropy with logits: the plain mean, or weighted per pixel and normalised."""
+    if weight is None:
+        return F.binary_cross_entropy_with_logits(logit, target)
+    return F.binary_cross_entropy_with_logits(logit, target, weight=weight, reduction="sum") / weight.sum()
+
+
+def _soft_dice(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of 1 - soft Dice (N×1×h×w); +1 smoothing on both sides."""
+    prob = torch.sigmoid(logit)
+    inter = (prob * target).sum(dim=(1, 2, 3))
+    dice = 1.0 - (2.0 * inter + 1.0) / (prob.sum(dim=(1, 2, 3)) + target.sum(dim=(1, 2, 3)) + 1.0)
+    return dice.mean()
+
+
 def _weighted_ce(logits: torch.Tensor, target: torch.Tensor, pixel_weight: torch.Tensor) -> torch.Tensor:
     """Cross-entropy over labelled pixels, each weighted by ``pixel_weight`` (N×h×w)."""
     ce = F.cross_entropy(logits, target, ignore_index=IGNORE_INDEX, reduction="none")
@@ -213,19 +228,13 @@ def segmenter_loss(
     traded big objects' classes for the small tools').
     """
     out = split_outputs(spec, raw)
-    if balanced:
-        pixel_w = batch["weight"]
-        fg_loss = (
-            F.binary_cross_entropy_with_logits(out["fg"], batch["fg"], weight=pixel_w, reduction="sum")
-            / pixel_w.sum()
-        )
-    else:
-        fg_loss = F.binary_cross_entropy_with_logits(out["fg"], batch["fg"])
+    pixel_w = batch["weight"] if balanced else None
+    fg_loss = _bce(out["fg"], batch["fg"], pixel_w)
     center_loss = _focal(out["center"], batch["heat"])
     weight = batch["fg"]
     offset_loss = (torch.abs(out["offset"] - batch["offset"]) * weight).sum() / weight.sum().clamp(min=1)
     has_fg = bool((batch["subcategory"] != IGNORE_INDEX).any())
-    if has_fg and balanced and balance_classes:
+    if has_fg and pixel_w is not None and balance_classes:
         sub_loss = _weighted_ce(out["subcategory"], batch["subcategory"], pixel_w[:, 0])
         kind_loss = _weighted_ce(out["kind"], batch["kind"], pixel_w[:, 0])
     elif has_fg:
@@ -239,41 +248,22 @@ def segmenter_loss(
     total = fg_loss + center_loss + offset_weight * offset_loss + 0.5 * (sub_loss + kind_loss)
     if spec.has_core:
         # soft Dice on the foreground: BCE alone lets small objects (a few % of the pixels) fade
-        prob = torch.sigmoid(out["fg"])
-        inter = (prob * batch["fg"]).sum(dim=(1, 2, 3))
-        dice = 1.0 - (2.0 * inter + 1.0) / (prob.sum(dim=(1, 2, 3)) + batch["fg"].sum(dim=(1, 2, 3)) + 1.0)
-        fg_loss = fg_loss + dice.mean()
-        total = total + dice.mean()
+        dice = _soft_dice(out["fg"], batch["fg"])
+        fg_loss = fg_loss + dice
+        total = total + dice
         core_weight = 1.0 + (CORE_OBJECT_WEIGHT - 1.0) * weight
-        if balanced:
+        if pixel_w is not None:
             core_weight = core_weight * pixel_w
-        core_loss = (
-            F.binary_cross_entropy_with_logits(
-                out["core"], batch["core"], weight=core_weight, reduction="sum"
-            )
-            / core_weight.sum()
-        )
+        core_loss = _bce(out["core"], batch["core"], core_weight)
         total = total + 2.0 * core_loss
     else:
         core_loss = total.new_zeros(())
     if spec.has_fine:
         # the fine foreground: BCE (weighted like the coarse one, weights repeated 2×2) + Dice
-        fine_target = batch["fine_fg"]
-        fine_logit = out["fine_fg"]
-        if balanced:
-            fine_w = F.interpolate(batch["weight"], scale_factor=2.0, mode="nearest")
-            fine_bce = (
-                F.binary_cross_entropy_with_logits(fine_logit, fine_target, weight=fine_w, reduction="sum")
-                / fine_w.sum()
-            )
-        else:
-            fine_bce = F.binary_cross_entropy_with_logits(fine_logit, fine_target)
-        fine_prob = torch.sigmoid(fine_logit)
-        fine_inter = (fine_prob * fine_target).sum(dim=(1, 2, 3))
-        fine_dice = 1.0 - (2.0 * fine_inter + 1.0) / (
-            fine_prob.sum(dim=(1, 2, 3)) + fine_target.sum(dim=(1, 2, 3)) + 1.0
+        fine_w = None if pixel_w is None else F.interpolate(pixel_w, scale_factor=2.0, mode="nearest")
+        fine_loss = _bce(out["fine_fg"], batch["fine_fg"], fine_w) + _soft_dice(
+            out["fine_fg"], batch["fine_fg"]
         )
-        fine_loss = fine_bce + fine_dice.mean()
         fg_loss = fg_loss + fine_loss
         total = total + fine_loss
     parts = LossParts(

@@ -169,9 +169,10 @@ class LearnedSegmenter:
         depth_m = None
         height_m = None
         if observation.depth is not None:
-            from grasplog.pipeline.depthmap import depth_in_color_frame
+            from grasplog.pipeline.frame_cache import color_depth_m
 
-            depth_m = depth_in_color_frame(observation)
+            # the per-frame cached mapping, which the plane fit and later stages reuse
+            depth_m = color_depth_m(observation)
             if self.spec.depth_feature == "plane":
                 from grasplog.pipeline.table import table_heights_m
 
