@@ -176,7 +176,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
         instance_weights=args.instance_weights,
         class_weights=not args.no_class_weights,
         show_progress=True,
+        resume=args.resume,
     )
+    partial = options.output.with_suffix(".partial.pt")
+    if partial.is_file() and not args.resume:
+        print(
+            f"note: {partial} (an interrupted run) will be overwritten; add --resume to continue it",
+            file=sys.stderr,
+        )
+    elif args.resume and not partial.is_file():
+        print(f"note: no {partial} to resume from; starting afresh", file=sys.stderr)
     report = train_segmenter(options)
     print(report.summary())
     return EXIT_OK
@@ -419,6 +428,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-class-weights",
         action="store_true",
         help="with --instance-weights: leave the class terms unweighted (keeps big objects' classes)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run from OUTPUT's .partial.pt (same options); the weights come out bit-identical",
     )
 
     p = _add(

@@ -17,14 +17,23 @@ def progress(
     desc: str = "",
     unit: str = "it",
     enabled: bool | None = None,
+    initial: int = 0,
 ) -> Iterator[_T]:
     """Wrap ``items`` in a tqdm bar on stderr (auto-disabled when stderr is not a TTY).
 
     ``enabled=False`` forces it off (library callers and tests); ``None`` decides by TTY.
+    ``initial`` is work already done (a resumed run), counted in the bar and its total.
     """
     from tqdm import tqdm
 
     disable = None if enabled is None else not enabled
     yield from tqdm(
-        items, total=total, desc=desc, unit=unit, disable=disable, leave=False, dynamic_ncols=True
+        items,
+        total=total,
+        desc=desc,
+        unit=unit,
+        disable=disable,
+        leave=False,
+        dynamic_ncols=True,
+        initial=initial,
     )

@@ -109,3 +109,16 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     checkpoint = load_checkpoint(out)
     assert checkpoint.spec.depth_feature == "median"
     assert "instance_weights" not in checkpoint.meta["options"]
+
+
+def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "seg.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1", "--input-width", "64"]
+    assert main([*args, "--resume", "-o", str(out)]) == 0
+    assert (
+        "no " + str(out.with_suffix(".partial.pt")) + " to resume from; starting afresh"
+        in capsys.readouterr().err
+    )
+    out.with_suffix(".partial.pt").write_bytes(b"left by an older run")
+    assert main([*args, "-o", str(out)]) == 0
+    assert "add --resume to continue it" in capsys.readouterr().err

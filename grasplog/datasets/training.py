@@ -18,6 +18,12 @@ deterministic algorithms. The same options on the same machine and torch build g
 bit-identical weights.
 
 A JSON-lines metrics log is written beside the weights (``W.pt`` → ``W.metrics.jsonl``).
+
+Interruption: after every epoch but the last, the run's whole state (weights, AdamW
+moments, losses so far) is written to ``W.partial.pt`` (itself a loadable weights file,
+to look at the run so far). ``resume=True`` (``--resume``) continues from it at the next
+epoch; since every draw is keyed by ``(seed, epoch, index)``, a resumed run ends with the
+same bytes as an uninterrupted one. A run with other options refuses to resume.
 """
 
 from __future__ import annotations
@@ -244,6 +250,8 @@ class TrainOptions:
         spec: Network architecture and class lists (None = the default spec).
         scene_factory: Where samples come from (None = the synthetic cell).
         log_every: Steps between metrics-log lines.
+        resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
+            options, machine thread count and torch build); without one, start afresh.
     """
 
     output: Path
@@ -264,6 +272,7 @@ class TrainOptions:
     scene_factory: SceneFactory | None = None
     log_every: int = 10
     extra_meta: dict[str, Any] = field(default_factory=dict)
+    resume: bool = False
 
     def validate(self) -> None:
         if self.scenes < 1 or self.epochs < 1 or self.batch_size < 1 or self.threads < 1:
@@ -291,13 +300,15 @@ class TrainReport:
     final_loss: float
     epoch_losses: tuple[float, ...]
     elapsed_s: float
+    resumed_at_epoch: int = 0  # > 0: continued an interrupted run from this epoch
 
     def summary(self) -> str:
         """A few lines for the terminal."""
         losses = ", ".join(f"{x:.3f}" for x in self.epoch_losses)
+        resumed = f", resumed at epoch {self.resumed_at_epoch}" if self.resumed_at_epoch else ""
         return (
             f"trained {self.output} ({self.scenes} scenes x {self.epochs} epochs, {self.steps} steps, "
-            f"{self.elapsed_s:.0f} s)\n"
+            f"{self.elapsed_s:.0f} s{resumed})\n"
             f"loss {self.first_loss:.3f} -> {self.final_loss:.3f}; per epoch: {losses}\n"
             f"sha256 {self.sha256}\nmetrics {self.metrics_path}"
         )
@@ -483,20 +494,36 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     cache: list[TrainingSample | None] = [None] * options.scenes
     epoch_losses: list[float] = []
     first_loss = math.nan
-    step = 0
+    start_epoch = 0
+    prior_elapsed_s = 0.0
+    resumed = _load_training_state(options, spec, partial_path) if options.resume else None
+    if resumed is not None:
+        model.load_state_dict(resumed["state_dict"])
+        optimizer.load_state_dict(resumed["optimizer"])
+        epoch_losses = [float(x) for x in resumed["epoch_losses"]]
+        first_loss = float(resumed["first_loss"])
+        start_epoch = len(epoch_losses)
+        prior_elapsed_s = float(resumed["elapsed_s"])
+        _truncate_log(metrics_path, start_epoch)
+    step = start_epoch * steps_per_epoch
     bar = progress(
-        range(total_steps),
+        range(step, total_steps),
         total=total_steps,
+        initial=step,
         desc="train segmenter",
         unit="step",
         enabled=options.show_progress,
     )
     bar_iter = iter(bar)
-    with metrics_path.open("w", encoding="utf-8") as log:
-        log.write(
-            json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)}) + "\n"
-        )
-        for epoch in range(options.epochs):
+    with metrics_path.open("a" if resumed is not None else "w", encoding="utf-8") as log:
+        if resumed is None:
+            log.write(
+                json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)})
+                + "\n"
+            )
+        else:
+            log.write(json.dumps({"event": "resume", "epoch": start_epoch, "step": step}) + "\n")
+        for epoch in range(start_epoch, options.epochs):
             order = np.random.default_rng((options.seed, epoch, 1 << 20)).permutation(options.scenes)
             running = 0.0
             count = 0
@@ -552,7 +579,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 if step % options.log_every == 0 or step == total_steps - 1:
                     line = {"event": "step", "epoch": epoch, "step": step, "lr": lr_at(step)}
                     line.update({k: round(getattr(parts, k), 6) for k in parts.__slots__})
-                    line["elapsed_s"] = round(time.perf_counter() - started, 1)
+                    line["elapsed_s"] = round(prior_elapsed_s + time.perf_counter() - started, 1)
                     log.write(json.dumps(line) + "\n")
                     log.flush()
                 step += 1
@@ -562,8 +589,22 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 json.dumps({"event": "epoch", "epoch": epoch, "mean_loss": round(epoch_losses[-1], 6)}) + "\n"
             )
             log.flush()
-            if epoch < options.epochs - 1:  # a look at the run so far; removed at the end
-                save_checkpoint(partial_path, spec=spec, state_dict=model.state_dict(), meta={"epoch": epoch})
+            if epoch < options.epochs - 1:  # to resume from, and a look at the run so far
+                training_state = {
+                    "options": _options_dict(options),
+                    "torch": str(torch.__version__),
+                    "optimizer": optimizer.state_dict(),
+                    "epoch_losses": list(epoch_losses),
+                    "first_loss": first_loss,
+                    "elapsed_s": prior_elapsed_s + time.perf_counter() - started,
+                }
+                save_checkpoint(
+                    partial_path,
+                    spec=spec,
+                    state_dict=model.state_dict(),
+                    meta={"epoch": epoch},
+                    training_state=training_state,
+                )
         model.eval()
         meta = {
             "options": _options_dict(options),
@@ -575,7 +616,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         state = {k: v.contiguous() for k, v in model.state_dict().items()}
         sha = save_checkpoint(options.output, spec=spec, state_dict=state, meta=meta)
         partial_path.unlink(missing_ok=True)
-        elapsed = time.perf_counter() - started
+        elapsed = prior_elapsed_s + time.perf_counter() - started
         log.write(
             json.dumps({"event": "done", "sha256": sha, "steps": step, "elapsed_s": round(elapsed, 1)}) + "\n"
         )
@@ -592,7 +633,60 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         final_loss=epoch_losses[-1],
         epoch_losses=tuple(epoch_losses),
         elapsed_s=elapsed,
+        resumed_at_epoch=start_epoch,
     )
+
+
+def _load_training_state(options: TrainOptions, spec: ModelSpec, partial_path: Path) -> dict[str, Any] | None:
+    """The state of an interrupted run to resume, or None (nothing to resume: start afresh)."""
+    import torch
+
+    from grasplog.pipeline.learned.weights import load_training_state
+
+    if not partial_path.is_file():
+        return None
+    state = load_training_state(partial_path)
+    if state is None:
+        msg = f"{partial_path} holds no training state (written by a grasplog before --resume existed); delete it and train without --resume"
+        raise InputError(msg)
+    if state["spec"] != spec.to_dict():
+        msg = f"{partial_path} was trained with another network ({state['spec']}); give the same --input-width, --depth-feature and --fine-channels, or delete it to start afresh"
+        raise InputError(msg)
+    recorded = dict(state["options"])
+    wanted = _options_dict(options)
+    if recorded != wanted:
+        differ = sorted(k for k in recorded.keys() | wanted.keys() if recorded.get(k) != wanted.get(k))
+        shown = "; ".join(f"{k}: {recorded.get(k)!r} in the run, {wanted.get(k)!r} now" for k in differ)
+        msg = f"cannot resume {partial_path}: its run had other options ({shown}); rerun with the run's options, or delete it to start afresh"
+        raise InputError(msg)
+    if state["torch"] != str(torch.__version__):
+        msg = f"cannot resume {partial_path} bit for bit: it was trained with torch {state['torch']}, this is torch {torch.__version__}; delete it to start afresh"
+        raise InputError(msg)
+    if len(state["epoch_losses"]) >= options.epochs:
+        msg = f"{partial_path} already holds {len(state['epoch_losses'])} epochs of a {options.epochs}-epoch run; delete it to start afresh"
+        raise InputError(msg)
+    return state
+
+
+def _truncate_log(metrics_path: Path, epochs_done: int) -> None:
+    """Drop a metrics log's lines after its ``epochs_done``-th epoch record (the steps the
+    interrupted run made past its last saved state, which the resumed run repeats)."""
+    if not metrics_path.is_file():
+        return
+    kept: list[str] = []
+    seen = 0
+    for line in metrics_path.read_text(encoding="utf-8").splitlines():
+        if seen >= epochs_done:
+            break
+        kept.append(line)
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:  # a line cut short by the interruption
+            kept.pop()
+            break
+        if record.get("event") == "epoch":
+            seen += 1
+    metrics_path.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
 
 
 def _half(n: int) -> int:

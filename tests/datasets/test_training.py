@@ -161,3 +161,88 @@ def test_a_network_with_a_fine_branch_trains(tmp_path: Path) -> None:
     report = train_segmenter(_options(tmp_path / "f.pt", epochs=3, spec=spec, instance_weights=True))
     assert report.epoch_losses[-1] < report.epoch_losses[0]
     assert load_checkpoint(report.output).spec.fine_channels == 4
+
+
+class _InterruptedError(Exception):
+    """Stands in for Ctrl-C or a killed session part-way through a run."""
+
+
+def _interrupt_after(monkeypatch: pytest.MonkeyPatch, samples: int) -> None:
+    """Make the run stop, as if killed, after ``samples`` augmented samples."""
+    from grasplog.datasets import training
+
+    real = training.augment_sample
+    calls = 0
+
+    def counting(*args: object, **kwargs: object) -> TrainingSample:
+        nonlocal calls
+        calls += 1
+        if calls > samples:
+            raise _InterruptedError
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(training, "augment_sample", counting)
+
+
+def _log_without_times(path: Path) -> list[dict[str, object]]:
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    return [
+        {k: v for k, v in line.items() if k != "elapsed_s"} for line in lines if line["event"] != "resume"
+    ]
+
+
+def test_an_interrupted_run_resumes_to_the_same_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    whole = train_segmenter(_options(tmp_path / "whole.pt", epochs=4))
+    out = tmp_path / "cut.pt"
+    # 24 scenes a epoch: stop in the middle of epoch 2, after its third batch
+    _interrupt_after(monkeypatch, 2 * 24 + 3 * 6)
+    with pytest.raises(_InterruptedError):
+        train_segmenter(_options(out, epochs=4))
+    monkeypatch.undo()
+    partial = out.with_suffix(".partial.pt")
+    assert load_checkpoint(partial).meta == {"epoch": 1}  # a loadable look at the run so far
+    log = out.with_suffix(".metrics.jsonl")
+    assert any(json.loads(line).get("epoch") == 2 for line in log.read_text().splitlines())
+    resumed = train_segmenter(_options(out, epochs=4, resume=True))
+    assert resumed.resumed_at_epoch == 2
+    assert "resumed at epoch 2" in resumed.summary()
+    assert resumed.sha256 == whole.sha256
+    assert resumed.epoch_losses == whole.epoch_losses
+    assert resumed.first_loss == whole.first_loss
+    assert resumed.steps == whole.steps
+    assert not partial.exists()
+    assert _log_without_times(log) == _log_without_times(whole.metrics_path)
+    events = [json.loads(line)["event"] for line in log.read_text().splitlines()]
+    assert events.count("resume") == 1
+    assert events.count("start") == 1
+
+
+def test_resume_without_an_interrupted_run_starts_afresh(tmp_path: Path) -> None:
+    fresh = train_segmenter(_options(tmp_path / "a.pt", epochs=2))
+    resumed = train_segmenter(_options(tmp_path / "b.pt", epochs=2, resume=True))
+    assert resumed.resumed_at_epoch == 0
+    assert resumed.sha256 == fresh.sha256
+
+
+def test_resume_refuses_a_run_with_other_options(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "w.pt"
+    _interrupt_after(monkeypatch, 24 + 1)
+    with pytest.raises(_InterruptedError):
+        train_segmenter(_options(out, epochs=3))
+    monkeypatch.undo()
+    with pytest.raises(InputError, match=r"seed: 3 in the run, 4 now"):
+        train_segmenter(_options(out, epochs=3, seed=4, resume=True))
+    with pytest.raises(InputError, match="another network"):
+        train_segmenter(_options(out, epochs=3, spec=replace(SPEC, fine_channels=2), resume=True))
+    assert out.with_suffix(".partial.pt").is_file(), "a refused resume must keep the interrupted run"
+
+
+def test_resume_refuses_a_partial_file_without_training_state(tmp_path: Path) -> None:
+    from grasplog.pipeline.learned.weights import save_checkpoint
+
+    model = torch.nn.Linear(1, 1)
+    save_checkpoint(tmp_path / "w.partial.pt", spec=SPEC, state_dict=model.state_dict(), meta={"epoch": 0})
+    with pytest.raises(InputError, match="no training state"):
+        train_segmenter(_options(tmp_path / "w.pt", epochs=2, resume=True))

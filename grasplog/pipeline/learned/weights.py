@@ -6,6 +6,9 @@ so a file can never run code)::
     {"format": "grasplog-segmenter", "version": 1, "spec": {...ModelSpec...},
      "state_dict": {...}, "meta": {...how it was trained...}}
 
+A training run's ``.partial.pt`` is such a file with one more key, ``"training_state"``
+(optimiser moments, losses so far, options), read back by :func:`load_training_state`.
+
 The weights shipped in ``grasplog/models/`` are listed in :data:`SHIPPED_WEIGHTS` with
 their sha256 and the exact command line that produced them (also in
 ``grasplog/models/MODELS.md`` and ``models.json``).
@@ -35,6 +38,7 @@ __all__ = [
     "Checkpoint",
     "ShippedWeights",
     "load_checkpoint",
+    "load_training_state",
     "save_checkpoint",
     "sha256_file",
     "shipped",
@@ -110,25 +114,35 @@ class Checkpoint:
 
 
 def save_checkpoint(
-    path: Path, *, spec: ModelSpec, state_dict: dict[str, torch.Tensor], meta: dict[str, Any]
+    path: Path,
+    *,
+    spec: ModelSpec,
+    state_dict: dict[str, torch.Tensor],
+    meta: dict[str, Any],
+    training_state: dict[str, Any] | None = None,
 ) -> str:
-    """Write a weights file; returns its sha256."""
+    """Write a weights file; returns its sha256. ``training_state`` makes it resumable."""
     import torch
 
-    payload = {
+    payload: dict[str, Any] = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "spec": spec.to_dict(),
         "state_dict": {k: v.detach().contiguous().clone() for k, v in state_dict.items()},
         "meta": meta,
     }
+    if training_state is not None:
+        payload["training_state"] = training_state
     # Through a buffer: torch.save names the archive's folder after the file, so writing
     # to the path directly would make the bytes (and the sha256) depend on the file name.
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(buffer.getvalue())
+        # via a temporary file, so an interruption never leaves half a file behind
+        temporary = path.with_name(path.name + ".tmp")
+        temporary.write_bytes(buffer.getvalue())
+        temporary.replace(path)
     except OSError as err:
         msg = f"cannot write the weights file {path}: {err}; check the folder is writable"
         raise ModelError(msg) from err
@@ -137,8 +151,6 @@ def save_checkpoint(
 
 def load_checkpoint(path: Path, *, expected_sha256: str | None = None) -> Checkpoint:
     """Read a weights file, checking its sha256 when ``expected_sha256`` is given."""
-    import torch
-
     from grasplog.pipeline.learned.model import ModelSpec
 
     if not path.is_file():
@@ -148,6 +160,26 @@ def load_checkpoint(path: Path, *, expected_sha256: str | None = None) -> Checkp
     if expected_sha256 is not None and digest != expected_sha256:
         msg = f"segmenter weights {path} have sha256 {digest}, expected {expected_sha256}; the file is corrupt or not the recorded one, reinstall or retrain it"
         raise ModelError(msg)
+    payload = _read_payload(path)
+    spec = ModelSpec.from_dict(dict(payload["spec"]))
+    return Checkpoint(
+        spec=spec, state_dict=dict(payload["state_dict"]), meta=dict(payload.get("meta", {})), sha256=digest
+    )
+
+
+def load_training_state(path: Path) -> dict[str, Any] | None:
+    """An interrupted run's state from its ``.partial.pt``: the training-state keys plus
+    ``"spec"`` (as a dict) and ``"state_dict"``; None if the file holds weights only."""
+    payload = _read_payload(path)
+    state = payload.get("training_state")
+    if not isinstance(state, dict):
+        return None
+    return {**state, "spec": dict(payload["spec"]), "state_dict": dict(payload["state_dict"])}
+
+
+def _read_payload(path: Path) -> dict[str, Any]:
+    import torch
+
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several unrelated types for a bad file
@@ -159,7 +191,4 @@ def load_checkpoint(path: Path, *, expected_sha256: str | None = None) -> Checkp
     if int(payload.get("version", 0)) > FORMAT_VERSION:
         msg = f"{path} has weights format version {payload.get('version')}, newer than this grasplog's {FORMAT_VERSION}; upgrade grasplog"
         raise ModelError(msg)
-    spec = ModelSpec.from_dict(dict(payload["spec"]))
-    return Checkpoint(
-        spec=spec, state_dict=dict(payload["state_dict"]), meta=dict(payload.get("meta", {})), sha256=digest
-    )
+    return payload
