@@ -332,6 +332,36 @@ def test_seam_merging_rejoins_one_object_and_keeps_touching_objects_apart() -> N
     assert len(decode_outputs(spec, raw, frame_width=120, frame_height=60, params=on)) == 2
 
 
+def _with_votes(raw: torch.Tensor, spec: ModelSpec, centres_x: np.ndarray, centre_y: float) -> torch.Tensor:
+    """Set the offset channels so that the pixel in column c votes for (centres_x[c], centre_y)."""
+    h, w = raw.shape[2:]
+    cols = np.arange(w, dtype=np.float32)[None, :].repeat(h, 0)
+    rows = np.arange(h, dtype=np.float32)[:, None].repeat(w, 1)
+    raw = raw.clone()
+    raw[0, 2] = torch.from_numpy((centres_x[None, :] - cols) / spec.offset_scale)
+    raw[0, 3] = torch.from_numpy((centre_y - rows) / spec.offset_scale)
+    return raw
+
+
+def test_vote_merging_rejoins_pieces_that_vote_for_one_centre() -> None:
+    spec = replace(SMALL, head="core")
+    fg = np.zeros((30, 60), bool)
+    fg[10:20, 2:58] = True
+    core = np.zeros((30, 60), np.float32)
+    core[13:17, 8:18] = 0.9  # two seeds, no core between them: the seam would never merge
+    core[13:17, 40:50] = 0.9
+    one_centre = _with_votes(_core_logits(core, fg), spec, np.full(60, 30.0, np.float32), 15.0)
+    two_centres = _with_votes(
+        _core_logits(core, fg), spec, np.where(np.arange(60) < 30, 13.0, 45.0).astype(np.float32), 15.0
+    )
+    off = DecodeParams(grouping="core", min_area_px=10, seam_core=0.2)
+    on = replace(off, vote_merge_px=8.0)  # frame pixels: 4 output pixels at this scale
+    assert len(decode_outputs(spec, one_centre, frame_width=120, frame_height=60, params=off)) == 2
+    (merged,) = decode_outputs(spec, one_centre, frame_width=120, frame_height=60, params=on)
+    assert merged.mask.sum() == pytest.approx(4 * fg.sum(), rel=0.05)
+    assert len(decode_outputs(spec, two_centres, frame_width=120, frame_height=60, params=on)) == 2
+
+
 def test_plane_depth_feature_reads_the_height_map() -> None:
     spec = replace(SMALL, depth_feature="plane")
     rgb = np.zeros((48, 64, 3), np.uint8)

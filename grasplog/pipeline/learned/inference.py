@@ -72,6 +72,10 @@ class DecodeParams:
             two objects the seam is both objects' edge, where the core is ~0; inside one
             object that the threshold cut into several seeds (scissors, wrenches, long
             thin tools) the seam crosses the body, where it is not.
+        vote_merge_px: With ``core``, two neighbouring instances also merge when their
+            pixels' mean votes for the object centre (pixel + offset) lie within this many
+            frame pixels of each other (0 = never): the pieces of one object vote for one
+            centre, two touching objects for two.
     """
 
     fg_threshold: float = 0.5
@@ -85,6 +89,7 @@ class DecodeParams:
     core_threshold: float = 0.5
     min_seed_px: int = 2
     seam_core: float = 0.0
+    vote_merge_px: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -220,7 +225,11 @@ def _component_labels(
 
 
 def _core_labels(
-    fg_pixels: npt.NDArray[np.bool_], core: npt.NDArray[np.float32], params: DecodeParams
+    fg_pixels: npt.NDArray[np.bool_],
+    core: npt.NDArray[np.float32],
+    params: DecodeParams,
+    votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
+    vote_merge: float = 0.0,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value."""
     seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
@@ -247,25 +256,19 @@ def _core_labels(
     seed_region = np.zeros(len(big) + 1, np.int32)
     seed_region[seed_labels[seed_mask]] = regions[seed_mask]
     labels[regions != seed_region[labels]] = 0
-    if params.seam_core > 0 and len(big) > 1:
-        labels, peak = _merge_seams(labels, core, peak, params.seam_core)
+    if (params.seam_core > 0 or (votes is not None and vote_merge > 0)) and len(big) > 1:
+        labels, peak = _merge_seams(labels, core, peak, params.seam_core, votes=votes, vote_merge=vote_merge)
     return labels, peak[1:]
 
 
-def _merge_seams(
-    labels: npt.NDArray[np.int32],
-    core: npt.NDArray[np.float32],
-    peak: npt.NDArray[np.float32],
-    seam_core: float,
-) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
-    """Merge neighbouring labels whose shared seam has a mean core of at least ``seam_core``.
+def _seam_pairs(
+    labels: npt.NDArray[np.int32], core: npt.NDArray[np.float32], n: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Neighbouring label pairs (lo < hi) and the mean core along each pair's seam.
 
-    A seam is the set of 4-neighbour pixel pairs with two different labels; each pair
-    scores the smaller of its two core values. Merging is transitive (union-find), in
-    label order, so the result does not depend on pair order. ``peak`` (index 0 unused)
-    becomes each merged instance's largest seed peak; labels are renumbered 1..n.
+    A seam is the set of 4-neighbour pixel pairs with two different labels; each pixel
+    pair scores the smaller of its two core values.
     """
-    n = len(peak) - 1
     keys: list[npt.NDArray[np.int64]] = []
     values: list[npt.NDArray[np.float32]] = []
     for a, b, ca, cb in (
@@ -279,9 +282,25 @@ def _merge_seams(
         values.append(np.minimum(ca[seam], cb[seam]))
     key = np.concatenate(keys)
     if key.size == 0:
-        return labels, peak
+        empty = np.zeros(0, np.int64)
+        return empty, empty, np.zeros(0, np.float64)
     pairs, inverse = np.unique(key, return_inverse=True)
     mean = np.bincount(inverse, weights=np.concatenate(values).astype(np.float64)) / np.bincount(inverse)
+    return pairs // (n + 1), pairs % (n + 1), mean
+
+
+def _merge_pairs(
+    labels: npt.NDArray[np.int32],
+    peak: npt.NDArray[np.float32],
+    lo: npt.NDArray[np.int64],
+    hi: npt.NDArray[np.int64],
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+    """Merge the label pairs ``(lo[i], hi[i])``, transitively (union-find, in label order,
+    so the result does not depend on pair order). ``peak`` (index 0 unused) becomes each
+    merged instance's largest seed peak; labels are renumbered 1..n."""
+    n = len(peak) - 1
+    if lo.size == 0:
+        return labels, peak
     parent = np.arange(n + 1)
 
     def root(i: int) -> int:
@@ -290,8 +309,8 @@ def _merge_seams(
             i = int(parent[i])
         return i
 
-    for pair in pairs[mean >= seam_core].tolist():
-        ra, rb = root(pair // (n + 1)), root(pair % (n + 1))
+    for a, b in zip(lo.tolist(), hi.tolist(), strict=True):
+        ra, rb = root(a), root(b)
         if ra != rb:
             parent[max(ra, rb)] = min(ra, rb)
     roots = np.array([root(i) for i in range(n + 1)])
@@ -301,6 +320,33 @@ def _merge_seams(
     merged_peak = np.zeros(kept.size + 1, np.float32)
     np.maximum.at(merged_peak, renumber[roots[1:]], peak[1:])
     return renumber[roots][labels], merged_peak
+
+
+def _merge_seams(
+    labels: npt.NDArray[np.int32],
+    core: npt.NDArray[np.float32],
+    peak: npt.NDArray[np.float32],
+    seam_core: float,
+    *,
+    votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
+    vote_merge: float = 0.0,
+) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+    """Merge neighbouring labels whose shared seam has a mean core of at least
+    ``seam_core`` (0 = not by seam), or whose pixels' mean votes (``votes``: h×w vote
+    rows and columns) lie within ``vote_merge`` output pixels of each other (0 = not by
+    votes). ``peak`` (index 0 unused) becomes each merged instance's largest seed peak."""
+    n = len(peak) - 1
+    lo, hi, mean = _seam_pairs(labels, core, n)
+    merge = np.zeros(lo.size, bool)
+    if seam_core > 0:
+        merge |= mean >= seam_core
+    if votes is not None and vote_merge > 0 and lo.size:
+        flat = labels.reshape(-1)
+        count = np.maximum(np.bincount(flat, minlength=n + 1), 1)
+        vy = np.bincount(flat, weights=votes[0].reshape(-1), minlength=n + 1) / count
+        vx = np.bincount(flat, weights=votes[1].reshape(-1), minlength=n + 1) / count
+        merge |= np.hypot(vy[lo] - vy[hi], vx[lo] - vx[hi]) <= vote_merge
+    return _merge_pairs(labels, peak, lo[merge], hi[merge])
 
 
 def _peaks(heat: torch.Tensor, params: DecodeParams) -> torch.Tensor:
@@ -360,7 +406,17 @@ def decode_outputs(
             msg = "grouping 'core' needs a network with a core head (ModelSpec.head = 'core'); use grouping 'centers' with these weights"
             raise ModelError(msg)
         core = torch.sigmoid(out["core"][0, 0]).numpy()
-        labels_np, core_peak = _core_labels((fg > params.fg_threshold).numpy(), core, params)
+        votes = None
+        vote_merge = params.vote_merge_px * w / frame_width  # frame pixels -> output pixels
+        if vote_merge > 0:
+            shift = (out["offset"][0] * spec.offset_scale).numpy()
+            votes = (
+                (np.arange(h, dtype=np.float32)[:, None] + shift[1]).astype(np.float32),
+                (np.arange(w, dtype=np.float32)[None, :] + shift[0]).astype(np.float32),
+            )
+        labels_np, core_peak = _core_labels(
+            (fg > params.fg_threshold).numpy(), core, params, votes=votes, vote_merge=vote_merge
+        )
         return _instances(
             spec,
             out,

@@ -54,6 +54,8 @@ class LearnedSegmentConfig:
     """With core: the distance-to-edge probability a seed pixel exceeds."""
     min_seed_px: int = 2
     """With core: seeds smaller than this (network output pixels) are ignored."""
+    vote_merge_px: float = 0.0
+    """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
@@ -63,6 +65,9 @@ class LearnedSegmentConfig:
             if not 0.0 <= value < 1.0:
                 msg = f"segment.{name} must be in [0, 1), got {value}"
                 raise ConfigError(msg)
+        if self.vote_merge_px < 0:
+            msg = f"segment.vote_merge_px must be >= 0 (0 = no merging by votes), got {self.vote_merge_px}"
+            raise ConfigError(msg)
         if self.min_seed_px < 1:
             msg = f"segment.min_seed_px must be >= 1, got {self.min_seed_px}"
             raise ConfigError(msg)
@@ -140,6 +145,7 @@ class LearnedSegmenter:
             core_threshold=config.core_threshold,
             min_seed_px=config.min_seed_px,
             seam_core=config.seam_core,
+            vote_merge_px=config.vote_merge_px,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
