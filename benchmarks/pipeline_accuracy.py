@@ -220,7 +220,7 @@ VARIANTS = {
 
 
 def evaluate(args: argparse.Namespace) -> Tally:
-    config = apply_overrides(segmenter=args.segmenter, assignments=["pipeline.threads=1"])
+    config = apply_overrides(segmenter=args.segmenter, assignments=["pipeline.threads=1", *args.set])
     pipeline = Pipeline(config)
     depth_info = get_stage("depth", "imputation")
     depth_stage = depth_info.factory(depth_info.config_cls(), StageContext(threads=1))
@@ -502,6 +502,13 @@ def main() -> None:
     parser.add_argument("--oracle-masks", action="store_true", help="use ground-truth detections")
     parser.add_argument(
         "--segmenter", default="classical", help="classical (default), learned or torchscript:PATH"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="STAGE.K=V",
+        help="pipeline parameter, as for grasplog plan",
     )
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args()

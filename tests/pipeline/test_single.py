@@ -215,10 +215,12 @@ def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.Captu
     assert json.loads(capsys.readouterr().out)["objects"][0]["category"] == "columnar"
 
 
-@pytest.mark.parametrize(("weights", "floor"), [("segmenter-v5", 0.7), ("segmenter-v3", 0.5)])
+@pytest.mark.parametrize(
+    ("weights", "floor"), [("segmenter-v6", 0.8), ("segmenter-v5", 0.7), ("segmenter-v3", 0.5)]
+)
 @pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
 def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, floor: float) -> None:
-    """Regression guards at the measured levels (MODELS.md): v5 0.91/0.77, v3 0.57/0.55."""
+    """Regression guards at the measured levels (MODELS.md): v6 0.86/0.83, v5 0.91/0.86, v3 0.60/0.70."""
     from grasplog.pipeline.camera_file import load_frame
     from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.registry import get_stage
@@ -233,3 +235,25 @@ def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, f
         default=0.0,
     )
     assert best >= floor
+
+
+def test_learned_segmenter_drops_regions_without_depth() -> None:
+    """Beyond the RealSense's range the mug capture has no depth; segmenter-v6 sees
+    objects in that colour-only background (7 of them), which the depth-support filter drops."""
+    from grasplog.pipeline.camera_file import load_frame
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.registry import get_stage
+
+    observation = load_frame(**_inputs("blue_mug"))
+    truth = _object_pixels("blue_mug")
+    found = {}
+    for support in (0.0, 0.2):
+        config = apply_overrides(segmenter="learned", assignments=[f"segment.min_depth_support={support}"])
+        stage = config.stage("segment")
+        found[support] = list(
+            get_stage("segment", "learned").factory(stage.params, config.context).segment(observation)
+        )
+    assert len(found[0.0]) > 1
+    (mug,) = found[0.2]
+    assert float((mug.mask & truth).sum() / (mug.mask | truth).sum()) > 0.8
+    assert any(float((d.mask & truth).sum()) == 0 for d in found[0.0])

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
@@ -32,7 +35,7 @@ __all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
 class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
 
-    weights: str = "segmenter-v3"
+    weights: str = "segmenter-v6"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
     score_threshold: float = 0.1
     """Detections scoring below this (seed strength × class confidence) are dropped; benchmarks use 0.05."""
@@ -50,17 +53,26 @@ class LearnedSegmentConfig:
     """auto: core when the network has a core head, else centers; centers: pixels join the centre they vote for; components: connected foreground regions, split by votes; core: seeds from the distance-to-edge channel."""
     merge_fraction: float = 0.2
     """With components: a piece below this share of its region rejoins the region's largest piece."""
-    core_threshold: float = 0.5
+    core_threshold: float = 0.4
     """With core: the distance-to-edge probability a seed pixel exceeds."""
     min_seed_px: int = 2
     """With core: seeds smaller than this (network output pixels) are ignored."""
-    vote_merge_px: float = 0.0
+    vote_merge_px: float = 20.0
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
+    min_depth_support: float = 0.2
+    """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
     def validate(self) -> None:
-        for name in ("score_threshold", "fg_threshold", "center_threshold", "core_threshold", "seam_core"):
+        for name in (
+            "score_threshold",
+            "fg_threshold",
+            "center_threshold",
+            "core_threshold",
+            "seam_core",
+            "min_depth_support",
+        ):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
                 msg = f"segment.{name} must be in [0, 1), got {value}"
@@ -198,9 +210,19 @@ class LearnedSegmenter:
         instances = decode_outputs(
             self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
         )
+        has_depth = None
+        if self.config.min_depth_support > 0 and observation.depth is not None:
+            from grasplog.pipeline.frame_cache import color_depth_m
+
+            has_depth = color_depth_m(observation) > 0
         detections: list[Detection] = []
         for inst in instances:
             if inst.score < self.config.score_threshold:
+                continue
+            if (
+                has_depth is not None
+                and _depth_support(inst.mask, inst.bbox_px, has_depth) < self.config.min_depth_support
+            ):
                 continue
             sub: Subcategory = self.spec.subcategories[inst.subcategory_index]  # type: ignore[assignment]
             detections.append(
@@ -221,3 +243,13 @@ class LearnedSegmenter:
             detections=tuple(detections),
             frame_id=color.frame_id,
         )
+
+
+def _depth_support(
+    mask: npt.NDArray[np.bool_], bbox_px: tuple[int, int, int, int], has_depth: npt.NDArray[np.bool_]
+) -> float:
+    """Share of a mask's pixels with valid depth (read inside its box only)."""
+    x0, y0, x1, y1 = bbox_px
+    crop = mask[y0:y1, x0:x1]
+    area = int(np.count_nonzero(crop))
+    return int(np.count_nonzero(crop & has_depth[y0:y1, x0:x1])) / area if area else 0.0
