@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--weights", default="segmenter-v3")
+    parser.add_argument("--weights", default="segmenter-v6")
     args = parser.parse_args(argv)
 
     import torch
