@@ -186,7 +186,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     elif args.resume and not partial.is_file():
         print(f"note: no {partial} to resume from; starting afresh", file=sys.stderr)
-    report = train_segmenter(options)
+    try:
+        report = train_segmenter(options)
+    except KeyboardInterrupt:
+        if partial.is_file():
+            print(
+                f"grasplog: interrupted; the run so far is in {partial}: add --resume to continue it",
+                file=sys.stderr,
+            )
+            return 130
+        raise
     print(report.summary())
     return EXIT_OK
 

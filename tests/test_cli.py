@@ -122,3 +122,31 @@ def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest
     out.with_suffix(".partial.pt").write_bytes(b"left by an older run")
     assert main([*args, "-o", str(out)]) == 0
     assert "add --resume to continue it" in capsys.readouterr().err
+
+
+def test_an_interrupted_training_says_how_to_resume(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from grasplog.datasets import training
+
+    real = training.augment_sample
+    calls = 0
+
+    def ctrl_c_in_epoch_2(*args: object, **kwargs: object) -> object:
+        nonlocal calls
+        calls += 1
+        if calls > 2:  # two scenes an epoch: Ctrl-C during the second
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    out = tmp_path / "seg.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "3", "--threads", "1", "--input-width", "64"]
+    monkeypatch.setattr(training, "augment_sample", ctrl_c_in_epoch_2)
+    assert main([*args, "-o", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith(  # after what is left of the progress bar
+        f"grasplog: interrupted; the run so far is in {out.with_suffix('.partial.pt')}: add --resume to continue it"
+    )
+    monkeypatch.undo()
+    assert main([*args, "--resume", "-o", str(out)]) == 0
+    assert "resumed at epoch 1" in capsys.readouterr().out
