@@ -362,6 +362,35 @@ def test_vote_merging_rejoins_pieces_that_vote_for_one_centre() -> None:
     assert len(decode_outputs(spec, two_centres, frame_width=120, frame_height=60, params=on)) == 2
 
 
+def test_vote_into_joins_a_small_piece_that_votes_for_a_bigger_instance() -> None:
+    spec = replace(SMALL, head="core")
+    fg = np.zeros((30, 60), bool)
+    fg[5:25, 2:40] = True  # a big body ...
+    fg[12:18, 40:48] = True  # ... and a small piece at its side
+    core = np.zeros((30, 60), np.float32)
+    core[8:22, 6:36] = 0.9
+    core[13:17, 42:46] = 0.9
+    centres = np.full(60, 20.0, np.float32)  # every pixel votes for the body's centre
+    raw = _with_votes(_core_logits(core, fg), spec, centres, 15.0)
+    off = DecodeParams(grouping="core", min_area_px=10)
+    assert len(decode_outputs(spec, raw, frame_width=120, frame_height=60, params=off)) == 2
+    (joined,) = decode_outputs(
+        spec, raw, frame_width=120, frame_height=60, params=replace(off, vote_into=True)
+    )
+    assert joined.mask.sum() == pytest.approx(4 * fg.sum(), rel=0.05)
+    # two touching objects of one size: the left one's votes land on the right one, no merge
+    fg2 = np.zeros((30, 60), bool)
+    fg2[10:20, 2:58] = True
+    core2 = np.zeros((30, 60), np.float32)
+    core2[12:18, 4:27] = 0.9
+    core2[12:18, 33:56] = 0.9
+    raw2 = _with_votes(_core_logits(core2, fg2), spec, np.full(60, 45.0, np.float32), 15.0)
+    assert (
+        len(decode_outputs(spec, raw2, frame_width=120, frame_height=60, params=replace(off, vote_into=True)))
+        == 2
+    )
+
+
 def test_plane_depth_feature_reads_the_height_map() -> None:
     spec = replace(SMALL, depth_feature="plane")
     rgb = np.zeros((48, 64, 3), np.uint8)

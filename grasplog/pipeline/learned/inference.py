@@ -24,7 +24,7 @@ network has one).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Final, Literal
 
 import cv2
 import numpy as np
@@ -76,6 +76,10 @@ class DecodeParams:
             pixels' mean votes for the object centre (pixel + offset) lie within this many
             frame pixels of each other (0 = never): the pieces of one object vote for one
             centre, two touching objects for two.
+        vote_into: With ``core``, an instance whose pixels' mean vote lands on another
+            instance merges into it if it does not touch it or is at most a quarter of
+            its area (a piece of a box's side cut off from the box still votes for the
+            box's centre).
     """
 
     fg_threshold: float = 0.5
@@ -90,6 +94,7 @@ class DecodeParams:
     min_seed_px: int = 2
     seam_core: float = 0.0
     vote_merge_px: float = 0.0
+    vote_into: bool = False
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -256,8 +261,17 @@ def _core_labels(
     seed_region = np.zeros(len(big) + 1, np.int32)
     seed_region[seed_labels[seed_mask]] = regions[seed_mask]
     labels[regions != seed_region[labels]] = 0
-    if (params.seam_core > 0 or (votes is not None and vote_merge > 0)) and len(big) > 1:
-        labels, peak = _merge_seams(labels, core, peak, params.seam_core, votes=votes, vote_merge=vote_merge)
+    by_votes = votes is not None and (vote_merge > 0 or params.vote_into)
+    if (params.seam_core > 0 or by_votes) and len(big) > 1:
+        labels, peak = _merge_seams(
+            labels,
+            core,
+            peak,
+            params.seam_core,
+            votes=votes,
+            vote_merge=vote_merge,
+            vote_into=params.vote_into,
+        )
     return labels, peak[1:]
 
 
@@ -322,6 +336,10 @@ def _merge_pairs(
     return renumber[roots][labels], merged_peak
 
 
+#: With ``vote_into``, a touching instance merges into one at least this many times its area.
+_VOTE_INTO_AREA_RATIO: Final = 4
+
+
 def _merge_seams(
     labels: npt.NDArray[np.int32],
     core: npt.NDArray[np.float32],
@@ -330,22 +348,42 @@ def _merge_seams(
     *,
     votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
     vote_merge: float = 0.0,
+    vote_into: bool = False,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Merge neighbouring labels whose shared seam has a mean core of at least
     ``seam_core`` (0 = not by seam), or whose pixels' mean votes (``votes``: h×w vote
     rows and columns) lie within ``vote_merge`` output pixels of each other (0 = not by
-    votes). ``peak`` (index 0 unused) becomes each merged instance's largest seed peak."""
+    votes), and with ``vote_into`` any label whose mean vote lands on another label.
+    ``peak`` (index 0 unused) becomes each merged instance's largest seed peak."""
     n = len(peak) - 1
     lo, hi, mean = _seam_pairs(labels, core, n)
     merge = np.zeros(lo.size, bool)
     if seam_core > 0:
         merge |= mean >= seam_core
-    if votes is not None and vote_merge > 0 and lo.size:
-        flat = labels.reshape(-1)
-        count = np.maximum(np.bincount(flat, minlength=n + 1), 1)
-        vy = np.bincount(flat, weights=votes[0].reshape(-1), minlength=n + 1) / count
-        vx = np.bincount(flat, weights=votes[1].reshape(-1), minlength=n + 1) / count
+    if votes is None or (vote_merge <= 0 and not vote_into):
+        return _merge_pairs(labels, peak, lo[merge], hi[merge])
+    flat = labels.reshape(-1)
+    count = np.maximum(np.bincount(flat, minlength=n + 1), 1)
+    vy = np.bincount(flat, weights=votes[0].reshape(-1), minlength=n + 1) / count
+    vx = np.bincount(flat, weights=votes[1].reshape(-1), minlength=n + 1) / count
+    if vote_merge > 0:
         merge |= np.hypot(vy[lo] - vy[hi], vx[lo] - vx[hi]) <= vote_merge
+    if vote_into:
+        # a piece whose pixels, on average, point into another instance is part of it
+        # when it is apart from it or much smaller (two touching bottles of one size
+        # are left to vote_merge_px)
+        h, w = labels.shape
+        own = np.arange(1, n + 1)
+        rows = np.clip(np.rint(vy[1:]), 0, h - 1).astype(np.int64)
+        cols = np.clip(np.rint(vx[1:]), 0, w - 1).astype(np.int64)
+        into = labels[rows, cols].astype(np.int64)
+        a, b = np.minimum(own, into), np.maximum(own, into)
+        touching = np.isin(a * (n + 1) + b, lo * (n + 1) + hi)
+        much_bigger = count[into] >= _VOTE_INTO_AREA_RATIO * count[own]
+        other = (into > 0) & (into != own) & (~touching | much_bigger)
+        lo = np.concatenate([lo[merge], a[other]])
+        hi = np.concatenate([hi[merge], b[other]])
+        return _merge_pairs(labels, peak, lo, hi)
     return _merge_pairs(labels, peak, lo[merge], hi[merge])
 
 
@@ -408,7 +446,7 @@ def decode_outputs(
         core = torch.sigmoid(out["core"][0, 0]).numpy()
         votes = None
         vote_merge = params.vote_merge_px * w / frame_width  # frame pixels -> output pixels
-        if vote_merge > 0:
+        if vote_merge > 0 or params.vote_into:
             shift = (out["offset"][0] * spec.offset_scale).numpy()
             votes = (
                 (np.arange(h, dtype=np.float32)[:, None] + shift[1]).astype(np.float32),

@@ -59,6 +59,8 @@ class LearnedSegmentConfig:
     """With core: seeds smaller than this (network output pixels) are ignored."""
     vote_merge_px: float = 20.0
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
+    vote_into: bool = False
+    """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or a quarter of its size or less (a piece cut off a box still votes for the box's centre; off: it also merges a half-hidden bottle into the one on top, stacked AP50 -0.03)."""
     min_depth_support: float = 0.2
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
     seam_core: float = 0.0
@@ -158,6 +160,7 @@ class LearnedSegmenter:
             min_seed_px=config.min_seed_px,
             seam_core=config.seam_core,
             vote_merge_px=config.vote_merge_px,
+            vote_into=config.vote_into,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
