@@ -72,10 +72,10 @@ def bench_scenario(seed: int) -> str:
     return str(rng.choice(list(SCENARIOS), p=[0.30, 0.25, 0.25, 0.20]))
 
 
-def eval_seeds(n: int) -> list[int]:
-    """The first ``n`` bench-v1 seeds from EVAL_SEED_BASE with a held-out table finish."""
+def eval_seeds(n: int, *, first: int = EVAL_SEED_BASE) -> list[int]:
+    """The first ``n`` bench-v1 seeds from ``first`` (EVAL_SEED_BASE) with a held-out table finish."""
     seeds: list[int] = []
-    seed = EVAL_SEED_BASE
+    seed = first
     while len(seeds) < n:
         if scene_spec("bench-v1", seed=seed).background in HELD_OUT_BACKGROUNDS:
             seeds.append(seed)

@@ -39,13 +39,13 @@ from segmenter_accuracy import (
     SCENARIOS,
     Segment,
     build_segmenter,
+    eval_seeds,
     evaluate,
     evaluate_real,
     print_tables,
 )
 
-from grasplog.datasets.presets import scene_spec
-from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS
+from grasplog.datasets.training import EVAL_SEED_BASE
 
 #: Validation seeds start here: above every seed segmenter_accuracy.py evaluates on.
 VALIDATION_SEED_BASE = EVAL_SEED_BASE + 1_000_000
@@ -53,13 +53,7 @@ VALIDATION_SEED_BASE = EVAL_SEED_BASE + 1_000_000
 
 def validation_seeds(n: int) -> list[int]:
     """The first ``n`` bench-v1 seeds from VALIDATION_SEED_BASE with a held-out table finish."""
-    seeds: list[int] = []
-    seed = VALIDATION_SEED_BASE
-    while len(seeds) < n:
-        if scene_spec("bench-v1", seed=seed).background in HELD_OUT_BACKGROUNDS:
-            seeds.append(seed)
-        seed += 1
-    return seeds
+    return eval_seeds(n, first=VALIDATION_SEED_BASE)
 
 
 def parse_grid(items: Sequence[str]) -> list[tuple[str, ...]]:

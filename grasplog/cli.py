@@ -178,7 +178,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         show_progress=True,
         resume=args.resume,
     )
-    partial = options.output.with_suffix(".partial.pt")
+    partial = options.partial_path
     if partial.is_file() and not args.resume:
         print(
             f"note: {partial} (an interrupted run) will be overwritten; add --resume to continue it",

@@ -274,6 +274,11 @@ class TrainOptions:
     extra_meta: dict[str, Any] = field(default_factory=dict)
     resume: bool = False
 
+    @property
+    def partial_path(self) -> Path:
+        """Where the run keeps its state between epochs (``W.pt`` → ``W.partial.pt``)."""
+        return self.output.with_suffix(".partial.pt")
+
     def validate(self) -> None:
         if self.scenes < 1 or self.epochs < 1 or self.batch_size < 1 or self.threads < 1:
             msg = f"--scenes, --epochs, batch size and --threads must all be >= 1, got {self.scenes}, {self.epochs}, {self.batch_size}, {self.threads}"
@@ -489,7 +494,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         return options.learning_rate * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
 
     metrics_path = options.output.with_suffix(".metrics.jsonl")
-    partial_path = options.output.with_suffix(".partial.pt")
+    partial_path = options.partial_path
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     cache: list[TrainingSample | None] = [None] * options.scenes
     epoch_losses: list[float] = []
