@@ -175,6 +175,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         replace_background=not args.no_background_replacement,
         instance_weights=args.instance_weights,
         class_weights=not args.no_class_weights,
+        vary_camera=args.vary_camera,
         show_progress=True,
         resume=args.resume,
     )
@@ -432,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--instance-weights",
         action="store_true",
         help="weigh the loss by instance size and mask boundary (small objects and edges count more)",
+    )
+    p.add_argument(
+        "--vary-camera",
+        action="store_true",
+        help="draw the camera pose per scene (tilted up to 55°, 0.45-0.70 m away) instead of the cell's default view",
     )
     p.add_argument(
         "--no-class-weights",

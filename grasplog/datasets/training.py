@@ -46,7 +46,7 @@ from grasplog.errors import DatasetError, InputError
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.model import ModelSpec
-    from grasplog.types import CameraMount
+    from grasplog.types import CameraMount, Matrix4
 
 __all__ = [
     "EVAL_SEED_BASE",
@@ -64,6 +64,8 @@ __all__ = [
     "toy_scene_factory",
     "train_scene_seed",
     "train_segmenter",
+    "varied_T_world_from_camera",
+    "varied_camera_scene_factory",
 ]
 
 #: Scene seeds from here on are reserved for evaluation (never drawn in training).
@@ -158,13 +160,17 @@ def sample_from_scene(scene: Any, spec: ModelSpec) -> TrainingSample:
     return TrainingSample(rgb=rgb, depth_mm=depth_mm, ids=ids, classes=classes, height_mm=height_mm)
 
 
-def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
+def synthetic_scene_factory(
+    seed: int, preset: str, spec: ModelSpec, *, vary_camera: bool = False
+) -> TrainingSample:
     """The default factory: a 640×480 synthetic scene, reduced to the spec's input size.
 
     The table finish is one of :data:`TRAIN_BACKGROUNDS` (a preset's draw outside them is
     replaced, deterministically from the seed): the others are kept unseen for the
     benchmarks. Camera (D435 or L515) and mount (fixed, or on the arm for a quarter of
-    the scenes) vary with the seed.
+    the scenes) vary with the seed; with ``vary_camera`` the camera pose does too
+    (:func:`varied_T_world_from_camera`, from a generator of its own, so every other draw
+    is the default factory's).
     """
     import dataclasses
 
@@ -181,7 +187,46 @@ def synthetic_scene_factory(seed: int, preset: str, spec: ModelSpec) -> Training
     if scene_spec_.background not in TRAIN_BACKGROUNDS:
         background = TRAIN_BACKGROUNDS[int(rng.integers(len(TRAIN_BACKGROUNDS)))]
         scene_spec_ = dataclasses.replace(scene_spec_, background=background)
+    if vary_camera:
+        scene_spec_ = dataclasses.replace(
+            scene_spec_,
+            T_world_from_camera=varied_T_world_from_camera(np.random.default_rng((seed, 13)), mount),
+        )
     return sample_from_scene(render_scene(scene_spec_), spec)
+
+
+def varied_camera_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
+    """:func:`synthetic_scene_factory` with the camera pose drawn per scene
+    (:func:`varied_T_world_from_camera`): ``grasplog train segmenter --vary-camera``."""
+    return synthetic_scene_factory(seed, preset, spec, vary_camera=True)
+
+
+def varied_T_world_from_camera(rng: np.random.Generator, mount: CameraMount) -> Matrix4:  # noqa: N802
+    """A camera pose around the mount's default, for training on views the cell's default
+    never shows (a real camera beside the table sees objects' sides: the RealSense
+    captures in ``tests/data`` look at the table about 40-50° from straight down).
+
+    A third of the draws keep the default pose. The others look at a point within 4 cm
+    of the workspace centre from 0.45-0.70 m (fixed mount; 0.35-0.55 m on the hand),
+    tilted 0-55° (0-20° on the hand) from straight down, from any side.
+    """
+    from grasplog.datasets.spec import WORKSPACE_CENTER_M, default_T_world_from_camera, look_at
+
+    if rng.random() < 1 / 3:
+        return default_T_world_from_camera(mount)
+    hand = mount == "hand"
+    distance_m = float(rng.uniform(0.35, 0.55) if hand else rng.uniform(0.45, 0.70))
+    tilt = math.radians(float(rng.uniform(0.0, 20.0 if hand else 55.0)))
+    azimuth = float(rng.uniform(0.0, 2 * math.pi))
+    cx, cy = WORKSPACE_CENTER_M
+    tx, ty = cx + float(rng.uniform(-0.04, 0.04)), cy + float(rng.uniform(-0.04, 0.04))
+    horizontal_m = distance_m * math.sin(tilt)
+    eye = (
+        tx - horizontal_m * math.cos(azimuth),
+        ty - horizontal_m * math.sin(azimuth),
+        distance_m * math.cos(tilt),
+    )
+    return look_at(eye_m=eye, target_m=(tx, ty, 0.0))
 
 
 def toy_scene_factory(seed: int, preset: str, spec: ModelSpec) -> TrainingSample:
@@ -250,6 +295,8 @@ class TrainOptions:
         spec: Network architecture and class lists (None = the default spec).
         scene_factory: Where samples come from (None = the synthetic cell).
         log_every: Steps between metrics-log lines.
+        vary_camera: Draw the camera pose per scene (:func:`varied_T_world_from_camera`)
+            instead of the mount's default; only with the synthetic cell.
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
     """
@@ -273,6 +320,7 @@ class TrainOptions:
     log_every: int = 10
     extra_meta: dict[str, Any] = field(default_factory=dict)
     resume: bool = False
+    vary_camera: bool = False
 
     @property
     def partial_path(self) -> Path:
@@ -285,6 +333,9 @@ class TrainOptions:
             raise InputError(msg)
         if self.scenes >= 1_000_000:
             msg = f"--scenes must be below 1000000 (scene seeds are seed*1e6 + index), got {self.scenes}"
+            raise InputError(msg)
+        if self.vary_camera and self.scene_factory is not None:
+            msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
             raise InputError(msg)
         if self.output.suffix not in (".pt", ".pth"):
             msg = f"the weights file must end in .pt, got {self.output}; for example -o seg.pt"
@@ -473,7 +524,9 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     from grasplog.progress import progress
 
     spec = options.spec if options.spec is not None else ModelSpec()
-    factory = options.scene_factory if options.scene_factory is not None else synthetic_scene_factory
+    factory = options.scene_factory
+    if factory is None:
+        factory = varied_camera_scene_factory if options.vary_camera else synthetic_scene_factory
     torch.set_num_threads(options.threads)
     torch.use_deterministic_algorithms(True)
     started = time.perf_counter()
@@ -715,5 +768,6 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         # only when on, so runs without it keep the bytes of files made before it existed
         **({"instance_weights": True} if options.instance_weights else {}),
         **({"class_weights": False} if not options.class_weights else {}),
+        **({"vary_camera": True} if options.vary_camera else {}),
         **options.extra_meta,
     }

@@ -246,3 +246,51 @@ def test_resume_refuses_a_partial_file_without_training_state(tmp_path: Path) ->
     save_checkpoint(tmp_path / "w.partial.pt", spec=SPEC, state_dict=model.state_dict(), meta={"epoch": 0})
     with pytest.raises(InputError, match="no training state"):
         train_segmenter(_options(tmp_path / "w.pt", epochs=2, resume=True))
+
+
+def test_varied_camera_poses_keep_to_their_documented_ranges() -> None:
+    from grasplog.datasets.spec import WORKSPACE_CENTER_M, default_T_world_from_camera
+    from grasplog.datasets.training import varied_T_world_from_camera
+
+    for mount, max_tilt_deg, (near_m, far_m) in (("fixed", 55.0, (0.45, 0.70)), ("hand", 20.0, (0.35, 0.55))):
+        rng = np.random.default_rng(7)
+        poses = [varied_T_world_from_camera(rng, mount) for _ in range(300)]  # type: ignore[arg-type]
+        default = default_T_world_from_camera(mount)  # type: ignore[arg-type]
+        varied = [T for T in poses if not np.allclose(T, default)]
+        assert 0.55 < len(varied) / len(poses) < 0.78, "a third of the draws keep the default pose"
+        tilts, hits = [], []
+        for T in varied:
+            assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
+            eye, axis = T[:3, 3], T[:3, 2]
+            tilts.append(np.degrees(np.arccos(-axis[2])))
+            s = -eye[2] / axis[2]  # where the optical axis meets the table
+            hits.append(eye + s * axis)
+            assert near_m - 1e-9 <= s <= far_m + 1e-9
+        assert min(tilts) >= 0.0
+        assert max(tilts) <= max_tilt_deg + 1e-6
+        assert max(tilts) > 0.8 * max_tilt_deg, "the range is drawn, not a corner of it"
+        off_m = np.abs(np.asarray(hits)[:, :2] - np.asarray(WORKSPACE_CENTER_M))
+        assert off_m.max() <= 0.04 + 1e-9
+    again = varied_T_world_from_camera(np.random.default_rng(7), "fixed")
+    assert np.array_equal(again, varied_T_world_from_camera(np.random.default_rng(7), "fixed"))
+
+
+def test_the_varied_factory_shows_the_same_scene_from_another_view() -> None:
+    from grasplog.datasets.training import synthetic_scene_factory, varied_camera_scene_factory
+
+    spec = ModelSpec(input_width=160)
+    seed = next(s for s in range(20) if np.random.default_rng((s, 13)).random() >= 1 / 3)
+    plain = synthetic_scene_factory(seed, "isolated", spec)
+    varied = varied_camera_scene_factory(seed, "isolated", spec)
+    assert sorted(plain.classes.values()) == sorted(varied.classes.values())
+    assert plain.rgb.shape == varied.rgb.shape
+    assert not np.array_equal(plain.ids, varied.ids)
+
+
+def test_vary_camera_is_recorded_and_needs_the_synthetic_cell(tmp_path: Path) -> None:
+    from grasplog.datasets.training import _options_dict
+
+    assert _options_dict(replace(_options(tmp_path / "w.pt"), vary_camera=True))["vary_camera"] is True
+    assert "vary_camera" not in _options_dict(_options(tmp_path / "w.pt"))
+    with pytest.raises(InputError, match="scene_factory"):
+        train_segmenter(_options(tmp_path / "w.pt", vary_camera=True))
