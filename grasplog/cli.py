@@ -437,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--vary-camera",
         action="store_true",
-        help="draw the camera pose per scene (tilted up to 55°, 0.45-0.70 m away) instead of the cell's default view",
+        help="draw the camera pose per scene (tilted up to 65°, 0.45-0.70 m away) instead of the cell's default view",
     )
     p.add_argument(
         "--no-class-weights",

@@ -204,11 +204,12 @@ def varied_camera_scene_factory(seed: int, preset: str, spec: ModelSpec) -> Trai
 def varied_T_world_from_camera(rng: np.random.Generator, mount: CameraMount) -> Matrix4:  # noqa: N802
     """A camera pose around the mount's default, for training on views the cell's default
     never shows (a real camera beside the table sees objects' sides: the RealSense
-    captures in ``tests/data`` look at the table about 40-50° from straight down).
+    captures in ``tests/data`` look at the table 62° from straight down, from 0.64 m
+    along the optical axis).
 
     A third of the draws keep the default pose. The others look at a point within 4 cm
     of the workspace centre from 0.45-0.70 m (fixed mount; 0.35-0.55 m on the hand),
-    tilted 0-55° (0-20° on the hand) from straight down, from any side.
+    tilted 0-65° (0-20° on the hand) from straight down, from any side.
     """
     from grasplog.datasets.spec import WORKSPACE_CENTER_M, default_T_world_from_camera, look_at
 
@@ -216,7 +217,7 @@ def varied_T_world_from_camera(rng: np.random.Generator, mount: CameraMount) -> 
         return default_T_world_from_camera(mount)
     hand = mount == "hand"
     distance_m = float(rng.uniform(0.35, 0.55) if hand else rng.uniform(0.45, 0.70))
-    tilt = math.radians(float(rng.uniform(0.0, 20.0 if hand else 55.0)))
+    tilt = math.radians(float(rng.uniform(0.0, 20.0 if hand else 65.0)))
     azimuth = float(rng.uniform(0.0, 2 * math.pi))
     cx, cy = WORKSPACE_CENTER_M
     tx, ty = cx + float(rng.uniform(-0.04, 0.04)), cy + float(rng.uniform(-0.04, 0.04))

@@ -252,7 +252,7 @@ def test_varied_camera_poses_keep_to_their_documented_ranges() -> None:
     from grasplog.datasets.spec import WORKSPACE_CENTER_M, default_T_world_from_camera
     from grasplog.datasets.training import varied_T_world_from_camera
 
-    for mount, max_tilt_deg, (near_m, far_m) in (("fixed", 55.0, (0.45, 0.70)), ("hand", 20.0, (0.35, 0.55))):
+    for mount, max_tilt_deg, (near_m, far_m) in (("fixed", 65.0, (0.45, 0.70)), ("hand", 20.0, (0.35, 0.55))):
         rng = np.random.default_rng(7)
         poses = [varied_T_world_from_camera(rng, mount) for _ in range(300)]  # type: ignore[arg-type]
         default = default_T_world_from_camera(mount)  # type: ignore[arg-type]
