@@ -100,15 +100,17 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
 
     out = tmp_path / "seg.pt"
     args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1", "--input-width", "64"]
-    assert main([*args, "--instance-weights", "-o", str(out)]) == 0
+    assert main([*args, "--instance-weights", "--vary-camera", "-o", str(out)]) == 0
     checkpoint = load_checkpoint(out)
     assert checkpoint.spec.depth_feature == "plane"
     assert checkpoint.spec.input_width == 64
     assert checkpoint.meta["options"]["instance_weights"] is True
+    assert checkpoint.meta["options"]["vary_camera"] is True
     assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0
     checkpoint = load_checkpoint(out)
     assert checkpoint.spec.depth_feature == "median"
     assert "instance_weights" not in checkpoint.meta["options"]
+    assert "vary_camera" not in checkpoint.meta["options"]
 
 
 def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
