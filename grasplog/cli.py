@@ -176,6 +176,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         instance_weights=args.instance_weights,
         class_weights=not args.no_class_weights,
         vary_camera=args.vary_camera,
+        scale_augment=not args.no_scale_augment,
         show_progress=True,
         resume=args.resume,
     )
@@ -433,6 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--instance-weights",
         action="store_true",
         help="weigh the loss by instance size and mask boundary (small objects and edges count more)",
+    )
+    p.add_argument(
+        "--no-scale-augment",
+        action="store_true",
+        help="augment without rescaling: an object's size in pixels stays a cue to its kind",
     )
     p.add_argument(
         "--vary-camera",

@@ -298,6 +298,9 @@ class TrainOptions:
         log_every: Steps between metrics-log lines.
         vary_camera: Draw the camera pose per scene (:func:`varied_T_world_from_camera`)
             instead of the mount's default; only with the synthetic cell.
+        scale_augment: With ``augment``, rescale images (0.75-1.3×); False keeps each
+            object's size in pixels, a cue to its kind (nuts, washers and a wrench's ring
+            end look alike at any one scale).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
     """
@@ -322,6 +325,7 @@ class TrainOptions:
     extra_meta: dict[str, Any] = field(default_factory=dict)
     resume: bool = False
     vary_camera: bool = False
+    scale_augment: bool = True
 
     @property
     def partial_path(self) -> Path:
@@ -416,8 +420,13 @@ def augment_sample(
     augment: bool,
     replace_background: bool,
     crop_px: tuple[int, int],
+    scale: bool = True,
 ) -> TrainingSample:
-    """One random augmentation + crop of a sample (labels transformed with the pixels)."""
+    """One random augmentation + crop of a sample (labels transformed with the pixels).
+
+    ``scale=False`` keeps the image scale (the draw is still made, so every later draw
+    is the same): an object's size in pixels then stays a cue to its kind.
+    """
     rgb, depth, ids, height = sample.rgb, sample.depth_mm, sample.ids, sample.height_mm
     h, w = ids.shape
     if replace_background and rng.random() < 0.8:
@@ -427,8 +436,9 @@ def augment_sample(
         rgb = np.clip(alpha * rgb + (1 - alpha) * bg, 0, 255).astype(np.uint8)
     if augment:
         angle_deg = rng.uniform(-180, 180)
-        scale = rng.uniform(0.75, 1.3)
-        M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, scale)
+        drawn_scale = rng.uniform(0.75, 1.3)  # drawn either way, so later draws stay the same
+        factor = drawn_scale if scale else 1.0
+        M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, factor)
         if rng.random() < 0.5:  # horizontal flip folded into the affine
             M = np.array([[-1.0, 0.0, w - 1.0], [0.0, 1.0, 0.0]]) @ np.vstack([M, [0, 0, 1]])
         # Pixels that come from outside the frame become plain table (its median colour
@@ -602,6 +612,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                         augment=options.augment,
                         replace_background=options.replace_background,
                         crop_px=options.crop_px,
+                        scale=options.scale_augment,
                     )
                     inputs.append(_network_input(spec, sample))
                     out_size = (_half(sample.ids.shape[1]), _half(sample.ids.shape[0]))
@@ -770,5 +781,6 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         **({"instance_weights": True} if options.instance_weights else {}),
         **({"class_weights": False} if not options.class_weights else {}),
         **({"vary_camera": True} if options.vary_camera else {}),
+        **({"scale_augment": False} if not options.scale_augment else {}),
         **options.extra_meta,
     }

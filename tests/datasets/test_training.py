@@ -294,3 +294,41 @@ def test_vary_camera_is_recorded_and_needs_the_synthetic_cell(tmp_path: Path) ->
     assert "vary_camera" not in _options_dict(_options(tmp_path / "w.pt"))
     with pytest.raises(InputError, match="scene_factory"):
         train_segmenter(_options(tmp_path / "w.pt", vary_camera=True))
+
+
+def test_augmentation_without_scaling_keeps_object_sizes_and_the_other_draws() -> None:
+    sample = _sample()
+    areas = np.bincount(sample.ids.ravel())[1:]
+    crop = (sample.ids.shape[1], sample.ids.shape[0])
+    kept, scaled = [], []
+    for k in range(12):
+        plain = augment_sample(
+            sample,
+            np.random.default_rng(k),
+            augment=True,
+            replace_background=False,
+            crop_px=crop,
+            scale=False,
+        )
+        rescaled = augment_sample(
+            sample, np.random.default_rng(k), augment=True, replace_background=False, crop_px=crop
+        )
+        for out, into in ((plain, kept), (rescaled, scaled)):
+            got = np.bincount(out.ids.ravel(), minlength=len(areas) + 1)[1:]
+            whole = [i for i in range(len(areas)) if got[i] > 0 and not _touches_border(out.ids == i + 1)]
+            into.extend(got[i] / areas[i] for i in whole)
+    assert kept
+    assert np.allclose(kept, 1.0, atol=0.08), "rotation and flip keep an object's area"
+    assert np.ptp(scaled) > 0.4, "scaling by 0.75-1.3 changes it"
+
+
+def _touches_border(mask: np.ndarray) -> bool:
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+def test_scale_augment_off_is_recorded_and_changes_the_run(tmp_path: Path) -> None:
+    plain = train_segmenter(_options(tmp_path / "a.pt", epochs=1))
+    fixed = train_segmenter(_options(tmp_path / "b.pt", epochs=1, scale_augment=False))
+    assert plain.sha256 != fixed.sha256
+    assert load_checkpoint(fixed.output).meta["options"]["scale_augment"] is False
+    assert "scale_augment" not in load_checkpoint(plain.output).meta["options"]
