@@ -300,7 +300,8 @@ def test_augmentation_without_scaling_keeps_object_sizes_and_the_other_draws() -
     sample = _sample()
     areas = np.bincount(sample.ids.ravel())[1:]
     crop = (sample.ids.shape[1], sample.ids.shape[0])
-    kept, scaled = [], []
+    kept: list[float] = []
+    scaled: list[float] = []
     for k in range(12):
         plain = augment_sample(
             sample,
