@@ -295,7 +295,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--scenes", type=int, default=200)
-    parser.add_argument("--weights", default="segmenter-v6", help="shipped weights name or a .pt file")
+    parser.add_argument("--weights", default="segmenter-v7", help="shipped weights name or a .pt file")
     parser.add_argument("--ablation", nargs="*", default=[], metavar="W.pt", help="extra weights to compare")
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)

@@ -11,7 +11,7 @@ processes hold the core. The load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v6]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v7]
 
 The last line printed is one JSON object.
 """
@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--weights", default="segmenter-v6")
+    parser.add_argument("--weights", default="segmenter-v7")
     args = parser.parse_args(argv)
 
     import torch

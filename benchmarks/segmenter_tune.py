@@ -14,7 +14,7 @@ beside it, and a setting that loses one of them (IoU < 0.5) is never chosen.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v6 --scenes 100 \\
+    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v7 --scenes 100 \\
         --grid segment.core_threshold=0.3,0.4,0.5 --grid segment.seam_core=0,0.3
 
 The last line printed is one JSON object: the best setting, its score, and the score of
@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--weights", default="segmenter-v6", help="shipped weights name or a .pt file")
+    parser.add_argument("--weights", default="segmenter-v7", help="shipped weights name or a .pt file")
     parser.add_argument("--scenes", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(

@@ -242,19 +242,18 @@ def test_building_the_default_pipeline_does_not_import_torch() -> None:
 
 
 @pytest.mark.slow
-def test_shipped_segmenter_finds_isolated_objects_at_its_measured_recall() -> None:
-    """A regression guard at the shipped model's measured level, not the issue's target.
+def test_shipped_segmenter_finds_every_isolated_object() -> None:
+    """Issue 5: the learned segmenter finds every isolated object of a handful of scenes.
 
-    segmenter-v6 finds 12 of the 14 objects of these scenes at mask IoU >= 0.5
-    (segmenter-v3 found 11, segmenter-v2 4); it misses a ruler (IoU 0.39) and a screw
-    (0.40). Issue 5 asks for every one. Raise ``found_at_least`` when a retrained model
-    ships.
+    segmenter-v7 (the default weights) finds all 14 objects of these scenes at mask IoU
+    >= 0.5; segmenter-v6 found 12 (it missed a ruler, IoU 0.39, and a screw, 0.40),
+    segmenter-v3 11, segmenter-v2 4.
     """
     from grasplog.datasets.synthetic import make_scene
     from grasplog.datasets.training import EVAL_SEED_BASE
     from grasplog.replay.metrics import mask_iou_matrix
 
-    found_at_least = 12
+    found_at_least = 14
     seg = LearnedSegmenter(LearnedSegmentConfig(), StageContext(threads=1))
     found, total = 0, 0
     for seed in range(EVAL_SEED_BASE, EVAL_SEED_BASE + 6):

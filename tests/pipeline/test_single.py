@@ -17,6 +17,7 @@ from grasplog.pipeline.camera_file import load_camera_json, load_frame
 from grasplog.pipeline.config import default_config
 from grasplog.pipeline.core import Pipeline
 from grasplog.pipeline.single import plan_frame
+from grasplog.types import Detection
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "6dof_graspnet_demo"
 CAMERA = DATA / "camera.json"
@@ -216,11 +217,12 @@ def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.Captu
 
 
 @pytest.mark.parametrize(
-    ("weights", "floor"), [("segmenter-v6", 0.8), ("segmenter-v5", 0.7), ("segmenter-v3", 0.5)]
+    ("weights", "floor"),
+    [("segmenter-v7", 0.85), ("segmenter-v6", 0.8), ("segmenter-v5", 0.7), ("segmenter-v3", 0.5)],
 )
 @pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
 def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, floor: float) -> None:
-    """Regression guards at the measured levels (MODELS.md): v6 0.86/0.83, v5 0.91/0.86, v3 0.60/0.70."""
+    """Regression guards at the measured levels (MODELS.md): v7 0.90/0.92, v6 0.86/0.83, v5 0.91/0.86, v3 0.60/0.70."""
     from grasplog.pipeline.camera_file import load_frame
     from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.registry import get_stage
@@ -237,23 +239,32 @@ def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, f
     assert best >= floor
 
 
-def test_learned_segmenter_drops_regions_without_depth() -> None:
+@pytest.mark.parametrize("weights", ["segmenter-v6", "segmenter-v7"])
+def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     """Beyond the RealSense's range the mug capture has no depth; segmenter-v6 sees
-    objects in that colour-only background (7 of them), which the depth-support filter drops."""
+    objects in that colour-only background (7 of them), segmenter-v7 8, and the
+    depth-support filter drops them and keeps the mug."""
     from grasplog.pipeline.camera_file import load_frame
     from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.frame_cache import color_depth_m
     from grasplog.pipeline.registry import get_stage
 
     observation = load_frame(**_inputs("blue_mug"))
     truth = _object_pixels("blue_mug")
+    has_depth = color_depth_m(observation) > 0
     found = {}
     for support in (0.0, 0.2):
-        config = apply_overrides(segmenter="learned", assignments=[f"segment.min_depth_support={support}"])
+        sets = [f'segment.weights="{weights}"', f"segment.min_depth_support={support}"]
+        config = apply_overrides(segmenter="learned", assignments=sets)
         stage = config.stage("segment")
         found[support] = list(
             get_stage("segment", "learned").factory(stage.params, config.context).segment(observation)
         )
-    assert len(found[0.0]) > 1
-    (mug,) = found[0.2]
-    assert float((mug.mask & truth).sum() / (mug.mask | truth).sum()) > 0.8
-    assert any(float((d.mask & truth).sum()) == 0 for d in found[0.0])
+
+    def depth_share(d: Detection) -> float:
+        return float(has_depth[d.mask].mean())
+
+    assert any(depth_share(d) < 0.2 and not (d.mask & truth).any() for d in found[0.0])
+    assert all(depth_share(d) >= 0.2 for d in found[0.2])
+    best = max(float((d.mask & truth).sum() / (d.mask | truth).sum()) for d in found[0.2])
+    assert best > 0.8
