@@ -192,6 +192,8 @@ def test_stage_runs_deterministically_and_reports_its_model(tmp_path: Path) -> N
 def test_config_errors(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="score_threshold"):
         apply_overrides(segmenter="learned", assignments=["segment.score_threshold=1.5"])
+    with pytest.raises(ConfigError, match=r"min_height_mm must be in \[0, 100\) mm"):
+        apply_overrides(segmenter="learned", assignments=["segment.min_height_mm=-1"])
     with pytest.raises(ModelError, match="neither shipped"):
         LearnedSegmenter(LearnedSegmentConfig(weights="no-such-model"), StageContext())
     other = replace(SMALL, widths=(4, 8, 8, 8, 16))

@@ -268,3 +268,34 @@ def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     assert all(depth_share(d) >= 0.2 for d in found[0.2])
     best = max(float((d.mask & truth).sum() / (d.mask | truth).sum()) for d in found[0.2])
     assert best > 0.8
+
+
+def test_learned_segmenter_drops_patches_of_table() -> None:
+    """On the real mug frame segmenter-v7 takes a 104-pixel patch of table at the image
+    corner for a ruler; nothing of it stands 2 mm above the table, and the height filter
+    drops it and keeps the mug."""
+    from grasplog.pipeline.camera_file import load_frame
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.registry import get_stage
+    from grasplog.pipeline.table import table_heights_m
+
+    observation = load_frame(**_inputs("blue_mug"))
+    truth = _object_pixels("blue_mug")
+    heights_m = table_heights_m(observation, seed=0)
+    assert heights_m is not None
+    found = {}
+    for min_height_mm in (0.0, 2.0):
+        sets = ['segment.weights="segmenter-v7"', f"segment.min_height_mm={min_height_mm}"]
+        config = apply_overrides(segmenter="learned", assignments=sets)
+        stage = config.stage("segment")
+        found[min_height_mm] = list(
+            get_stage("segment", "learned").factory(stage.params, config.context).segment(observation)
+        )
+
+    def top_mm(d: Detection) -> float:
+        values = heights_m[d.mask]
+        return float(np.percentile(values[np.isfinite(values)], 90)) * 1000.0
+
+    assert any(top_mm(d) < 2.0 and not (d.mask & truth).any() for d in found[0.0])
+    (mug,) = found[2.0]
+    assert float((mug.mask & truth).sum() / (mug.mask | truth).sum()) > 0.85

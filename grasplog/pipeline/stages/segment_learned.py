@@ -63,6 +63,8 @@ class LearnedSegmentConfig:
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or a quarter of its size or less (a piece cut off a box still votes for the box's centre; off: it also merges a half-hidden bottle into the one on top, stacked AP50 -0.03)."""
     min_depth_support: float = 0.2
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
+    min_height_mm: float = 2.0
+    """Instances whose 90th-percentile height above the fitted table plane is below this are dropped (0 = keep all): a patch of table texture taken for an object stands nowhere above it. 2 mm keeps the thinnest synthetic objects (rulers, washers: 2.5 mm); validation scenes lose nothing up to 3 mm."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
@@ -79,6 +81,9 @@ class LearnedSegmentConfig:
             if not 0.0 <= value < 1.0:
                 msg = f"segment.{name} must be in [0, 1), got {value}"
                 raise ConfigError(msg)
+        if not 0.0 <= self.min_height_mm < 100.0:
+            msg = f"segment.min_height_mm must be in [0, 100) mm (0 = no height filter), got {self.min_height_mm}"
+            raise ConfigError(msg)
         if self.vote_merge_px < 0:
             msg = f"segment.vote_merge_px must be >= 0 (0 = no merging by votes), got {self.vote_merge_px}"
             raise ConfigError(msg)
@@ -183,6 +188,10 @@ class LearnedSegmenter:
 
     def forward_raw(self, observation: Observation) -> Any:
         """The network's raw output tensor for an observation (1×C×h×w)."""
+        return self._forward(observation)[0]
+
+    def _forward(self, observation: Observation) -> tuple[Any, npt.NDArray[np.float32] | None]:
+        """(raw output, heights above the table plane or None when not computed)."""
         import torch
 
         from grasplog.pipeline.learned.inference import prepare_input
@@ -202,13 +211,13 @@ class LearnedSegmenter:
             None
         ]
         with torch.inference_mode():
-            return self._model(x.contiguous(memory_format=torch.channels_last))
+            return self._model(x.contiguous(memory_format=torch.channels_last)), height_m
 
     def segment(self, observation: Observation) -> DetectionArray:
         """Instances of the observation, highest score first, ids 1..N."""
         from grasplog.pipeline.learned.inference import decode_outputs
 
-        raw = self.forward_raw(observation)
+        raw, height_m = self._forward(observation)
         color = observation.color
         instances = decode_outputs(
             self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
@@ -218,6 +227,11 @@ class LearnedSegmenter:
             from grasplog.pipeline.frame_cache import color_depth_m
 
             has_depth = color_depth_m(observation) > 0
+        if self.config.min_height_mm > 0 and height_m is None and observation.depth is not None:
+            from grasplog.pipeline.table import table_heights_m
+
+            height_m = table_heights_m(observation, seed=self._seed)
+        min_height_m = self.config.min_height_mm / 1000.0
         detections: list[Detection] = []
         for inst in instances:
             if inst.score < self.config.score_threshold:
@@ -227,6 +241,10 @@ class LearnedSegmenter:
                 and _depth_support(inst.mask, inst.bbox_px, has_depth) < self.config.min_depth_support
             ):
                 continue
+            if min_height_m > 0 and height_m is not None:
+                top_m = _height_p90_m(inst.mask, inst.bbox_px, height_m)
+                if top_m is not None and top_m < min_height_m:
+                    continue
             sub: Subcategory = self.spec.subcategories[inst.subcategory_index]  # type: ignore[assignment]
             detections.append(
                 Detection(
@@ -256,3 +274,13 @@ def _depth_support(
     crop = mask[y0:y1, x0:x1]
     area = int(np.count_nonzero(crop))
     return int(np.count_nonzero(crop & has_depth[y0:y1, x0:x1])) / area if area else 0.0
+
+
+def _height_p90_m(
+    mask: npt.NDArray[np.bool_], bbox_px: tuple[int, int, int, int], height_m: npt.NDArray[np.float32]
+) -> float | None:
+    """90th percentile of a mask's heights above the table (m), None without any valid one."""
+    x0, y0, x1, y1 = bbox_px
+    values = height_m[y0:y1, x0:x1][mask[y0:y1, x0:x1]]
+    values = values[np.isfinite(values)]
+    return float(np.percentile(values, 90)) if values.size else None
