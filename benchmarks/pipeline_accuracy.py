@@ -501,7 +501,9 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--oracle-masks", action="store_true", help="use ground-truth detections")
     parser.add_argument(
-        "--segmenter", default="classical", help="classical (default), learned or torchscript:PATH"
+        "--segmenter",
+        default="learned",
+        help="learned (the default pipeline's), classical or torchscript:PATH",
     )
     parser.add_argument(
         "--set",

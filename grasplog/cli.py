@@ -60,7 +60,9 @@ def _config_args(p: argparse.ArgumentParser, *, segmenter: bool = True) -> None:
         help="override one parameter, TOML-typed (repeatable), e.g. --set refine.kernel_px=5",
     )
     if segmenter:
-        p.add_argument("--segmenter", metavar="NAME", help="classical, learned or torchscript:PATH")
+        p.add_argument(
+            "--segmenter", metavar="NAME", help="learned (the default), classical or torchscript:PATH"
+        )
 
 
 def _resolve(args: argparse.Namespace, base: dict[str, Any] | None = None) -> Any:

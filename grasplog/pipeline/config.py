@@ -39,7 +39,7 @@ __all__ = [
 
 #: The implementation each slot uses unless configured otherwise.
 DEFAULT_IMPLEMENTATIONS: Final[dict[str, str]] = {
-    "segment": "classical",
+    "segment": "learned",
     "classify": "shape",
     "refine": "morphology",
     "depth": "imputation",
@@ -291,11 +291,12 @@ def apply_overrides(
         seg: dict[str, Any] = {"impl": impl}
         if path:
             seg["path"] = path
-        layer: dict[str, Any] = {"segment": seg}
-        if impl != "classical":
-            # A model names its classes; the shape classifier would overwrite them.
-            layer["classify"] = {"impl": "segmenter"}
-        layers.append(layer)
+        # The classifier that goes with each segmenter: your scripted model's classes are
+        # yours (its class map names them); the classical segmenter has none; the shipped
+        # learned model's masks are better than its classes on real frames (it calls the
+        # real mug of tests/data a bottle), so its masks get the shape classifier too.
+        classify = "segmenter" if impl == "torchscript" else "shape"
+        layers.append({"segment": seg, "classify": {"impl": classify}})
     sets = parse_set(assignments)
     if sets:
         layers.append(sets)

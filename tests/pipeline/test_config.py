@@ -172,7 +172,11 @@ def test_any_valid_config_round_trips_through_toml(
             {
                 "pipeline": {"seed": seed},
                 "refine": {"kernel_px": kernel_px, "kernel_shape": shape},
-                "segment": {"height_threshold_mm": threshold_mm, "flat_height_mm": min(threshold_mm, 2.5)},
+                "segment": {
+                    "impl": "classical",
+                    "height_threshold_mm": threshold_mm,
+                    "flat_height_mm": min(threshold_mm, 2.5),
+                },
             }
         ]
     )
@@ -187,13 +191,26 @@ def test_every_registered_default_stage_builds() -> None:
         assert isinstance(stage.params, info.config_cls)
 
 
-@pytest.mark.parametrize(("flag", "classify"), [("classical", "shape"), ("learned", "segmenter")])
-def test_segmenter_flag_keeps_a_models_classes(flag: str, classify: str) -> None:
+@pytest.mark.parametrize(
+    ("flag", "impl", "classify"),
+    [
+        ("classical", "classical", "shape"),
+        ("learned", "learned", "shape"),
+        ("torchscript:m.pt", "torchscript", "segmenter"),
+    ],
+)
+def test_segmenter_flag_picks_the_classifier_that_goes_with_it(flag: str, impl: str, classify: str) -> None:
+    """A scripted model's classes are its owner's; the shipped learned model's masks get
+    the shape classifier, as the classical segmenter's do (its own classes call the real
+    mug a bottle); a session recorded with the model's classes does not keep them."""
     from grasplog.pipeline.config import apply_overrides
 
-    config = apply_overrides(None, segmenter=flag)
-    assert config.stage("segment").impl == flag
-    assert config.stage("classify").impl == classify
+    stored = {"segment": {"impl": "learned"}, "classify": {"impl": "segmenter"}}
+    for base in (None, stored):
+        config = apply_overrides(base, segmenter=flag)
+        assert config.stage("segment").impl == impl
+        assert config.stage("classify").impl == classify
     # --set still wins over the flag.
-    again = apply_overrides(None, segmenter=flag, assignments=["classify.impl=shape"])
-    assert again.stage("classify").impl == "shape"
+    other = "shape" if classify == "segmenter" else "segmenter"
+    again = apply_overrides(None, segmenter=flag, assignments=[f'classify.impl="{other}"'])
+    assert again.stage("classify").impl == other

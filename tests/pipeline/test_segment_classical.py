@@ -58,7 +58,7 @@ def test_it_is_a_segmenter_and_registered() -> None:
     assert isinstance(seg, Segmenter)
     assert seg.name == "classical"
     assert seg.model_info() == ()
-    assert resolve_config([]).stage("segment").impl == "classical"
+    assert resolve_config([{"segment": {"impl": "classical"}}]).stage("segment").impl == "classical"
 
 
 def test_two_objects_masks_boxes_ids_and_scores() -> None:

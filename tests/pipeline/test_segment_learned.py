@@ -233,14 +233,24 @@ def test_torch_is_not_imported_until_a_learned_stage_is_built() -> None:
     assert out == "False learned"
 
 
-def test_building_the_default_pipeline_does_not_import_torch() -> None:
+def test_building_a_classical_pipeline_does_not_import_torch() -> None:
     out = _run_python(
         "import sys\n"
-        "from grasplog.pipeline import Pipeline, default_config\n"
-        "Pipeline(default_config())\n"
+        "from grasplog.pipeline import Pipeline\n"
+        "from grasplog.pipeline.config import apply_overrides\n"
+        "Pipeline(apply_overrides(segmenter='classical'))\n"
         "print('torch' in sys.modules)\n"
     )
     assert out == "False"
+
+
+def test_the_default_pipeline_segments_with_the_shipped_learned_model() -> None:
+    from grasplog.pipeline import default_config
+
+    config = default_config()
+    assert config.stage("segment").impl == "learned"
+    assert config.stage("classify").impl == "shape"
+    assert config.stage("segment").params.weights == "segmenter-v7"
 
 
 @pytest.mark.slow
