@@ -162,7 +162,7 @@ def build_segmenter(
 ) -> tuple[Segment, tuple[tuple[str, str], ...]]:
     """A callable scene → detections for ``classical`` (+ shape classifier) or a weights file/name."""
     if flag == "classical":
-        config = apply_overrides(assignments=[f"pipeline.threads={threads}"])
+        config = apply_overrides(segmenter="classical", assignments=[f"pipeline.threads={threads}"])
         seg_cfg = config.stage("segment")
         cls_cfg = config.stage("classify")
         seg = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)

@@ -63,7 +63,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     stage = config.stage("segment")
     learned = get_stage("segment", "learned").factory(stage.params, config.context)
-    classical_cfg = apply_overrides(assignments=["pipeline.threads=1"]).stage("segment")
+    classical_cfg = apply_overrides(segmenter="classical", assignments=["pipeline.threads=1"]).stage(
+        "segment"
+    )
     classical = get_stage("segment", "classical").factory(classical_cfg.params, config.context)
     scenes = [render_scene(scene_spec("bench-v1", seed=(1 << 41) + i)) for i in range(args.frames)]
     params = sum(p.numel() for p in learned.network.parameters())
