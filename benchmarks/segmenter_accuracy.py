@@ -18,9 +18,11 @@ point cloud projected into the image and closed), and "found" is IoU >= 0.5. A
 segmenter that wins on the synthetic scenes but misses these is not ready to be the
 default.
 
-Segmenters: the learned one (shipped weights, or ``--weights``), and the classical one
-followed by the shape classifier (the default pipeline's segment + classify) as the
-baseline, in the same run. ``--ablation W1 W2 W3`` evaluates extra weights files side by
+Segmenters: the learned one with its own classes (shipped weights, or ``--weights``),
+and the classical one followed by the shape classifier (``--segmenter classical``'s
+segment + classify) as the baseline, in the same run. ``--shape-classes`` adds the
+learned masks with the shape classifier's classes: the default pipeline's segment +
+classify. ``--ablation W1 W2 W3`` evaluates extra weights files side by
 side (seed 000 Table 1: no augmentation / augmentation / augmentation + background
 replacement).
 
@@ -158,9 +160,11 @@ def _color_name(truth: Any) -> str:
 
 
 def build_segmenter(
-    flag: str, *, threads: int, sets: Sequence[str] = ()
+    flag: str, *, threads: int, sets: Sequence[str] = (), shape_classes: bool = False
 ) -> tuple[Segment, tuple[tuple[str, str], ...]]:
-    """A callable scene → detections for ``classical`` (+ shape classifier) or a weights file/name."""
+    """A callable scene → detections for ``classical`` (+ shape classifier) or a weights
+    file/name (its own classes, or with ``shape_classes`` the shape classifier's on its
+    masks, as the default pipeline runs it)."""
     if flag == "classical":
         config = apply_overrides(segmenter="classical", assignments=[f"pipeline.threads={threads}"])
         seg_cfg = config.stage("segment")
@@ -185,6 +189,14 @@ def build_segmenter(
     )
     stage = config.stage("segment")
     learned = get_stage("segment", "learned").factory(stage.params, config.context)
+    if shape_classes:
+        shape = get_stage("classify", "shape")
+        classify = shape.factory(shape.config_cls(), config.context)
+
+        def run_learned_shape(scene: Scene) -> DetectionArray:
+            return classify(scene.observation, learned.segment(scene.observation))  # type: ignore[no-any-return]
+
+        return run_learned_shape, learned.model_info()
 
     def run_learned(scene: Scene) -> DetectionArray:
         return learned.segment(scene.observation)  # type: ignore[no-any-return]
@@ -300,6 +312,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
+        "--shape-classes",
+        action="store_true",
+        help="also score the learned masks with the shape classifier's classes (the default pipeline's chain)",
+    )
+    parser.add_argument(
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
     )
     args = parser.parse_args(argv)
@@ -312,6 +329,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for path in args.ablation:
         label = f"ablation:{path.rsplit('/', 1)[-1]}"
         segmenters[label], models[label] = build_segmenter(path, threads=args.threads, sets=args.set)
+    if args.shape_classes:
+        segmenters["learned+shape"], models["learned+shape"] = build_segmenter(
+            args.weights, threads=args.threads, sets=args.set, shape_classes=True
+        )
     if not args.no_baseline:
         segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
     seeds = eval_seeds(args.scenes)
