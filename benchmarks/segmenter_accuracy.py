@@ -164,44 +164,28 @@ def build_segmenter(
 ) -> tuple[Segment, tuple[tuple[str, str], ...]]:
     """A callable scene → detections for ``classical`` (+ shape classifier) or a weights
     file/name (its own classes, or with ``shape_classes`` the shape classifier's on its
-    masks, as the default pipeline runs it)."""
-    if flag == "classical":
-        config = apply_overrides(segmenter="classical", assignments=[f"pipeline.threads={threads}"])
-        seg_cfg = config.stage("segment")
-        cls_cfg = config.stage("classify")
-        seg = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
-        classify = get_stage("classify", cls_cfg.impl).factory(cls_cfg.params, config.context)
-
-        def run_classical(scene: Scene) -> DetectionArray:
-            dets = seg.segment(scene.observation)
-            return classify(scene.observation, dets)  # type: ignore[no-any-return]
-
-        return run_classical, ()
-    config = apply_overrides(
-        segmenter="learned",
-        # AP integrates over scores: keep the low-scoring detections a pipeline would drop
-        assignments=[
-            f"pipeline.threads={threads}",
+    masks, as the default pipeline runs it): the config's segment + classify stages."""
+    assignments = [f"pipeline.threads={threads}"]
+    if flag != "classical":
+        assignments += [
             f'segment.weights="{flag}"',
+            # AP integrates over scores: keep the low-scoring detections a pipeline would drop
             "segment.score_threshold=0.05",
             *sets,
-        ],
+            f'classify.impl="{"shape" if shape_classes else "segmenter"}"',
+        ]
+    config = apply_overrides(
+        segmenter="classical" if flag == "classical" else "learned", assignments=assignments
     )
-    stage = config.stage("segment")
-    learned = get_stage("segment", "learned").factory(stage.params, config.context)
-    if shape_classes:
-        shape = get_stage("classify", "shape")
-        classify = shape.factory(shape.config_cls(), config.context)
+    seg_cfg = config.stage("segment")
+    cls_cfg = config.stage("classify")
+    seg = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
+    classify = get_stage("classify", cls_cfg.impl).factory(cls_cfg.params, config.context)
 
-        def run_learned_shape(scene: Scene) -> DetectionArray:
-            return classify(scene.observation, learned.segment(scene.observation))  # type: ignore[no-any-return]
+    def run(scene: Scene) -> DetectionArray:
+        return classify(scene.observation, seg.segment(scene.observation))  # type: ignore[no-any-return]
 
-        return run_learned_shape, learned.model_info()
-
-    def run_learned(scene: Scene) -> DetectionArray:
-        return learned.segment(scene.observation)  # type: ignore[no-any-return]
-
-    return run_learned, learned.model_info()
+    return run, tuple(seg.model_info())
 
 
 def evaluate(
