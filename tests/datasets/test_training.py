@@ -148,12 +148,15 @@ def test_augmentation_moves_table_heights_with_the_labels() -> None:
         assert np.all(x[4][~known] == 0)
 
 
-def test_instance_weights_change_the_run_and_are_recorded(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("option", "value"), [("instance_weights", True), ("scale_augment", False)])
+def test_an_option_changes_the_run_and_is_recorded_only_when_set(
+    tmp_path: Path, option: str, value: bool
+) -> None:
     plain = train_segmenter(_options(tmp_path / "a.pt", epochs=1))
-    weighted = train_segmenter(_options(tmp_path / "b.pt", epochs=1, instance_weights=True))
-    assert plain.sha256 != weighted.sha256
-    assert load_checkpoint(weighted.output).meta["options"]["instance_weights"] is True
-    assert "instance_weights" not in load_checkpoint(plain.output).meta["options"]
+    changed = train_segmenter(_options(tmp_path / "b.pt", epochs=1, **{option: value}))
+    assert plain.sha256 != changed.sha256
+    assert load_checkpoint(changed.output).meta["options"][option] is value
+    assert option not in load_checkpoint(plain.output).meta["options"]
 
 
 def test_a_network_with_a_fine_branch_trains(tmp_path: Path) -> None:
@@ -325,11 +328,3 @@ def test_augmentation_without_scaling_keeps_object_sizes_and_the_other_draws() -
 
 def _touches_border(mask: np.ndarray) -> bool:
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-
-
-def test_scale_augment_off_is_recorded_and_changes_the_run(tmp_path: Path) -> None:
-    plain = train_segmenter(_options(tmp_path / "a.pt", epochs=1))
-    fixed = train_segmenter(_options(tmp_path / "b.pt", epochs=1, scale_augment=False))
-    assert plain.sha256 != fixed.sha256
-    assert load_checkpoint(fixed.output).meta["options"]["scale_augment"] is False
-    assert "scale_augment" not in load_checkpoint(plain.output).meta["options"]
