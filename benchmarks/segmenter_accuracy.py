@@ -20,9 +20,11 @@ default.
 
 Segmenters: the learned one with its own classes (shipped weights, or ``--weights``),
 and the classical one followed by the shape classifier (``--segmenter classical``'s
-segment + classify) as the baseline, in the same run. ``--shape-classes`` adds the
-learned masks with the shape classifier's classes: the default pipeline's segment +
-classify. ``--ablation W1 W2 W3`` evaluates extra weights files side by
+segment + classify) as the baseline, in the same run. The headline ``learned`` figure
+is the default pipeline's chain: the model's masks with the fused classifier (its
+classes weighed against the shape classifier's; ``--classes`` picks another);
+``--also-classes segmenter shape`` adds the same masks with the model's own classes and
+with the shape classifier's. ``--ablation W1 W2 W3`` evaluates extra weights files side by
 side (seed 000 Table 1: no augmentation / augmentation / augmentation + background
 replacement).
 
@@ -52,7 +54,7 @@ import numpy.typing as npt
 
 from grasplog.datasets.presets import BOTTLE_COLORS, scene_spec
 from grasplog.datasets.synthetic import Scene, render_scene
-from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS
+from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS, held_out_seeds
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.registry import get_stage
 from grasplog.progress import progress
@@ -60,6 +62,8 @@ from grasplog.replay.metrics import COCO_THRESHOLDS, average_precision, mask_iou
 from grasplog.types import SUBCATEGORIES, DetectionArray
 
 SCENARIOS = ("isolated", "touching", "stacked", "tools")
+#: Classifiers the learned masks can be scored with (classify stage implementations).
+CLASSIFIERS = ("fused", "shape", "segmenter")
 TARGETS_AP50 = {"isolated": 0.90, "stacked": 0.80, "tools": 0.75}
 COLOR_NAMES = ("green", "red", "blue", "orange", "light blue", "yellow", "purple", "white")
 
@@ -76,13 +80,7 @@ def bench_scenario(seed: int) -> str:
 
 def eval_seeds(n: int, *, first: int = EVAL_SEED_BASE) -> list[int]:
     """The first ``n`` bench-v1 seeds from ``first`` (EVAL_SEED_BASE) with a held-out table finish."""
-    seeds: list[int] = []
-    seed = first
-    while len(seeds) < n:
-        if scene_spec("bench-v1", seed=seed).background in HELD_OUT_BACKGROUNDS:
-            seeds.append(seed)
-        seed += 1
-    return seeds
+    return held_out_seeds(n, first=first)
 
 
 @dataclass
@@ -160,11 +158,12 @@ def _color_name(truth: Any) -> str:
 
 
 def build_segmenter(
-    flag: str, *, threads: int, sets: Sequence[str] = (), shape_classes: bool = False
+    flag: str, *, threads: int, sets: Sequence[str] = (), classes: str = "segmenter"
 ) -> tuple[Segment, tuple[tuple[str, str], ...]]:
     """A callable scene → detections for ``classical`` (+ shape classifier) or a weights
-    file/name (its own classes, or with ``shape_classes`` the shape classifier's on its
-    masks, as the default pipeline runs it): the config's segment + classify stages."""
+    file/name with the ``classes`` classifier on its masks (``segmenter``: its own;
+    ``shape``; ``fused``: both weighed, as the default pipeline runs the shipped model):
+    the config's segment + classify stages."""
     assignments = [f"pipeline.threads={threads}"]
     if flag != "classical":
         assignments += [
@@ -172,7 +171,7 @@ def build_segmenter(
             # AP integrates over scores: keep the low-scoring detections a pipeline would drop
             "segment.score_threshold=0.05",
             *sets,
-            f'classify.impl="{"shape" if shape_classes else "segmenter"}"',
+            f'classify.impl="{classes}"',
         ]
     config = apply_overrides(
         segmenter="classical" if flag == "classical" else "learned", assignments=assignments
@@ -296,9 +295,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
-        "--shape-classes",
-        action="store_true",
-        help="also score the learned masks with the shape classifier's classes (the default pipeline's chain)",
+        "--classes",
+        choices=CLASSIFIERS,
+        default="fused",
+        help="classifier on the learned masks of the headline figure (default fused: the default pipeline's chain)",
+    )
+    parser.add_argument(
+        "--also-classes",
+        nargs="*",
+        choices=CLASSIFIERS,
+        default=[],
+        help="also score the learned masks with these classifiers (segmenter = the model's own classes)",
     )
     parser.add_argument(
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
@@ -308,15 +315,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     segmenters: dict[str, Segment] = {}
     models: dict[str, Any] = {}
     segmenters["learned"], models["learned"] = build_segmenter(
-        args.weights, threads=args.threads, sets=args.set
+        args.weights, threads=args.threads, sets=args.set, classes=args.classes
     )
     for path in args.ablation:
+        # their own classes: a fused table is fitted for one model's masks
         label = f"ablation:{path.rsplit('/', 1)[-1]}"
         segmenters[label], models[label] = build_segmenter(path, threads=args.threads, sets=args.set)
-    if args.shape_classes:
-        segmenters["learned+shape"], models["learned+shape"] = build_segmenter(
-            args.weights, threads=args.threads, sets=args.set, shape_classes=True
-        )
+    for classes in args.also_classes:
+        if classes != args.classes:
+            label = f"learned+{'own' if classes == 'segmenter' else classes}"
+            segmenters[label], models[label] = build_segmenter(
+                args.weights, threads=args.threads, sets=args.set, classes=classes
+            )
     if not args.no_baseline:
         segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
     seeds = eval_seeds(args.scenes)

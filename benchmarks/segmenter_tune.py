@@ -36,6 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from segmenter_accuracy import (
+    CLASSIFIERS,
     SCENARIOS,
     Segment,
     build_segmenter,
@@ -45,10 +46,7 @@ from segmenter_accuracy import (
     print_tables,
 )
 
-from grasplog.datasets.training import EVAL_SEED_BASE
-
-#: Validation seeds start here: above every seed segmenter_accuracy.py evaluates on.
-VALIDATION_SEED_BASE = EVAL_SEED_BASE + 1_000_000
+from grasplog.datasets.training import VALIDATION_SEED_BASE
 
 
 def validation_seeds(n: int) -> list[int]:
@@ -61,8 +59,8 @@ def parse_grid(items: Sequence[str]) -> list[tuple[str, ...]]:
     axes: list[list[str]] = []
     for item in items:
         key, sep, values = item.partition("=")
-        if not sep or not key.startswith("segment.") or not values:
-            msg = f"--grid expects segment.PARAM=V1,V2,..., got {item!r}; for example segment.core_threshold=0.3,0.5"
+        if not sep or not key.startswith(("segment.", "classify.")) or not values:
+            msg = f"--grid expects segment.PARAM=V1,V2,... or classify.PARAM=V1,V2,..., got {item!r}; for example segment.core_threshold=0.3,0.5"
             raise SystemExit(msg)
         axes.append([f"{key}={v}" for v in values.split(",")])
     return [tuple(combo) for combo in itertools.product(*axes)] if axes else [()]
@@ -84,12 +82,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--grid", action="append", default=[], metavar="segment.K=V1,V2", help="one axis of the grid"
     )
+    parser.add_argument(
+        "--classes",
+        choices=CLASSIFIERS,
+        default="segmenter",
+        help="classifier on the masks (default segmenter: the model's own classes; fused is fitted for segmenter-v7)",
+    )
     args = parser.parse_args(argv)
     combos = parse_grid(args.grid)
     names = ["defaults"] + [",".join(c) for c in combos if c]
     segmenters: dict[str, Segment] = {}
     for name, combo in zip(names, [(), *[c for c in combos if c]], strict=True):
-        segmenters[name] = build_segmenter(args.weights, threads=args.threads, sets=combo)[0]
+        segmenters[name] = build_segmenter(
+            args.weights, threads=args.threads, sets=combo, classes=args.classes
+        )[0]
     seeds = validation_seeds(args.scenes)
     print(
         f"{args.weights}: {len(names)} settings on {len(seeds)} validation scenes, seeds {seeds[0]}..{seeds[-1]}"

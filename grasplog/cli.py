@@ -153,8 +153,14 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    if args.what == "fusion":
+        return _train_fusion(args)
     from grasplog.datasets.training import TrainOptions, train_segmenter
     from grasplog.pipeline.learned.model import ModelSpec
+
+    if args.assignments:
+        msg = "--set applies to `grasplog train fusion`; a segmenter's training options are flags (see `grasplog train --help`)"
+        raise InputError(msg)
 
     if args.fine_channels < 0:
         msg = f"--fine-channels must be >= 0 (0 = no fine branch), got {args.fine_channels}; try 8"
@@ -169,7 +175,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             input_width=args.input_width, depth_feature=args.depth_feature, fine_channels=args.fine_channels
         ),
         output=Path(args.output),
-        scenes=args.scenes,
+        scenes=2000 if args.scenes is None else args.scenes,
         epochs=args.epochs,
         seed=args.seed,
         threads=args.threads,
@@ -200,6 +206,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
             )
             return 130
         raise
+    print(report.summary())
+    return EXIT_OK
+
+
+def _train_fusion(args: argparse.Namespace) -> int:
+    from grasplog.datasets.confusion import fit_fusion_table
+
+    report = fit_fusion_table(
+        Path(args.output),
+        weights=args.weights,
+        scenes=1200 if args.scenes is None else args.scenes,
+        threads=args.threads,
+        assignments=tuple(args.assignments),
+        show_progress=True,
+    )
     print(report.summary())
     return EXIT_OK
 
@@ -407,9 +428,31 @@ def build_parser() -> argparse.ArgumentParser:
         "grasplog train segmenter --scenes 2000 --epochs 8 -o seg.pt",
         _cmd_train,
     )
-    p.add_argument("what", choices=("segmenter",))
+    p.add_argument(
+        "what",
+        choices=("segmenter", "fusion"),
+        help="segmenter: the learned segmenter's weights; fusion: the shape-confusion table classify.fused weighs a segmenter's classes against",
+    )
     p.add_argument("-o", "--output", required=True)
-    p.add_argument("--scenes", type=int, default=2000)
+    p.add_argument(
+        "--scenes",
+        type=int,
+        default=None,
+        help="training scenes (segmenter, default 2000) or validation scenes (fusion, default 1200)",
+    )
+    p.add_argument(
+        "--weights",
+        default="segmenter-v7",
+        help="fusion: the segmenter whose masks are classified (shipped name or file; default segmenter-v7)",
+    )
+    p.add_argument(
+        "--set",
+        dest="assignments",
+        action="append",
+        default=[],
+        metavar="STAGE.PARAM=VALUE",
+        help="fusion: segment/classify parameter overrides the table is fitted with (recorded in it)",
+    )
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)

@@ -312,6 +312,11 @@ class Detection:
     score: float
     mask: BoolMask
     class_name: str = ""
+    subcategory_probs: tuple[float, ...] = ()
+    """The segmenter's probability of each of :data:`SUBCATEGORIES`, in that order, when
+    it predicts them (``segment.learned``), else empty. Kept in memory for the classify
+    stage (``classify.fused`` weighs it against the object's shape); the recorded
+    ``Detection`` message carries the decided subcategory and the score."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)

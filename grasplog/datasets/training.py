@@ -54,11 +54,13 @@ __all__ = [
     "NO_HEIGHT",
     "TRAIN_BACKGROUNDS",
     "TRAIN_PRESETS",
+    "VALIDATION_SEED_BASE",
     "SceneFactory",
     "TrainOptions",
     "TrainReport",
     "TrainingSample",
     "augment_sample",
+    "held_out_seeds",
     "sample_from_scene",
     "synthetic_scene_factory",
     "toy_scene_factory",
@@ -70,6 +72,9 @@ __all__ = [
 
 #: Scene seeds from here on are reserved for evaluation (never drawn in training).
 EVAL_SEED_BASE: Final = 1 << 40
+#: Validation seeds (tuning, fitting the fused classifier) start here: above every seed
+#: the benchmarks evaluate on.
+VALIDATION_SEED_BASE: Final = EVAL_SEED_BASE + 1_000_000
 
 #: Table finishes of the synthetic cell used in training; ``cloth`` and ``clutter`` are
 #: held out, so that benchmarks can evaluate on backgrounds never seen in training.
@@ -108,6 +113,23 @@ NO_HEIGHT: Final = -32768
 
 #: ``factory(seed, preset, spec)`` → a sample at the spec's input resolution.
 SceneFactory = Callable[[int, str, "ModelSpec"], TrainingSample]
+
+
+def held_out_seeds(n: int, *, first: int = EVAL_SEED_BASE) -> list[int]:
+    """The first ``n`` bench-v1 seeds from ``first`` whose table finish was never trained on.
+
+    From :data:`EVAL_SEED_BASE` they are the benchmarks' test scenes; from
+    :data:`VALIDATION_SEED_BASE` the validation scenes that settings are chosen on.
+    """
+    from grasplog.datasets.presets import scene_spec
+
+    seeds: list[int] = []
+    seed = first
+    while len(seeds) < n:
+        if scene_spec("bench-v1", seed=seed).background in HELD_OUT_BACKGROUNDS:
+            seeds.append(seed)
+        seed += 1
+    return seeds
 
 
 def train_scene_seed(seed: int, index: int) -> int:

@@ -30,6 +30,7 @@ __all__ = [
     "PipelineConfig",
     "StageConfig",
     "apply_overrides",
+    "classifier_for",
     "default_config",
     "field_docs",
     "load_config_file",
@@ -37,10 +38,11 @@ __all__ = [
     "resolve_config",
 ]
 
-#: The implementation each slot uses unless configured otherwise.
+#: The implementation each slot uses unless configured otherwise; the classifier's
+#: default follows the segmenter (:func:`classifier_for`).
 DEFAULT_IMPLEMENTATIONS: Final[dict[str, str]] = {
     "segment": "learned",
-    "classify": "shape",
+    "classify": "fused",
     "refine": "morphology",
     "depth": "imputation",
     "grasp": "rules",
@@ -103,25 +105,29 @@ def _params_dict(params: Any) -> dict[str, Any]:
 
 @typing.no_type_check
 def field_docs(cls: type[Any]) -> dict[str, str]:
-    """Attribute docstrings (``x: int = 1`` followed by a string) or ``metadata['help']``."""
+    """Attribute docstrings (``x: int = 1`` followed by a string) or ``metadata['help']``,
+    of the class and of the dataclasses it extends."""
     docs: dict[str, str] = {}
     for f in dataclasses.fields(cls):
         if "help" in f.metadata:
             docs[f.name] = str(f.metadata["help"])
-    try:
-        tree = ast.parse(inspect.getsource(cls).lstrip())
-    except (OSError, TypeError, SyntaxError):
-        return docs
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    for node, nxt in itertools.pairwise(body):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(nxt, ast.Expr)
-            and isinstance(nxt.value, ast.Constant)
-            and isinstance(nxt.value.value, str)
-        ):
-            docs.setdefault(node.target.id, " ".join(nxt.value.value.split()))
+    for klass in cls.__mro__:
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(inspect.getsource(klass).lstrip())
+        except (OSError, TypeError, SyntaxError):
+            continue
+        body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+        for node, nxt in itertools.pairwise(body):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs.setdefault(node.target.id, " ".join(nxt.value.value.split()))
     return docs
 
 
@@ -203,6 +209,7 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
         "pipeline": {},
         **{slot: {"impl": impl} for slot, impl in DEFAULT_IMPLEMENTATIONS.items()},
     }
+    classify_chosen = False
     for layer in layers:
         for section, values in layer.items():
             if section not in merged:
@@ -211,9 +218,20 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
             if not isinstance(values, Mapping):
                 msg = f"[{section}] must be a table, got {values!r}"
                 raise ConfigError(msg)
+            if section == "segment" and not classify_chosen and "impl" in values:
+                # the default classifier goes with the segmenter
+                follows = classifier_for(str(values["impl"]))
+                if follows != merged["classify"]["impl"]:
+                    merged["classify"] = {"impl": follows}
+            if section == "classify" and "impl" in values:
+                classify_chosen = True
             if "impl" in values and values["impl"] != merged[section].get("impl"):
                 merged[section] = {"impl": values["impl"]}
             merged[section].update(values)
+    segment_impl, classify_impl = merged["segment"]["impl"], merged["classify"]["impl"]
+    if classify_impl == "fused" and segment_impl != "learned":
+        msg = f'classify.impl = "fused" weighs segment.learned\'s class probabilities against the shape, and segment.{segment_impl} gives none; set classify.impl = "{classifier_for(str(segment_impl))}" (or choose the segmenter with --segmenter, which picks its classifier)'
+        raise ConfigError(msg)
     run = dict(merged.pop("pipeline"))
     unknown = sorted(set(run) - set(_RUN_FIELDS))
     if unknown:
@@ -269,6 +287,18 @@ def parse_set(assignments: Iterable[str]) -> dict[str, Any]:
     return layer
 
 
+def classifier_for(segment_impl: str) -> str:
+    """The classify implementation that goes with a segmenter.
+
+    The learned segmenter's classes are fused with the shape classifier's (each is right
+    where the other is weak: alone, the shipped model calls the real mug of tests/data a
+    bottle and every pair of scissors something else); a scripted model's classes are
+    its own (its class map names them); the classical segmenter has none, so the shape
+    classifier decides.
+    """
+    return {"learned": "fused", "torchscript": "segmenter"}.get(segment_impl, "shape")
+
+
 def apply_overrides(
     base: Mapping[str, Any] | None = None,
     *,
@@ -291,12 +321,7 @@ def apply_overrides(
         seg: dict[str, Any] = {"impl": impl}
         if path:
             seg["path"] = path
-        # The classifier that goes with each segmenter: your scripted model's classes are
-        # yours (its class map names them); the classical segmenter has none; the shipped
-        # learned model's masks are better than its classes on real frames (it calls the
-        # real mug of tests/data a bottle), so its masks get the shape classifier too.
-        classify = "segmenter" if impl == "torchscript" else "shape"
-        layers.append({"segment": seg, "classify": {"impl": classify}})
+        layers.append({"segment": seg, "classify": {"impl": classifier_for(impl)}})
     sets = parse_set(assignments)
     if sets:
         layers.append(sets)

@@ -5,6 +5,7 @@ Boxes are ``(x0, y0, x1, y1)`` in pixels, ``x0, y0`` inclusive and ``x1, y1`` ex
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 
 import cv2
@@ -126,15 +127,7 @@ def ordered_detections(detections: Iterable[Detection]) -> tuple[Detection, ...]
 
 
 def _with_id(det: Detection, instance_id: int) -> Detection:
-    return Detection(
-        instance_id=instance_id,
-        bbox_px=det.bbox_px,
-        category=det.category,
-        subcategory=det.subcategory,
-        score=det.score,
-        mask=det.mask,
-        class_name=det.class_name,
-    )
+    return dataclasses.replace(det, instance_id=instance_id)
 
 
 def tight_box_within(mask: BoolMask, box: tuple[int, int, int, int] | None) -> tuple[int, int, int, int]:
@@ -172,17 +165,7 @@ def replace_masks(
     box_list = [bbox_of_mask(m) for m in masks] if boxes is None else list(boxes)
     out = []
     for det, mask, box in zip(detections.detections, masks, box_list, strict=True):
-        out.append(
-            Detection(
-                instance_id=det.instance_id,
-                bbox_px=box,
-                category=det.category,
-                subcategory=det.subcategory,
-                score=det.score,
-                mask=mask,
-                class_name=det.class_name,
-            )
-        )
+        out.append(dataclasses.replace(det, bbox_px=box, mask=mask))
     return DetectionArray(
         stamp_ns=detections.stamp_ns,
         width=detections.width,

@@ -1,16 +1,27 @@
-"""classify.shape on drawn shapes and synthetic-cell scenes; classify.segmenter passes through."""
+"""classify.shape on drawn shapes and synthetic-cell scenes; classify.fused weighs the
+learned segmenter's probabilities against it; classify.segmenter passes through."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from scene_drawing import Prism, disc, draw_scene, rect, union
 
+from grasplog.errors import ConfigError, PipelineError
 from grasplog.pipeline.config import resolve_config
 from grasplog.pipeline.masks import bbox_of_mask
 from grasplog.pipeline.registry import StageContext, get_stage
-from grasplog.pipeline.stages.classify import ClassifyConfig, SegmenterClassifier, ShapeClassifier
-from grasplog.types import Detection, DetectionArray, Observation
+from grasplog.pipeline.shape_confusion import ShapeConfusion, count_pairs
+from grasplog.pipeline.stages.classify import (
+    ClassifyConfig,
+    FusedClassifier,
+    FusedClassifyConfig,
+    SegmenterClassifier,
+    ShapeClassifier,
+)
+from grasplog.types import SUBCATEGORIES, Detection, DetectionArray, Observation, Subcategory
 
 
 def _detections(obs: Observation, masks: list[np.ndarray]) -> DetectionArray:
@@ -138,7 +149,7 @@ def test_segmenter_classes_pass_through_and_both_are_registered() -> None:
         SegmenterClassifier(get_stage("classify", "segmenter").config_cls(), StageContext())(obs, dets)
         is dets
     )
-    assert resolve_config([]).stage("classify").impl == "shape"
+    assert resolve_config([{"classify": {"impl": "shape"}}]).stage("classify").impl == "shape"
     assert resolve_config([{"classify": {"impl": "segmenter"}}]).stage("classify").impl == "segmenter"
 
 
@@ -157,3 +168,119 @@ def test_synthetic_cell_isolated_objects_are_classified() -> None:
             total += 1
             right += (det.category, det.subcategory) == (truth.category, truth.subcategory)
     assert right / total >= 0.8, (right, total)
+
+
+def _probs(**given: float) -> tuple[float, ...]:
+    """Probabilities over SUBCATEGORIES: the named ones, the rest sharing what is left."""
+    rest = (1.0 - sum(given.values())) / (len(SUBCATEGORIES) - len(given))
+    return tuple(given.get(sub, rest) for sub in SUBCATEGORIES)
+
+
+def _fused(pairs: list[tuple[Subcategory, Subcategory]], **params: float) -> FusedClassifier:
+    table = ShapeConfusion(name="t", counts=count_pairs(pairs), sha256="0" * 64, provenance={})
+    return FusedClassifier(FusedClassifyConfig(**params), StageContext(), table)  # type: ignore[arg-type]
+
+
+# The shape classifier never misses scissors (blade_with_grasp) but calls a third of the
+# plain bottles with_handle; the model is the other way round.
+PAIRS: list[tuple[Subcategory, Subcategory]] = (
+    [("blade_with_grasp", "blade_with_grasp")] * 40
+    + [("round_grasp", "round_grasp")] * 30
+    + [("round_grasp", "long")] * 10
+    + [("plain", "plain")] * 40
+    + [("plain", "with_handle")] * 20
+    + [("with_handle", "with_handle")] * 20
+)
+
+
+def test_fused_class_takes_the_reliable_call_of_either() -> None:
+    fused = _fused(PAIRS)
+    # The model leans to round_grasp; the shape call, never wrong on scissors in the
+    # table, decides: it would have called round_grasp objects round_grasp or long.
+    assert (
+        fused.decide(_probs(round_grasp=0.6, blade_with_grasp=0.3), "blade_with_grasp") == "blade_with_grasp"
+    )
+    # A confident model against a shape call that is often wrong for that truth.
+    assert fused.decide(_probs(plain=0.97), "with_handle") == "plain"
+    # Both agree: no change.
+    assert fused.decide(_probs(with_handle=0.9), "with_handle") == "with_handle"
+
+
+def test_model_weight_moves_the_balance_between_the_two() -> None:
+    probs, call = _probs(round_grasp=0.6, blade_with_grasp=0.3), "blade_with_grasp"
+    assert _fused(PAIRS, model_weight=0.0).decide(probs, call) == "blade_with_grasp"
+    assert _fused(PAIRS, model_weight=50.0).decide(probs, call) == "round_grasp"
+    with pytest.raises(ConfigError, match="model_weight"):
+        FusedClassifyConfig(model_weight=-1.0).validate()
+    with pytest.raises(ConfigError, match="smoothing"):
+        FusedClassifyConfig(smoothing=0.0).validate()
+
+
+def test_fused_classifier_refuses_detections_without_probabilities() -> None:
+    obs, truth = draw_scene([Prism(disc(200, 200, 30), 0.02, BLACK)])
+    with pytest.raises(PipelineError, match="per-subcategory probabilities"):
+        _fused(PAIRS)(obs, _detections(obs, truth))
+
+
+def test_fused_classifier_keeps_everything_but_the_class_and_names_its_table() -> None:
+    obs, truth = draw_scene(
+        [Prism(disc(200, 200, 30), 0.02, BLACK), Prism(rect(450, 300, 140, 11, 0), 0.012, BLUE)]
+    )
+    plain = _probs(plain=0.95)
+    dets = _detections(obs, truth)
+    dets = DetectionArray(
+        stamp_ns=dets.stamp_ns,
+        width=dets.width,
+        height=dets.height,
+        detections=tuple(replace(d, subcategory_probs=plain) for d in dets),
+    )
+    kept = FusedClassifier(FusedClassifyConfig(rescore=False), StageContext())
+    rescored = FusedClassifier(FusedClassifyConfig(), StageContext())
+    shape = ShapeClassifier(ClassifyConfig(), StageContext())(obs, dets)
+    for a, b, c, s in zip(dets, kept(obs, dets), rescored(obs, dets), shape, strict=True):
+        assert (a.instance_id, a.bbox_px, a.score, a.subcategory_probs) == (
+            b.instance_id,
+            b.bbox_px,
+            b.score,
+            b.subcategory_probs,
+        )
+        assert a.mask is b.mask
+        assert (b.category, b.subcategory) == (c.category, c.subcategory)
+        # the score's class factor (0.95) becomes the fused probability of the class
+        posterior = rescored.posterior(plain, s.subcategory)
+        assert c.score == pytest.approx(a.score * posterior.max() / 0.95)
+        assert posterior.sum() == pytest.approx(1.0)
+    ((name, sha),) = rescored.model_info()
+    assert name == "classify.fused/shape-confusion-v7"
+    assert len(sha) == 64
+
+
+@pytest.mark.slow
+def test_default_chain_classifies_every_object_of_a_handful_of_scenes() -> None:
+    """segmenter-v7's masks with the fused classes, on the recall test's six isolated
+    scenes and six stacked ones: every object found at IoU >= 0.5 gets its subcategory.
+    Measured when the fused classifier became the default: alone, the model gets 12 of
+    the 14 isolated objects right (it calls a pair of scissors and a nut otherwise), the
+    shape classifier 29 of the 33 stacked ones."""
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+    from grasplog.pipeline.config import default_config
+    from grasplog.replay.metrics import mask_iou_matrix, match_frame
+
+    config = default_config()
+    seg_cfg, cls_cfg = config.stage("segment"), config.stage("classify")
+    segmenter = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, StageContext(threads=1))
+    classify = get_stage("classify", cls_cfg.impl).factory(cls_cfg.params, StageContext(threads=1))
+    for preset, found_at_least in (("isolated", 14), ("stacked", 33)):
+        right = found = 0
+        for seed in range(EVAL_SEED_BASE, EVAL_SEED_BASE + 6):
+            scene = make_scene(seed=seed, preset=preset)
+            dets = classify(scene.observation, segmenter.segment(scene.observation))
+            iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
+            match = match_frame(iou, [d.score for d in dets], threshold=0.5)
+            for det, j in zip(dets.detections, match.pred_to_truth, strict=True):
+                if j >= 0:
+                    found += 1
+                    right += det.subcategory == scene.truth[j].subcategory
+        assert found >= found_at_least, (preset, found)
+        assert right == found, (preset, right, found)

@@ -195,14 +195,14 @@ def test_every_registered_default_stage_builds() -> None:
     ("flag", "impl", "classify"),
     [
         ("classical", "classical", "shape"),
-        ("learned", "learned", "shape"),
+        ("learned", "learned", "fused"),
         ("torchscript:m.pt", "torchscript", "segmenter"),
     ],
 )
 def test_segmenter_flag_picks_the_classifier_that_goes_with_it(flag: str, impl: str, classify: str) -> None:
-    """A scripted model's classes are its owner's; the shipped learned model's masks get
-    the shape classifier, as the classical segmenter's do (its own classes call the real
-    mug a bottle); a session recorded with the model's classes does not keep them."""
+    """A scripted model's classes are its owner's; the shipped learned model's are fused
+    with the shape classifier's (alone they call the real mug a bottle); the classical
+    segmenter has none; a session recorded with another classifier does not keep it."""
     from grasplog.pipeline.config import apply_overrides
 
     stored = {"segment": {"impl": "learned"}, "classify": {"impl": "segmenter"}}
@@ -211,6 +211,22 @@ def test_segmenter_flag_picks_the_classifier_that_goes_with_it(flag: str, impl: 
         assert config.stage("segment").impl == impl
         assert config.stage("classify").impl == classify
     # --set still wins over the flag.
-    other = "shape" if classify == "segmenter" else "segmenter"
+    other = "shape" if classify != "shape" else "segmenter"
     again = apply_overrides(None, segmenter=flag, assignments=[f'classify.impl="{other}"'])
     assert again.stage("classify").impl == other
+
+
+def test_the_default_classifier_follows_the_segmenter() -> None:
+    """Choosing a segmenter without naming a classifier gives the one that goes with it."""
+    assert default_config().stage("classify").impl == "fused"
+    for segmenter, classify in (("classical", "shape"), ("torchscript", "segmenter"), ("learned", "fused")):
+        config = resolve_config([{"segment": {"impl": segmenter}}])
+        assert config.stage("classify").impl == classify
+    # a classifier named in any layer is kept
+    named = resolve_config([{"classify": {"impl": "segmenter"}}, {"segment": {"impl": "classical"}}])
+    assert named.stage("classify").impl == "segmenter"
+
+
+def test_fused_classes_need_a_segmenter_with_class_probabilities() -> None:
+    with pytest.raises(ConfigError, match=r'classify.impl = "shape"'):
+        resolve_config([{"segment": {"impl": "classical"}, "classify": {"impl": "fused"}}])

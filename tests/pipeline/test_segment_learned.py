@@ -249,7 +249,7 @@ def test_the_default_pipeline_segments_with_the_shipped_learned_model() -> None:
 
     config = default_config()
     assert config.stage("segment").impl == "learned"
-    assert config.stage("classify").impl == "shape"
+    assert config.stage("classify").impl == "fused"
     assert config.stage("segment").params.weights == "segmenter-v7"
 
 

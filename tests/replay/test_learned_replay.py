@@ -14,6 +14,7 @@ import pytest
 from grasplog import topics
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS
+from grasplog.pipeline.shape_confusion import load_shape_confusion
 from grasplog.recorder.live import record_scenario
 from grasplog.recorder.scenario import demo_scenario
 from grasplog.replay.engine import ReplayOptions, replay_session
@@ -39,7 +40,12 @@ def test_a_learned_session_names_its_weights_and_holds_their_detections(learned_
     name = config["segment"]["weights"]
     shipped = {w.name: w for w in SHIPPED_WEIGHTS}[name]
     assert config["segment"]["impl"] == "learned"
-    assert meta["grasplog.models"] == {f"segment.learned/{name}": shipped.sha256}
+    table = load_shape_confusion(config["classify"]["confusion"])
+    assert config["classify"]["impl"] == "fused"
+    assert meta["grasplog.models"] == {
+        f"segment.learned/{name}": shipped.sha256,
+        f"classify.fused/{table.name}": table.sha256,
+    }
     assert len(detections) == 3
 
 

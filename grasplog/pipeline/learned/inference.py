@@ -108,6 +108,8 @@ class RawInstance:
     subcategory_prob: float
     kind_index: int
     kind_prob: float
+    subcategory_probs: tuple[float, ...] = ()
+    """Mean softmax of every subcategory (``spec.subcategories`` order)."""
 
 
 def input_size(spec: ModelSpec, width: int, height: int) -> tuple[int, int]:
@@ -580,6 +582,7 @@ def _instances(
                 subcategory_prob=float(sub_p),
                 kind_index=int(kind_i),
                 kind_prob=float(kind_p),
+                subcategory_probs=tuple(float(p) for p in sub_mean[k]),
             )
         )
     instances.sort(key=lambda inst: -inst.score)

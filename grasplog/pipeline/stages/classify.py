@@ -1,4 +1,4 @@
-"""classify.shape and classify.segmenter: seed 000's eight object types.
+"""classify.shape, classify.fused and classify.segmenter: seed 000's eight object types.
 
 ``shape`` decides from the mask, the depth under it and the colour along it (see
 :mod:`grasplog.pipeline.shape_features`), in this order:
@@ -14,25 +14,50 @@
    hole or with both ends wider than its middle (a spanner) is ``blade/round_grasp``;
    the rest is ``long`` (pen, ruler, hex key).
 
+``fused`` weighs the learned segmenter's per-subcategory probabilities against the shape
+classifier's call on the same mask (naive Bayes): the class ``t`` maximising
+``model_weight · log P_model(t) + log P(shape call | t)``, with the shape classifier's
+likelihood read from a confusion table fitted on validation scenes for that segmenter
+(:mod:`grasplog.pipeline.shape_confusion`, ``grasplog train fusion``). Each is right
+where the other is weak: the network tells a mug from a bottle and a screwdriver from a
+knife by appearance, the shape rules tell scissors, nuts and washers by their outline.
+
 ``segmenter`` keeps the classes the segmenter gave (a learned segmenter knows them).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
-from grasplog.errors import ConfigError
+from grasplog.errors import ConfigError, PipelineError
 from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
 from grasplog.pipeline.table import default_table_plane
-from grasplog.types import Category, Detection, DetectionArray, Observation, Subcategory
+
+if TYPE_CHECKING:
+    from grasplog.pipeline.shape_confusion import ShapeConfusion
+
+from grasplog.types import (
+    SUBCATEGORIES,
+    SUBCATEGORY_TO_CATEGORY,
+    Category,
+    Detection,
+    DetectionArray,
+    Observation,
+    Subcategory,
+)
 
 __all__ = [
     "ClassifyConfig",
+    "FusedClassifier",
+    "FusedClassifyConfig",
     "SegmenterClassesConfig",
     "SegmenterClassifier",
     "ShapeClassifier",
@@ -164,15 +189,7 @@ def _class_before_profiles(
 
 
 def _with_class(det: Detection, category: Category, subcategory: Subcategory) -> Detection:
-    return Detection(
-        instance_id=det.instance_id,
-        bbox_px=det.bbox_px,
-        category=category,
-        subcategory=subcategory,
-        score=det.score,
-        mask=det.mask,
-        class_name=det.class_name,
-    )
+    return dataclasses.replace(det, category=category, subcategory=subcategory)
 
 
 @register("classify", "shape", ClassifyConfig)
@@ -232,6 +249,97 @@ class ShapeClassifier:
             width=detections.width,
             height=detections.height,
             detections=out,
+            frame_id=detections.frame_id,
+        )
+
+
+@dataclass(frozen=True)
+class FusedClassifyConfig(ClassifyConfig):
+    """The shape classifier's thresholds, plus how its call is weighed against the model's."""
+
+    confusion: str = "shape-confusion-v7"
+    """Shape-confusion table: a shipped name (grasplog/models/MODELS.md) or a file from `grasplog train fusion`; fit for the segmenter whose masks it classifies."""
+    model_weight: float = 1.0
+    """Exponent on the segmenter's probabilities (0 = the shape call with the table's most likely truth; large = the segmenter's class)."""
+    smoothing: float = 0.5
+    """Added to every count of the table before it is normalised (a pair never seen is unlikely, not impossible)."""
+    rescore: bool = True
+    """The score's class factor becomes the fused probability of the chosen class (segment.learned scores an object by its seed's strength times its top class probability): an object the two disagree on ranks lower."""
+
+    def validate(self) -> None:
+        """Refuse thresholds that cannot be met."""
+        ClassifyConfig.validate(self)
+        if not 0.0 <= self.model_weight <= 100.0:
+            msg = (
+                f"classify.model_weight must be in [0, 100] (1 = plain naive Bayes), got {self.model_weight}"
+            )
+            raise ConfigError(msg)
+        if not self.smoothing > 0.0:
+            msg = f"classify.smoothing must be > 0 (0.5 is the default), got {self.smoothing}"
+            raise ConfigError(msg)
+
+
+@register("classify", "fused", FusedClassifyConfig)
+class FusedClassifier:
+    """The learned segmenter's class probabilities weighed against the shape classifier's call."""
+
+    #: Floor under the model's probabilities before the logarithm.
+    _EPS = 1e-6
+
+    def __init__(
+        self, config: FusedClassifyConfig, context: StageContext, table: ShapeConfusion | None = None
+    ) -> None:
+        """``table`` replaces the one ``config.confusion`` names (a fit in progress)."""
+        from grasplog.pipeline.shape_confusion import load_shape_confusion
+
+        self.config = config
+        self.context = context
+        self._shape = ShapeClassifier(config, context)
+        self._table = table if table is not None else load_shape_confusion(config.confusion)
+        self._log_likelihood = np.log(self._table.likelihood(config.smoothing))
+
+    def model_info(self) -> tuple[tuple[str, str], ...]:
+        """(table name, sha256) of the shape-confusion table in use."""
+        return ((f"classify.fused/{self._table.name}", self._table.sha256),)
+
+    def posterior(
+        self, subcategory_probs: tuple[float, ...], shape_call: Subcategory
+    ) -> npt.NDArray[np.float64]:
+        """The fused probability of every subcategory (SUBCATEGORIES order) for one object."""
+        probs = np.maximum(np.asarray(subcategory_probs, dtype=np.float64), self._EPS)
+        column = self._log_likelihood[:, SUBCATEGORIES.index(shape_call)]
+        logit = self.config.model_weight * np.log(probs) + column
+        e = np.exp(logit - logit.max())
+        return np.asarray(e / e.sum())
+
+    def decide(self, subcategory_probs: tuple[float, ...], shape_call: Subcategory) -> Subcategory:
+        """The fused subcategory of one object."""
+        return SUBCATEGORIES[int(np.argmax(self.posterior(subcategory_probs, shape_call)))]
+
+    def __call__(self, observation: Observation, detections: DetectionArray) -> DetectionArray:
+        """The detections with the fused category and subcategory."""
+        missing = [
+            d.instance_id for d in detections.detections if len(d.subcategory_probs) != len(SUBCATEGORIES)
+        ]
+        if missing:
+            msg = f'classify.fused needs the segmenter\'s per-subcategory probabilities, and detection(s) {missing} have none; use it after segment.learned, or set classify.impl = "shape"'
+            raise PipelineError(msg)
+        shaped = self._shape(observation, detections)
+        out = []
+        for det, shape_det in zip(detections.detections, shaped.detections, strict=True):
+            posterior = self.posterior(det.subcategory_probs, shape_det.subcategory)
+            chosen = int(np.argmax(posterior))
+            sub = SUBCATEGORIES[chosen]
+            fused = _with_class(det, SUBCATEGORY_TO_CATEGORY[sub], sub)
+            if self.config.rescore:
+                score = det.score * float(posterior[chosen]) / max(det.subcategory_probs)
+                fused = dataclasses.replace(fused, score=score)
+            out.append(fused)
+        return DetectionArray(
+            stamp_ns=detections.stamp_ns,
+            width=detections.width,
+            height=detections.height,
+            detections=tuple(out),
             frame_id=detections.frame_id,
         )
 

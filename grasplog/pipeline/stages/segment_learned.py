@@ -22,7 +22,14 @@ import numpy.typing as npt
 
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.registry import StageContext, register
-from grasplog.types import SUBCATEGORY_TO_CATEGORY, Detection, DetectionArray, Observation, Subcategory
+from grasplog.types import (
+    SUBCATEGORIES,
+    SUBCATEGORY_TO_CATEGORY,
+    Detection,
+    DetectionArray,
+    Observation,
+    Subcategory,
+)
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams
@@ -171,6 +178,12 @@ class LearnedSegmenter:
             if sub not in SUBCATEGORY_TO_CATEGORY:
                 msg = f"the weights in {path} predict an unknown subcategory {sub!r}; expected names from grasplog.types.SUBCATEGORIES"
                 raise ModelError(msg)
+        missing = [sub for sub in SUBCATEGORIES if sub not in self.spec.subcategories]
+        if missing:
+            msg = f"the weights in {path} do not predict the subcategories {', '.join(missing)}; a segmenter must cover all of grasplog.types.SUBCATEGORIES"
+            raise ModelError(msg)
+        # head position of each of SUBCATEGORIES, to report the probabilities in that order
+        self._sub_order = tuple(self.spec.subcategories.index(sub) for sub in SUBCATEGORIES)
 
     @property
     def network(self) -> SegmenterNet:
@@ -255,6 +268,7 @@ class LearnedSegmenter:
                     score=inst.score,
                     mask=inst.mask,
                     class_name=self.spec.kinds[inst.kind_index],
+                    subcategory_probs=tuple(inst.subcategory_probs[i] for i in self._sub_order),
                 )
             )
         return DetectionArray(

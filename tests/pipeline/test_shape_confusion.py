@@ -1,0 +1,96 @@
+"""The shape-confusion table of classify.fused: counting, writing, loading, refusing."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grasplog.errors import ModelError
+from grasplog.pipeline.shape_confusion import count_pairs, load_shape_confusion, save_shape_confusion
+from grasplog.types import SUBCATEGORIES
+
+
+def test_pairs_count_into_truth_rows_and_shape_columns() -> None:
+    counts = count_pairs(
+        [("plain", "plain"), ("plain", "with_handle"), ("plain", "plain"), ("hollow", "long")]
+    )
+    table = np.asarray(counts)
+    assert table.shape == (7, 7)
+    assert table.sum() == 4
+    plain, handle = SUBCATEGORIES.index("plain"), SUBCATEGORIES.index("with_handle")
+    assert table[plain, plain] == 2
+    assert table[plain, handle] == 1
+    assert table[SUBCATEGORIES.index("hollow"), SUBCATEGORIES.index("long")] == 1
+
+
+def test_a_table_round_trips_with_its_hash_and_provenance(tmp_path: Path) -> None:
+    counts = count_pairs([("plain", "plain")] * 9 + [("plain", "with_handle")])
+    path = tmp_path / "t.json"
+    sha = save_shape_confusion(path, counts, {"segmenter": "x", "scenes": 3})
+    table = load_shape_confusion(str(path))
+    assert table.counts == counts
+    assert table.sha256 == sha == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert table.provenance == {"segmenter": "x", "scenes": 3}
+    assert table.objects == 10
+    likelihood = table.likelihood(0.5)
+    np.testing.assert_allclose(likelihood.sum(axis=1), 1.0)
+    plain = SUBCATEGORIES.index("plain")
+    # 9.5 of (10 + 7 × 0.5) for the right call; an unseen row is uniform
+    assert likelihood[plain, plain] == pytest.approx(9.5 / 13.5)
+    np.testing.assert_allclose(likelihood[SUBCATEGORIES.index("long")], 1 / 7)
+    # the same counts give the same bytes
+    assert save_shape_confusion(tmp_path / "u.json", counts, {"segmenter": "x", "scenes": 3}) == sha
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        ("{not json", "invalid JSON"),
+        ('{"format": "something-else"}', "expected format"),
+        (
+            json.dumps(
+                {"format": "grasplog-shape-confusion", "format_version": 1, "subcategories": ["long"]}
+            ),
+            "other subcategories",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "grasplog-shape-confusion",
+                    "format_version": 1,
+                    "subcategories": list(SUBCATEGORIES),
+                    "counts": [[1, 2]],
+                }
+            ),
+            "7×7 table",
+        ),
+    ],
+)
+def test_a_broken_table_is_refused_with_how_to_refit_it(tmp_path: Path, content: str, expected: str) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(content)
+    with pytest.raises(ModelError, match=expected) as err:
+        load_shape_confusion(str(path))
+    assert "grasplog train fusion" in str(err.value)
+
+
+def test_an_unknown_name_says_what_a_table_is() -> None:
+    with pytest.raises(ModelError, match="neither a shipped table"):
+        load_shape_confusion("shape-confusion-v0")
+
+
+def test_the_shipped_table_was_fitted_for_the_shipped_default_weights() -> None:
+    from grasplog.pipeline.config import default_config
+    from grasplog.pipeline.learned.weights import shipped
+
+    config = default_config()
+    table = load_shape_confusion(config.stage("classify").params.confusion)
+    weights = config.stage("segment").params.weights
+    assert table.provenance["segmenter"] == f"segment.learned/{weights}"
+    assert table.provenance["segmenter_sha256"] == shipped(weights).sha256
+    assert table.objects == table.provenance["objects"] > 1000
+    assert "grasplog train fusion" in table.provenance["command"]
