@@ -185,6 +185,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         class_weights=not args.no_class_weights,
         vary_camera=args.vary_camera,
         scale_augment=not args.no_scale_augment,
+        presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
     )
@@ -208,6 +209,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise
     print(report.summary())
     return EXIT_OK
+
+
+def _train_presets(text: str | None) -> tuple[str, ...]:
+    from grasplog.datasets.training import TRAIN_PRESETS
+
+    if text is None:
+        return TRAIN_PRESETS
+    presets = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in presets if name not in TRAIN_PRESETS]
+    if not presets or unknown:
+        msg = f"--presets expects a comma-separated list of {', '.join(TRAIN_PRESETS)}, got {text!r}; for example isolated,touching,stacked,stacked,tools"
+        raise InputError(msg)
+    return presets
 
 
 def _train_fusion(args: argparse.Namespace) -> int:
@@ -489,6 +503,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--vary-camera",
         action="store_true",
         help="draw the camera pose per scene (tilted up to 65°, 0.45-0.70 m away) instead of the cell's default view",
+    )
+    p.add_argument(
+        "--presets",
+        default=None,
+        metavar="P1,P2,...",
+        help="scene presets cycled through by scene index (default isolated,touching,stacked,tools; repeat one to weigh it more)",
     )
     p.add_argument(
         "--no-class-weights",

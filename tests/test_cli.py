@@ -71,7 +71,12 @@ def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.C
 
 @pytest.mark.parametrize(
     "argv",
-    [["info", "/no/such/file.mcap"], ["recover", "/no/such/file.mcap", "-o", "/tmp/x.mcap"], ["info"]],
+    [
+        ["info", "/no/such/file.mcap"],
+        ["recover", "/no/such/file.mcap", "-o", "/tmp/x.mcap"],
+        ["info"],
+        ["train", "segmenter", "--presets", "isolated,piles", "-o", "/tmp/never-written.pt"],
+    ],
 )
 def test_errors_are_one_line_with_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     try:
@@ -106,6 +111,9 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.spec.input_width == 64
     assert checkpoint.meta["options"]["instance_weights"] is True
     assert checkpoint.meta["options"]["vary_camera"] is True
+    assert checkpoint.meta["options"]["presets"] == ["isolated", "touching", "stacked", "tools"]
+    assert main([*args, "--presets", "stacked,tools", "-o", str(out)]) == 0
+    assert load_checkpoint(out).meta["options"]["presets"] == ["stacked", "tools"]
     assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0
     checkpoint = load_checkpoint(out)
     assert checkpoint.spec.depth_feature == "median"
