@@ -57,6 +57,8 @@ class RecordReport:
     stage_status: dict[str, dict[str, int]] = field(default_factory=dict)
     messages: int = 0
     dropped: int = 0
+    source_skipped: int = 0
+    """Frames the camera produced that the loop never saw (it ran slower than the camera)."""
     recorded_s: float = 0.0
     wall_s: float = 0.0
     stopped_by: str = ""
@@ -82,6 +84,12 @@ class RecordReport:
             lines.append(f"pipeline errors (frames kept, outputs missing): {self.pipeline_errors}")
         if self.dropped:
             lines.append(f"dropped by the writer: {self.dropped} messages (see /diagnostics)")
+        if self.source_skipped:
+            seen = self.frames + self.source_skipped
+            lines.append(
+                f"camera frames never processed: {self.source_skipped} of {seen} (the pipeline ran slower "
+                "than the camera); lower --fps or use --segmenter classical to keep up"
+            )
         if self.latency_ms:
             lines.append(
                 "median stage latency (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in self.latency_ms.items())

@@ -409,7 +409,10 @@ def _record_live(source: Source, options: RecordOptions) -> RecordReport:
         finally:
             report.recorded_s = (clock.now_ns() - start) / _NS_PER_S
             report.latency_ms = cell.latency_medians_ms()
-            cell.writer.set_timing({k: f"{v:.3f}" for k, v in report.latency_ms.items()})
+            report.source_skipped = int(getattr(source, "frames_skipped", 0))
+            timing = {k: f"{v:.3f}" for k, v in report.latency_ms.items()}
+            timing["source_frames_skipped"] = str(report.source_skipped)
+            cell.writer.set_timing(timing)
             report.stopped_by = flag.reason or report.stopped_by
             with contextlib.suppress(Exception):
                 source.close()

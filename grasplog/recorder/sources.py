@@ -255,7 +255,17 @@ class RealSenseSource:
     pyrealsense2 is the optional extra ``grasplog[realsense]``; without it, or without
     a camera attached, construction raises :class:`SourceError` saying so in one line.
     Stamps are the device's global-time stamps (ns).
+
+    The camera runs at its own rate and keeps only its newest frames: when the consumer
+    (the record loop running the pipeline) is slower, frames are lost in the driver.
+    ``frames_skipped`` counts them from the gaps in the colour frames' numbers, so that
+    a session says how many it never saw.
     """
+
+    #: Colour frames the camera produced that were never delivered.
+    frames_skipped: int = 0
+    #: Colour frames delivered.
+    frames_delivered: int = 0
 
     def __init__(
         self, *, width: int = 640, height: int = 480, fps: int = 15, serial: str | None = None
@@ -266,6 +276,7 @@ class RealSenseSource:
             msg = "the realsense source needs pyrealsense2, which is not installed; pip install 'grasplog[realsense]'"
             raise SourceError(msg) from err
         self._rs = rs
+        self._last_number: int | None = None
         try:
             devices = rs.context().query_devices()
             if len(devices) == 0:
@@ -319,6 +330,11 @@ class RealSenseSource:
             c, d = frames.get_color_frame(), frames.get_depth_frame()
             if not c or not d:
                 continue
+            number = int(c.get_frame_number())
+            if self._last_number is not None and number > self._last_number + 1:
+                self.frames_skipped += number - self._last_number - 1
+            self._last_number = number
+            self.frames_delivered += 1
             stamp = round(float(c.get_timestamp()) * 1e6)
             color = ColorImage(stamp_ns=stamp, pixels=np.asanyarray(c.get_data()).copy())
             depth = DepthImage(

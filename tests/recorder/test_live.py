@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from grasplog import topics
-from grasplog.pipeline.config import default_config
+from grasplog.pipeline.config import apply_overrides, default_config
 from grasplog.pipeline.core import Pipeline
 from grasplog.recorder.live import RecordOptions, record, record_scenario
 from grasplog.recorder.scenario import Scenario, demo_scenario
@@ -291,3 +291,118 @@ def test_duration_limit_stops_on_virtual_time(tmp_path: Path) -> None:
     with SessionReader(path) as reader:
         assert not reader.truncated
         assert reader.end_ns - reader.start_ns < 3 * 1_000_000_000
+
+
+class _FakeRealSense:
+    """The slice of pyrealsense2 that RealSenseSource uses, for a camera that is not here.
+
+    It delivers colour frames numbered ``numbers`` (a gap is a frame the driver dropped
+    because the consumer was slow) and sends SIGINT to the process while it fetches the
+    last one, as a user stopping the recording would.
+    """
+
+    class stream:  # noqa: N801 - pyrealsense2's names
+        color, depth = "color", "depth"
+
+    class format:  # noqa: N801
+        rgb8, z16 = "rgb8", "z16"
+
+    def __init__(self, numbers: list[int], width: int = 64, height: int = 48) -> None:
+        self.numbers, self.width, self.height = numbers, width, height
+        fake = self
+
+        class _Intrinsics:
+            width, height = fake.width, fake.height
+            fx = fy = 60.0
+            ppx, ppy = fake.width / 2, fake.height / 2
+            coeffs = [0.0] * 5
+
+        class _Profile:
+            def get_stream(self, _s: str) -> _Profile:
+                return self
+
+            def as_video_stream_profile(self) -> _Profile:
+                return self
+
+            def get_intrinsics(self) -> type[_Intrinsics]:
+                return _Intrinsics
+
+            def get_device(self) -> _Profile:
+                return self
+
+            def first_depth_sensor(self) -> _Profile:
+                return self
+
+            def get_depth_scale(self) -> float:
+                return 0.001
+
+        class _Frame:
+            def __init__(self, number: int, data: np.ndarray) -> None:
+                self.number, self.data = number, data
+
+            def get_frame_number(self) -> int:
+                return self.number
+
+            def get_timestamp(self) -> float:
+                return 1000.0 + self.number * 33.3
+
+            def get_data(self) -> np.ndarray:
+                return self.data
+
+        class _Frames:
+            def __init__(self, number: int) -> None:
+                self.color = _Frame(number, np.full((fake.height, fake.width, 3), 120, np.uint8))
+                self.depth = _Frame(number, np.full((fake.height, fake.width), 600, np.uint16))
+
+            def get_color_frame(self) -> _Frame:
+                return self.color
+
+            def get_depth_frame(self) -> _Frame:
+                return self.depth
+
+        class _Pipeline:
+            def __init__(self) -> None:
+                self.left = list(fake.numbers)
+
+            def start(self, _config: object) -> _Profile:
+                return _Profile()
+
+            def wait_for_frames(self) -> _Frames:
+                number = self.left.pop(0)
+                if not self.left:
+                    os.kill(os.getpid(), signal.SIGINT)
+                return _Frames(number)
+
+            def stop(self) -> None:
+                pass
+
+        class _Config:
+            def enable_device(self, _serial: str) -> None:
+                pass
+
+            def enable_stream(self, *_args: object) -> None:
+                pass
+
+        class _Context:
+            def query_devices(self) -> list[str]:
+                return ["fake"]
+
+        self.pipeline, self.config, self.context = _Pipeline, _Config, _Context
+
+
+def test_frames_the_camera_dropped_while_the_pipeline_ran_are_counted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A camera keeps only its newest frames: those lost while the loop was busy are not silent."""
+    monkeypatch.setitem(sys.modules, "pyrealsense2", _FakeRealSense([7, 8, 11, 12, 16]))
+    out = tmp_path / "rs.mcap"
+    config = apply_overrides(segmenter="classical")
+    report = record(RecordOptions(output=out, source="realsense", config=config))
+    # the fifth frame arrives with the stop and is not processed
+    assert report.frames == 4
+    assert report.source_skipped == 2 + 3
+    assert report.stopped_by
+    assert "camera frames never processed: 5 of 9" in report.summary()
+    with SessionReader(out) as reader:
+        assert reader.topics()[topics.COLOR_IMAGE].count == 4
+        assert reader.metadata()["grasplog.timing"]["source_frames_skipped"] == "5"
