@@ -73,7 +73,7 @@ def fit_fusion_table(
         count_pairs,
         save_shape_confusion,
     )
-    from grasplog.pipeline.stages.classify import FusedClassifier, FusedClassifyConfig
+    from grasplog.pipeline.stages.classify import FusedClassifier, FusedClassifyConfig, shape_params
     from grasplog.progress import progress
     from grasplog.replay.metrics import mask_iou_matrix, match_frame
     from grasplog.types import SUBCATEGORIES
@@ -125,6 +125,7 @@ def fit_fusion_table(
             "match": "COCO greedy matching by score at mask IoU >= 0.5",
             "threads": threads,
             "assignments": list(assignments),
+            "shape_params": shape_params(cls_cfg.params),
             "objects": len(pairs),
             "command": command
             or shlex.join(
@@ -146,9 +147,7 @@ def fit_fusion_table(
         },
     )
     # in-sample accuracies, to see at once what the table buys
-    fused_params = FusedClassifyConfig(
-        **{f: getattr(cls_cfg.params, f) for f in cls_cfg.params.__dataclass_fields__}
-    )
+    fused_params = FusedClassifyConfig(**shape_params(cls_cfg.params))
     table = ShapeConfusion(name=output.stem, counts=counts, sha256=sha256, provenance={})
     fused = FusedClassifier(fused_params, config.context, table)
     truth = [t for t, _ in pairs]

@@ -39,6 +39,7 @@ def test_settings_are_fitted_with_and_recorded(tmp_path: Path) -> None:
     )
     table = load_shape_confusion(str(tmp_path / "b.json"))
     assert table.provenance["assignments"] == ["classify.columnar_min_height_mm=300.0"]
+    assert table.provenance["shape_params"]["columnar_min_height_mm"] == 300.0
     assert "--set=classify.columnar_min_height_mm=300.0" in table.provenance["command"]
     # nothing is columnar at 300 mm: the bottles' shape calls move off the columnar columns
     assert taller.sha256 != default.sha256

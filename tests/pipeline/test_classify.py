@@ -284,3 +284,28 @@ def test_default_chain_classifies_every_object_of_a_handful_of_scenes() -> None:
                     right += det.subcategory == scene.truth[j].subcategory
         assert found >= found_at_least, (preset, found)
         assert right == found, (preset, right, found)
+
+
+def test_a_table_refuses_shape_thresholds_it_was_not_fitted_at() -> None:
+    shipped = FusedClassifier(FusedClassifyConfig(), StageContext())
+    assert shipped.fitted_for_sha256 is not None
+    with pytest.raises(ConfigError, match=r"columnar_min_height_mm \(40.0 -> 30.0\)") as err:
+        FusedClassifier(FusedClassifyConfig(columnar_min_height_mm=30.0), StageContext())
+    assert "grasplog train fusion --set classify.columnar_min_height_mm=30.0" in str(err.value)
+    # the fusion's own parameters are not the table's business
+    FusedClassifier(FusedClassifyConfig(model_weight=2.0, rescore=False), StageContext())
+
+
+def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.core import Pipeline
+
+    with pytest.raises(ConfigError, match="fitted on other segmenter weights") as err:
+        Pipeline(apply_overrides(segmenter="learned", assignments=['segment.weights="segmenter-v6"']))
+    assert "grasplog train fusion --weights" in str(err.value)
+    # the same weights with their own classes need no table
+    Pipeline(
+        apply_overrides(
+            segmenter="learned", assignments=['segment.weights="segmenter-v6"', 'classify.impl="segmenter"']
+        )
+    )

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -62,6 +62,7 @@ __all__ = [
     "SegmenterClassifier",
     "ShapeClassifier",
     "classify_features",
+    "shape_params",
 ]
 
 
@@ -279,6 +280,11 @@ class FusedClassifyConfig(ClassifyConfig):
             raise ConfigError(msg)
 
 
+def shape_params(config: ClassifyConfig) -> dict[str, Any]:
+    """The shape classifier's parameters of a (possibly extended) classify config."""
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(ClassifyConfig)}
+
+
 @register("classify", "fused", FusedClassifyConfig)
 class FusedClassifier:
     """The learned segmenter's class probabilities weighed against the shape classifier's call."""
@@ -297,6 +303,24 @@ class FusedClassifier:
         self._shape = ShapeClassifier(config, context)
         self._table = table if table is not None else load_shape_confusion(config.confusion)
         self._log_likelihood = np.log(self._table.likelihood(config.smoothing))
+        fitted = self._table.provenance.get("shape_params")
+        if isinstance(fitted, dict):
+            changed = [
+                (name, fitted[name], getattr(config, name))
+                for name in shape_params(config)
+                if name in fitted and fitted[name] != getattr(config, name)
+            ]
+            if changed:
+                what = ", ".join(f"{n} ({a} -> {b})" for n, a, b in changed)
+                sets = " ".join(f"--set classify.{n}={b!r}" for n, _, b in changed)
+                msg = f"classify.fused's table {self._table.name} counts the shape classifier's calls at other thresholds than this config's: {what}; refit it for them with `grasplog train fusion {sets} -o table.json` and --set classify.confusion='\"table.json\"'"
+                raise ConfigError(msg)
+
+    @property
+    def fitted_for_sha256(self) -> str | None:
+        """The sha256 of the segmenter weights the table was fitted on (None when unrecorded)."""
+        value = self._table.provenance.get("segmenter_sha256")
+        return value if isinstance(value, str) else None
 
     def model_info(self) -> tuple[tuple[str, str], ...]:
         """(table name, sha256) of the shape-confusion table in use."""
