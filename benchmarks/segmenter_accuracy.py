@@ -39,6 +39,7 @@ The last line printed is one JSON object.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -165,6 +166,12 @@ def build_segmenter(
     ``shape``; ``fused``: both weighed, as the default pipeline runs the shipped model):
     the config's segment + classify stages."""
     assignments = [f"pipeline.threads={threads}"]
+    # classify.* settings go to the classifiers that have them (--also-classes segmenter
+    # beside --set classify.confusion=...)
+    known = {f.name for f in dataclasses.fields(get_stage("classify", classes).config_cls)}
+    sets = [
+        a for a in sets if not a.startswith("classify.") or a.split("=", 1)[0][len("classify.") :] in known
+    ]
     if flag != "classical":
         assignments += [
             f'segment.weights="{flag}"',
