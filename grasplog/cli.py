@@ -170,10 +170,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
             f"--input-width must be a multiple of 32 and at least 64, got {args.input_width}; try 384 or 512"
         )
         raise InputError(msg)
+    network_flags = (args.input_width, args.depth_feature, args.fine_channels) != (512, "plane", 0)
+    if args.init is not None and network_flags:
+        msg = f"--init {args.init} brings its own network; drop --input-width, --depth-feature and --fine-channels when fine-tuning"
+        raise InputError(msg)
     options = TrainOptions(
-        spec=ModelSpec(
+        spec=None
+        if args.init is not None
+        else ModelSpec(
             input_width=args.input_width, depth_feature=args.depth_feature, fine_channels=args.fine_channels
         ),
+        init=args.init,
+        learning_rate=args.learning_rate,
         output=Path(args.output),
         scenes=2000 if args.scenes is None else args.scenes,
         epochs=args.epochs,
@@ -503,6 +511,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--vary-camera",
         action="store_true",
         help="draw the camera pose per scene (tilted up to 65°, 0.45-0.70 m away) instead of the cell's default view",
+    )
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="WEIGHTS",
+        help="fine-tune: start from these weights (shipped name or file) instead of a random network",
+    )
+    p.add_argument(
+        "--learning-rate",
+        type=float,
+        default=3e-3,
+        help="peak AdamW learning rate (cosine decay; default 3e-3, lower when fine-tuning)",
     )
     p.add_argument(
         "--presets",

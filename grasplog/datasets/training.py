@@ -46,6 +46,7 @@ from grasplog.errors import DatasetError, InputError
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.model import ModelSpec
+    from grasplog.pipeline.learned.weights import Checkpoint
     from grasplog.types import CameraMount, Matrix4
 
 __all__ = [
@@ -325,6 +326,9 @@ class TrainOptions:
             end look alike at any one scale).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
+        init: Start from these weights (a shipped name or a weights file) instead of a
+            random initialisation: fine-tuning. The network is theirs (``spec`` must be
+            None or equal to theirs); their name and sha256 are recorded.
     """
 
     output: Path
@@ -348,6 +352,7 @@ class TrainOptions:
     resume: bool = False
     vary_camera: bool = False
     scale_augment: bool = True
+    init: str | None = None
 
     @property
     def partial_path(self) -> Path:
@@ -556,7 +561,8 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     from grasplog.pipeline.learned.weights import save_checkpoint
     from grasplog.progress import progress
 
-    spec = options.spec if options.spec is not None else ModelSpec()
+    init = _load_init(options) if options.init is not None else None
+    spec = init.spec if init is not None else (options.spec if options.spec is not None else ModelSpec())
     factory = options.scene_factory
     if factory is None:
         factory = varied_camera_scene_factory if options.vary_camera else synthetic_scene_factory
@@ -566,6 +572,8 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(options.seed)
         model = build_model(spec)
+    if init is not None:
+        model.load_state_dict(init.state_dict)
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     model.train()
     steps_per_epoch = math.ceil(options.scenes / options.batch_size)
@@ -781,6 +789,24 @@ def _truncate_log(metrics_path: Path, epochs_done: int) -> None:
     metrics_path.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
 
 
+def _load_init(options: TrainOptions) -> Checkpoint:
+    """The weights a fine-tuning run starts from (``options.init``), checked."""
+    from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, load_checkpoint, shipped_path
+
+    assert options.init is not None
+    entry = next((w for w in SHIPPED_WEIGHTS if w.name == options.init), None)
+    path = shipped_path(options.init) if entry is not None else Path(options.init)
+    if not path.is_file():
+        known = ", ".join(w.name for w in SHIPPED_WEIGHTS)
+        msg = f"--init {options.init!r} is neither shipped weights ({known}) nor a weights file"
+        raise InputError(msg)
+    checkpoint = load_checkpoint(path, expected_sha256=entry.sha256 if entry is not None else None)
+    if options.spec is not None and options.spec != checkpoint.spec:
+        msg = f"--init {options.init} has its own network ({checkpoint.spec.to_dict()}); drop the network options (--input-width, --depth-feature, --fine-channels) when fine-tuning"
+        raise InputError(msg)
+    return checkpoint
+
+
 def _half(n: int) -> int:
     """Output size of the network along one axis of ``n`` input pixels (stride 2, padded)."""
     return (n + 1) // 2
@@ -804,5 +830,6 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         **({"class_weights": False} if not options.class_weights else {}),
         **({"vary_camera": True} if options.vary_camera else {}),
         **({"scale_augment": False} if not options.scale_augment else {}),
+        **({"init": options.init, "init_sha256": _load_init(options).sha256} if options.init else {}),
         **options.extra_meta,
     }
