@@ -76,6 +76,16 @@ def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.C
         ["recover", "/no/such/file.mcap", "-o", "/tmp/x.mcap"],
         ["info"],
         ["train", "segmenter", "--presets", "isolated,piles", "-o", "/tmp/never-written.pt"],
+        [
+            "train",
+            "segmenter",
+            "--init",
+            "segmenter-v7",
+            "--input-width",
+            "256",
+            "-o",
+            "/tmp/never-written.pt",
+        ],
     ],
 )
 def test_errors_are_one_line_with_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:

@@ -328,3 +328,30 @@ def test_augmentation_without_scaling_keeps_object_sizes_and_the_other_draws() -
 
 def _touches_border(mask: np.ndarray) -> bool:
     return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_records_them(tmp_path: Path) -> None:
+    base = train_segmenter(_options(tmp_path / "base.pt", epochs=2))
+    # a vanishing learning rate leaves the weights where they started: the base's, not a
+    # fresh initialisation's (the batch-norm statistics still move, so only parameters)
+    tuned = train_segmenter(
+        _options(tmp_path / "tuned.pt", epochs=1, spec=None, init=str(base.output), learning_rate=1e-12)
+    )
+    fresh = train_segmenter(_options(tmp_path / "fresh.pt", epochs=1, learning_rate=1e-12))
+    cb, ct, cf = (load_checkpoint(r.output) for r in (base, tuned, fresh))
+    assert ct.spec == cb.spec
+    weights = [k for k, v in cb.state_dict.items() if k.endswith(".weight") and v.dtype.is_floating_point]
+    assert weights
+    for key in weights:
+        torch.testing.assert_close(ct.state_dict[key], cb.state_dict[key], rtol=0, atol=1e-6)
+    assert any(not torch.allclose(cf.state_dict[k], cb.state_dict[k], atol=1e-3) for k in weights)
+    assert ct.meta["options"]["init"] == str(base.output)
+    assert ct.meta["options"]["init_sha256"] == base.sha256
+    assert "init" not in cb.meta["options"]
+    # its own network: another spec is refused, as is a file that is not there
+    with pytest.raises(InputError, match="its own network"):
+        train_segmenter(
+            _options(tmp_path / "x.pt", epochs=1, init=str(base.output), spec=replace(SPEC, input_width=128))
+        )
+    with pytest.raises(InputError, match="neither shipped weights"):
+        train_segmenter(_options(tmp_path / "y.pt", epochs=1, spec=None, init=str(tmp_path / "none.pt")))
