@@ -464,8 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--weights",
-        default="segmenter-v7",
-        help="fusion: the segmenter whose masks are classified (shipped name or file; default segmenter-v7)",
+        default=None,
+        help="fusion: the segmenter whose masks are classified (shipped name or file; default: the learned stage's default weights)",
     )
     p.add_argument(
         "--set",

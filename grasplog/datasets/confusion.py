@@ -49,14 +49,15 @@ class FusionFitReport:
 def fit_fusion_table(
     output: Path,
     *,
-    weights: str = "segmenter-v7",
+    weights: str | None = None,
     scenes: int = 1200,
     threads: int = 1,
     assignments: Sequence[str] = (),
     show_progress: bool = False,
     command: str | None = None,
 ) -> FusionFitReport:
-    """Count the shape classifier's calls on ``weights``' masks; write the table to ``output``.
+    """Count the shape classifier's calls on ``weights``' masks (default: the learned
+    stage's default weights); write the table to ``output``.
 
     ``assignments`` are ``--set`` overrides for the segment and classify stages (the
     table is only valid for the settings it was fitted with; they are recorded).
@@ -71,6 +72,7 @@ def fit_fusion_table(
     from grasplog.pipeline.shape_confusion import (
         ShapeConfusion,
         count_pairs,
+        detection_contexts,
         save_shape_confusion,
     )
     from grasplog.pipeline.stages.classify import FusedClassifier, FusedClassifyConfig, shape_params
@@ -78,6 +80,10 @@ def fit_fusion_table(
     from grasplog.replay.metrics import mask_iou_matrix, match_frame
     from grasplog.types import SUBCATEGORIES
 
+    if weights is None:
+        from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
+
+        weights = LearnedSegmentConfig().weights
     if scenes < 1:
         msg = f"--scenes must be >= 1, got {scenes}; the shipped table used 1200"
         raise InputError(msg)
@@ -97,7 +103,7 @@ def fit_fusion_table(
     seg_cfg, cls_cfg = config.stage("segment"), config.stage("classify")
     segmenter = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
     shape = get_stage("classify", cls_cfg.impl).factory(cls_cfg.params, config.context)
-    pairs: list[tuple[Subcategory, Subcategory]] = []
+    triples: list[tuple[str, Subcategory, Subcategory]] = []
     model_calls: list[tuple[float, ...]] = []
     seeds = held_out_seeds(scenes, first=VALIDATION_SEED_BASE)
     for seed in progress(seeds, total=len(seeds), desc="fit fusion", unit="scene", enabled=show_progress):
@@ -105,14 +111,15 @@ def fit_fusion_table(
         dets = shape(scene.observation, segmenter.segment(scene.observation))
         iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
         match = match_frame(iou, [d.score for d in dets], threshold=0.5)
-        for det, j in zip(dets.detections, match.pred_to_truth, strict=True):
+        contexts = detection_contexts([d.mask for d in dets], [d.bbox_px for d in dets])
+        for det, j, context in zip(dets.detections, match.pred_to_truth, contexts, strict=True):
             if j >= 0:
-                pairs.append((scene.truth[j].subcategory, det.subcategory))
+                triples.append((context, scene.truth[j].subcategory, det.subcategory))
                 model_calls.append(det.subcategory_probs)
-    if not pairs:
+    if not triples:
         msg = f"no detection of {weights} matched an object on {scenes} validation scenes; check the weights with benchmarks/segmenter_accuracy.py"
         raise InputError(msg)
-    counts = count_pairs(pairs)
+    counts = count_pairs(triples)
     (model_name, model_sha256) = segmenter.model_info()[0]
     sha256 = save_shape_confusion(
         output,
@@ -126,7 +133,8 @@ def fit_fusion_table(
             "threads": threads,
             "assignments": list(assignments),
             "shape_params": shape_params(cls_cfg.params),
-            "objects": len(pairs),
+            "objects": len(triples),
+            "objects_by_context": {c: sum(t[0] == c for t in triples) for c in counts},
             "command": command
             or shlex.join(
                 [
@@ -150,17 +158,18 @@ def fit_fusion_table(
     fused_params = FusedClassifyConfig(**shape_params(cls_cfg.params))
     table = ShapeConfusion(name=output.stem, counts=counts, sha256=sha256, provenance={})
     fused = FusedClassifier(fused_params, config.context, table)
-    truth = [t for t, _ in pairs]
-    shape_ok = np.mean([t == s for t, s in pairs])
+    shape_ok = np.mean([t == s for _, t, s in triples])
     model_ok = np.mean(
-        [SUBCATEGORIES[int(np.argmax(p))] == t for p, t in zip(model_calls, truth, strict=True)]
+        [SUBCATEGORIES[int(np.argmax(p))] == t for p, (_, t, _) in zip(model_calls, triples, strict=True)]
     )
-    fused_ok = np.mean([fused.decide(p, s) == t for p, (t, s) in zip(model_calls, pairs, strict=True)])
+    fused_ok = np.mean(
+        [fused.decide(p, s, c) == t for p, (c, t, s) in zip(model_calls, triples, strict=True)]
+    )
     return FusionFitReport(
         path=output,
         sha256=sha256,
         scenes=scenes,
-        objects=len(pairs),
+        objects=len(triples),
         shape_accuracy=float(shape_ok),
         model_accuracy=float(model_ok),
         fused_accuracy=float(fused_ok),

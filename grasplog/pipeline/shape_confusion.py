@@ -1,11 +1,14 @@
 """The shape classifier's confusion table, which ``classify.fused`` weighs a model against.
 
-``counts[t][s]`` is how many validation objects of true subcategory ``t`` (rows, in
+``counts[c][t][s]`` is how many validation objects of true subcategory ``t`` (rows, in
 :data:`grasplog.types.SUBCATEGORIES` order) the shape classifier called ``s`` when it
-classified one segmenter's masks. Smoothed and normalised per row it is the likelihood
-``P(shape says s | truth t)``; the fused classifier multiplies it with the segmenter's
-own probabilities (naive Bayes: the two are read from different evidence, the network's
-pixels and the mask's geometry).
+classified one segmenter's masks, in context ``c``: ``alone`` (the mask touches no
+other detection's) or ``crowded``. Smoothed and normalised per row it is the likelihood
+``P(shape says s | truth t, context c)``; the fused classifier multiplies it with the
+segmenter's own probabilities (naive Bayes: the two are read from different evidence,
+the network's pixels and the mask's geometry). The context matters because an outline
+is only as good as it is complete: a bottle half under another has notches and holes
+that make the shape rules call it a mug 13 times in 100, an isolated one almost never.
 
 A table is a JSON file (``grasplog train fusion`` writes one) that keeps its provenance:
 the segmenter's weights and sha256, the scenes, the shape classifier's parameters and
@@ -23,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Final
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -30,47 +34,82 @@ from grasplog.errors import ModelError
 from grasplog.types import SUBCATEGORIES, Subcategory
 
 __all__ = [
+    "CONTEXTS",
     "FORMAT",
     "ShapeConfusion",
     "count_pairs",
+    "detection_contexts",
     "load_shape_confusion",
     "save_shape_confusion",
 ]
 
 FORMAT: Final = "grasplog-shape-confusion"
-FORMAT_VERSION: Final = 1
+FORMAT_VERSION: Final = 2
+#: Where an object is: its mask touches no other detection's (``alone``) or it does.
+CONTEXTS: Final[tuple[str, ...]] = ("alone", "crowded")
+#: Masks closer than this (px) touch.
+TOUCH_PX: Final = 3
 
 
 @dataclass(frozen=True, slots=True)
 class ShapeConfusion:
-    """A loaded table: counts (truth rows × shape columns), its name, sha256 and provenance."""
+    """A loaded table: counts per context (truth rows × shape columns), name, sha256, provenance."""
 
     name: str
-    counts: tuple[tuple[int, ...], ...]
+    counts: Mapping[str, tuple[tuple[int, ...], ...]]
     sha256: str
     provenance: Mapping[str, Any]
 
-    def likelihood(self, smoothing: float) -> npt.NDArray[np.float64]:
-        """``P(shape = s | truth = t)`` (7×7, rows sum to 1), ``smoothing`` added to every cell."""
-        counts = np.asarray(self.counts, dtype=np.float64) + smoothing
+    def likelihood(self, smoothing: float, context: str) -> npt.NDArray[np.float64]:
+        """``P(shape = s | truth = t, context)`` (7×7, rows sum to 1), ``smoothing`` added to every cell."""
+        counts = np.asarray(self.counts[context], dtype=np.float64) + smoothing
         return np.asarray(counts / counts.sum(axis=1, keepdims=True), dtype=np.float64)
 
     @property
     def objects(self) -> int:
         """Objects counted."""
-        return int(np.asarray(self.counts).sum())
+        return int(sum(np.asarray(table).sum() for table in self.counts.values()))
 
 
-def count_pairs(pairs: Iterable[tuple[Subcategory, Subcategory]]) -> tuple[tuple[int, ...], ...]:
-    """The counts table of ``(truth, shape class)`` pairs."""
+Table = tuple[tuple[int, ...], ...]
+
+
+def count_pairs(
+    triples: Iterable[tuple[str, Subcategory, Subcategory]],
+) -> dict[str, Table]:
+    """The counts tables of ``(context, truth, shape class)`` triples."""
     index = {sub: i for i, sub in enumerate(SUBCATEGORIES)}
-    counts = np.zeros((len(SUBCATEGORIES), len(SUBCATEGORIES)), dtype=np.int64)
-    for truth, shape in pairs:
-        counts[index[truth], index[shape]] += 1
-    return tuple(tuple(int(c) for c in row) for row in counts)
+    n = len(SUBCATEGORIES)
+    counts = {c: np.zeros((n, n), dtype=np.int64) for c in CONTEXTS}
+    for context, truth, shape in triples:
+        counts[context][index[truth], index[shape]] += 1
+    return {c: tuple(tuple(int(v) for v in row) for row in table) for c, table in counts.items()}
 
 
-def save_shape_confusion(path: Path, counts: Sequence[Sequence[int]], provenance: Mapping[str, Any]) -> str:
+def detection_contexts(
+    masks: Sequence[npt.NDArray[np.bool_]], boxes: Sequence[tuple[int, int, int, int]]
+) -> list[str]:
+    """``alone`` or ``crowded`` for each mask: whether it comes within TOUCH_PX of another."""
+    crowded = [False] * len(masks)
+    for i in range(len(masks)):
+        x0, y0, x1, y1 = boxes[i]
+        gx0, gy0, gx1, gy1 = x0 - TOUCH_PX, y0 - TOUCH_PX, x1 + TOUCH_PX, y1 + TOUCH_PX
+        for j in range(i + 1, len(masks)):
+            a0, b0, a1, b1 = boxes[j]
+            if a0 >= gx1 or a1 <= gx0 or b0 >= gy1 or b1 <= gy0:
+                continue
+            # grow mask i inside the union of the two boxes, then test the overlap
+            ux0, uy0 = max(0, min(gx0, a0)), max(0, min(gy0, b0))
+            ux1, uy1 = max(gx1, a1), max(gy1, b1)
+            grown = cv2.dilate(
+                masks[i][uy0:uy1, ux0:ux1].astype(np.uint8), np.ones((2 * TOUCH_PX + 1,) * 2, np.uint8)
+            )
+            if np.any(grown.astype(bool) & masks[j][uy0:uy1, ux0:ux1]):
+                crowded[i] = crowded[j] = True
+    return ["crowded" if c else "alone" for c in crowded]
+
+
+def save_shape_confusion(path: Path, counts: Mapping[str, Table], provenance: Mapping[str, Any]) -> str:
     """Write a table; returns the file's sha256."""
     payload = {
         "format": FORMAT,
@@ -78,12 +117,15 @@ def save_shape_confusion(path: Path, counts: Sequence[Sequence[int]], provenance
         "subcategories": list(SUBCATEGORIES),
         "rows": "truth",
         "columns": "shape classifier",
-        "counts": "@COUNTS@",
+        "contexts": list(CONTEXTS),
+        "counts": {c: f"@COUNTS-{c}@" for c in CONTEXTS},
         "provenance": dict(provenance),
     }
-    # one row per line: the table reads as a table
-    rows = ",\n  ".join(json.dumps(list(row)) for row in counts)
-    text = json.dumps(payload, indent=1, sort_keys=True).replace('"@COUNTS@"', f"[\n  {rows}\n ]")
+    text = json.dumps(payload, indent=1, sort_keys=True)
+    for c in CONTEXTS:
+        # one row per line: the table reads as a table
+        rows = ",\n   ".join(json.dumps(list(row)) for row in counts[c])
+        text = text.replace(f'"@COUNTS-{c}@"', f"[\n   {rows}\n  ]")
     data = (text + "\n").encode("utf-8")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(data)
@@ -117,17 +159,21 @@ def load_shape_confusion(name_or_path: str) -> ShapeConfusion:
         raise ModelError(msg)
     counts = payload.get("counts")
     n = len(SUBCATEGORIES)
-    if (
-        not isinstance(counts, list)
-        or len(counts) != n
-        or any(not isinstance(row, list) or len(row) != n for row in counts)
-        or any(not isinstance(c, int) or c < 0 for row in counts for c in row)
-    ):
-        msg = f"{path}: counts must be a {n}×{n} table of non-negative integers; refit it with `grasplog train fusion`"
+    if not isinstance(counts, dict) or sorted(counts) != sorted(CONTEXTS):
+        msg = f"{path}: counts must hold one table per context ({', '.join(CONTEXTS)}); refit it with `grasplog train fusion`"
         raise ModelError(msg)
+    for table in counts.values():
+        if (
+            not isinstance(table, list)
+            or len(table) != n
+            or any(not isinstance(row, list) or len(row) != n for row in table)
+            or any(not isinstance(c, int) or c < 0 for row in table for c in row)
+        ):
+            msg = f"{path}: counts must be {n}×{n} tables of non-negative integers; refit it with `grasplog train fusion`"
+            raise ModelError(msg)
     return ShapeConfusion(
         name=path.stem,
-        counts=tuple(tuple(row) for row in counts),
+        counts={c: tuple(tuple(row) for row in counts[c]) for c in CONTEXTS},
         sha256=hashlib.sha256(data).hexdigest(),
         provenance=payload.get("provenance", {}),
     )

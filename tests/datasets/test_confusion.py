@@ -28,8 +28,9 @@ def test_a_fit_counts_every_matched_object_and_is_reproducible(tmp_path: Path) -
     assert 0.0 <= first.shape_accuracy <= 1.0
     assert 0.0 <= first.fused_accuracy <= 1.0
     # the diagonal (the shape classifier right) holds most objects
-    counts = np.asarray(table.counts)
+    counts = sum(np.asarray(t) for t in table.counts.values())
     assert np.trace(counts) / counts.sum() == pytest.approx(first.shape_accuracy)
+    assert sum(table.provenance["objects_by_context"].values()) == table.objects
 
 
 def test_settings_are_fitted_with_and_recorded(tmp_path: Path) -> None:
@@ -43,7 +44,7 @@ def test_settings_are_fitted_with_and_recorded(tmp_path: Path) -> None:
     assert "--set=classify.columnar_min_height_mm=300.0" in table.provenance["command"]
     # nothing is columnar at 300 mm: the bottles' shape calls move off the columnar columns
     assert taller.sha256 != default.sha256
-    assert np.asarray(table.counts)[:, 3:5].sum() == 0
+    assert sum(np.asarray(t)[:, 3:5].sum() for t in table.counts.values()) == 0
 
 
 def test_train_fusion_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -176,8 +176,14 @@ def _probs(**given: float) -> tuple[float, ...]:
     return tuple(given.get(sub, rest) for sub in SUBCATEGORIES)
 
 
-def _fused(pairs: list[tuple[Subcategory, Subcategory]], **params: float) -> FusedClassifier:
-    table = ShapeConfusion(name="t", counts=count_pairs(pairs), sha256="0" * 64, provenance={})
+def _fused(
+    pairs: list[tuple[Subcategory, Subcategory]],
+    crowded: list[tuple[Subcategory, Subcategory]] | None = None,
+    **params: float,
+) -> FusedClassifier:
+    """A fused classifier over a table of ``pairs`` alone and ``crowded`` (default: the same)."""
+    triples = [("alone", t, s) for t, s in pairs] + [("crowded", t, s) for t, s in crowded or pairs]
+    table = ShapeConfusion(name="t", counts=count_pairs(triples), sha256="0" * 64, provenance={})
     return FusedClassifier(FusedClassifyConfig(**params), StageContext(), table)  # type: ignore[arg-type]
 
 
@@ -309,3 +315,15 @@ def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
             segmenter="learned", assignments=['segment.weights="segmenter-v6"', 'classify.impl="segmenter"']
         )
     )
+
+
+def test_the_shape_call_counts_for_more_on_an_outline_no_other_object_hides() -> None:
+    """A bottle under another has notches the shape rules take for a mug's handle; alone, it does not."""
+    alone = [("plain", "plain")] * 99 + [("plain", "with_handle")] + [("with_handle", "with_handle")] * 20
+    crowded = (
+        [("plain", "plain")] * 70 + [("plain", "with_handle")] * 30 + [("with_handle", "with_handle")] * 20
+    )
+    fused = _fused(alone, crowded)
+    confident_bottle = _probs(plain=0.8, with_handle=0.033)
+    assert fused.decide(confident_bottle, "with_handle", "alone") == "with_handle"
+    assert fused.decide(confident_bottle, "with_handle", "crowded") == "plain"

@@ -10,17 +10,31 @@ import numpy as np
 import pytest
 
 from grasplog.errors import ModelError
-from grasplog.pipeline.shape_confusion import count_pairs, load_shape_confusion, save_shape_confusion
+from grasplog.pipeline.shape_confusion import (
+    CONTEXTS,
+    count_pairs,
+    detection_contexts,
+    load_shape_confusion,
+    save_shape_confusion,
+)
 from grasplog.types import SUBCATEGORIES
 
 
-def test_pairs_count_into_truth_rows_and_shape_columns() -> None:
+def test_pairs_count_into_truth_rows_and_shape_columns_per_context() -> None:
     counts = count_pairs(
-        [("plain", "plain"), ("plain", "with_handle"), ("plain", "plain"), ("hollow", "long")]
+        [
+            ("alone", "plain", "plain"),
+            ("alone", "plain", "with_handle"),
+            ("alone", "plain", "plain"),
+            ("alone", "hollow", "long"),
+            ("crowded", "plain", "with_handle"),
+        ]
     )
-    table = np.asarray(counts)
+    assert sorted(counts) == sorted(CONTEXTS)
+    table = np.asarray(counts["alone"])
     assert table.shape == (7, 7)
     assert table.sum() == 4
+    assert np.asarray(counts["crowded"]).sum() == 1
     plain, handle = SUBCATEGORIES.index("plain"), SUBCATEGORIES.index("with_handle")
     assert table[plain, plain] == 2
     assert table[plain, handle] == 1
@@ -28,7 +42,7 @@ def test_pairs_count_into_truth_rows_and_shape_columns() -> None:
 
 
 def test_a_table_round_trips_with_its_hash_and_provenance(tmp_path: Path) -> None:
-    counts = count_pairs([("plain", "plain")] * 9 + [("plain", "with_handle")])
+    counts = count_pairs([("alone", "plain", "plain")] * 9 + [("alone", "plain", "with_handle")])
     path = tmp_path / "t.json"
     sha = save_shape_confusion(path, counts, {"segmenter": "x", "scenes": 3})
     table = load_shape_confusion(str(path))
@@ -36,12 +50,13 @@ def test_a_table_round_trips_with_its_hash_and_provenance(tmp_path: Path) -> Non
     assert table.sha256 == sha == hashlib.sha256(path.read_bytes()).hexdigest()
     assert table.provenance == {"segmenter": "x", "scenes": 3}
     assert table.objects == 10
-    likelihood = table.likelihood(0.5)
+    likelihood = table.likelihood(0.5, "alone")
     np.testing.assert_allclose(likelihood.sum(axis=1), 1.0)
     plain = SUBCATEGORIES.index("plain")
     # 9.5 of (10 + 7 × 0.5) for the right call; an unseen row is uniform
     assert likelihood[plain, plain] == pytest.approx(9.5 / 13.5)
     np.testing.assert_allclose(likelihood[SUBCATEGORIES.index("long")], 1 / 7)
+    np.testing.assert_allclose(table.likelihood(0.5, "crowded"), 1 / 7)
     # the same counts give the same bytes
     assert save_shape_confusion(tmp_path / "u.json", counts, {"segmenter": "x", "scenes": 3}) == sha
 
@@ -53,7 +68,7 @@ def test_a_table_round_trips_with_its_hash_and_provenance(tmp_path: Path) -> Non
         ('{"format": "something-else"}', "expected format"),
         (
             json.dumps(
-                {"format": "grasplog-shape-confusion", "format_version": 1, "subcategories": ["long"]}
+                {"format": "grasplog-shape-confusion", "format_version": 2, "subcategories": ["long"]}
             ),
             "other subcategories",
         ),
@@ -61,12 +76,12 @@ def test_a_table_round_trips_with_its_hash_and_provenance(tmp_path: Path) -> Non
             json.dumps(
                 {
                     "format": "grasplog-shape-confusion",
-                    "format_version": 1,
+                    "format_version": 2,
                     "subcategories": list(SUBCATEGORIES),
-                    "counts": [[1, 2]],
+                    "counts": {"alone": [[1, 2]], "crowded": [[1, 2]]},
                 }
             ),
-            "7×7 table",
+            "7×7 tables",
         ),
     ],
 )
@@ -94,3 +109,17 @@ def test_the_shipped_table_was_fitted_for_the_shipped_default_weights() -> None:
     assert table.provenance["segmenter_sha256"] == shipped(weights).sha256
     assert table.objects == table.provenance["objects"] > 1000
     assert "grasplog train fusion" in table.provenance["command"]
+
+
+def test_a_mask_within_a_few_pixels_of_another_is_crowded() -> None:
+    def box(x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+        mask = np.zeros((60, 100), bool)
+        mask[y0:y1, x0:x1] = True
+        return mask, (x0, y0, x1, y1)
+
+    a, b, c, d = box(5, 5, 20, 20), box(22, 5, 40, 20), box(60, 30, 80, 50), box(60, 5, 80, 25)
+    masks = [m for m, _ in (a, b, c, d)]
+    boxes = [bb for _, bb in (a, b, c, d)]
+    # a and b are 2 px apart; c and d are 5 px apart
+    assert detection_contexts(masks, boxes) == ["crowded", "crowded", "alone", "alone"]
+    assert detection_contexts([c[0]], [c[1]]) == ["alone"]

@@ -16,8 +16,10 @@
 
 ``fused`` weighs the learned segmenter's per-subcategory probabilities against the shape
 classifier's call on the same mask (naive Bayes): the class ``t`` maximising
-``model_weight · log P_model(t) + log P(shape call | t)``, with the shape classifier's
-likelihood read from a confusion table fitted on validation scenes for that segmenter
+``model_weight · log P_model(t) + log P(shape call | t, context)``, with the shape
+classifier's likelihood read from a confusion table fitted on validation scenes for that
+segmenter, one per context (the mask alone, or touching another: occluded outlines
+mislead the shape rules)
 (:mod:`grasplog.pipeline.shape_confusion`, ``grasplog train fusion``). Each is right
 where the other is weak: the network tells a mug from a bottle and a screwdriver from a
 knife by appearance, the shape rules tell scissors, nuts and washers by their outline.
@@ -296,13 +298,13 @@ class FusedClassifier:
         self, config: FusedClassifyConfig, context: StageContext, table: ShapeConfusion | None = None
     ) -> None:
         """``table`` replaces the one ``config.confusion`` names (a fit in progress)."""
-        from grasplog.pipeline.shape_confusion import load_shape_confusion
+        from grasplog.pipeline.shape_confusion import CONTEXTS, load_shape_confusion
 
         self.config = config
         self.context = context
         self._shape = ShapeClassifier(config, context)
         self._table = table if table is not None else load_shape_confusion(config.confusion)
-        self._log_likelihood = np.log(self._table.likelihood(config.smoothing))
+        self._log_likelihood = {c: np.log(self._table.likelihood(config.smoothing, c)) for c in CONTEXTS}
         fitted = self._table.provenance.get("shape_params")
         if isinstance(fitted, dict):
             changed = [
@@ -327,18 +329,21 @@ class FusedClassifier:
         return ((f"classify.fused/{self._table.name}", self._table.sha256),)
 
     def posterior(
-        self, subcategory_probs: tuple[float, ...], shape_call: Subcategory
+        self, subcategory_probs: tuple[float, ...], shape_call: Subcategory, context: str = "alone"
     ) -> npt.NDArray[np.float64]:
-        """The fused probability of every subcategory (SUBCATEGORIES order) for one object."""
+        """The fused probability of every subcategory (SUBCATEGORIES order) for one object
+        whose mask is ``alone`` or ``crowded`` (touches another detection's)."""
         probs = np.maximum(np.asarray(subcategory_probs, dtype=np.float64), self._EPS)
-        column = self._log_likelihood[:, SUBCATEGORIES.index(shape_call)]
+        column = self._log_likelihood[context][:, SUBCATEGORIES.index(shape_call)]
         logit = self.config.model_weight * np.log(probs) + column
         e = np.exp(logit - logit.max())
         return np.asarray(e / e.sum())
 
-    def decide(self, subcategory_probs: tuple[float, ...], shape_call: Subcategory) -> Subcategory:
+    def decide(
+        self, subcategory_probs: tuple[float, ...], shape_call: Subcategory, context: str = "alone"
+    ) -> Subcategory:
         """The fused subcategory of one object."""
-        return SUBCATEGORIES[int(np.argmax(self.posterior(subcategory_probs, shape_call)))]
+        return SUBCATEGORIES[int(np.argmax(self.posterior(subcategory_probs, shape_call, context)))]
 
     def __call__(self, observation: Observation, detections: DetectionArray) -> DetectionArray:
         """The detections with the fused category and subcategory."""
@@ -348,10 +353,15 @@ class FusedClassifier:
         if missing:
             msg = f'classify.fused needs the segmenter\'s per-subcategory probabilities, and detection(s) {missing} have none; use it after segment.learned, or set classify.impl = "shape"'
             raise PipelineError(msg)
+        from grasplog.pipeline.shape_confusion import detection_contexts
+
         shaped = self._shape(observation, detections)
+        contexts = detection_contexts(
+            [d.mask for d in detections.detections], [d.bbox_px for d in detections.detections]
+        )
         out = []
-        for det, shape_det in zip(detections.detections, shaped.detections, strict=True):
-            posterior = self.posterior(det.subcategory_probs, shape_det.subcategory)
+        for det, shape_det, context in zip(detections.detections, shaped.detections, contexts, strict=True):
+            posterior = self.posterior(det.subcategory_probs, shape_det.subcategory, context)
             chosen = int(np.argmax(posterior))
             sub = SUBCATEGORIES[chosen]
             fused = _with_class(det, SUBCATEGORY_TO_CATEGORY[sub], sub)
