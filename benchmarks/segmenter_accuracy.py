@@ -191,7 +191,8 @@ def build_segmenter(
     def run(scene: Scene) -> DetectionArray:
         return classify(scene.observation, seg.segment(scene.observation))  # type: ignore[no-any-return]
 
-    return run, tuple(seg.model_info())
+    tables = getattr(classify, "model_info", None)
+    return run, tuple(seg.model_info()) + (tuple(tables()) if callable(tables) else ())
 
 
 def evaluate(
