@@ -191,6 +191,10 @@ def build_segmenter(
     def run(scene: Scene) -> DetectionArray:
         return classify(scene.observation, seg.segment(scene.observation))  # type: ignore[no-any-return]
 
+    fitted = getattr(classify, "fitted_for_sha256", None)
+    if fitted is not None and fitted not in dict(seg.model_info()).values():
+        msg = f"the fused classifier's table {cls_cfg.params.confusion!r} was fitted for other weights than {flag}; add --set classify.confusion='\"TABLE\"' (grasplog train fusion --weights {flag} -o TABLE.json) or --classes segmenter"
+        raise SystemExit(msg)
     tables = getattr(classify, "model_info", None)
     return run, tuple(seg.model_info()) + (tuple(tables()) if callable(tables) else ())
 
