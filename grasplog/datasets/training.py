@@ -563,6 +563,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
 
     init = _load_init(options) if options.init is not None else None
     spec = init.spec if init is not None else (options.spec if options.spec is not None else ModelSpec())
+    run_options = _options_dict(options, init_sha256=None if init is None else init.sha256)
     factory = options.scene_factory
     if factory is None:
         factory = varied_camera_scene_factory if options.vary_camera else synthetic_scene_factory
@@ -595,7 +596,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     first_loss = math.nan
     start_epoch = 0
     prior_elapsed_s = 0.0
-    resumed = _load_training_state(options, spec, partial_path) if options.resume else None
+    resumed = _load_training_state(run_options, spec, partial_path) if options.resume else None
     if resumed is not None:
         model.load_state_dict(resumed["state_dict"])
         optimizer.load_state_dict(resumed["optimizer"])
@@ -616,10 +617,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     bar_iter = iter(bar)
     with metrics_path.open("a" if resumed is not None else "w", encoding="utf-8") as log:
         if resumed is None:
-            log.write(
-                json.dumps({"event": "start", "spec": spec.to_dict(), "options": _options_dict(options)})
-                + "\n"
-            )
+            log.write(json.dumps({"event": "start", "spec": spec.to_dict(), "options": run_options}) + "\n")
         else:
             log.write(json.dumps({"event": "resume", "epoch": start_epoch, "step": step}) + "\n")
         for epoch in range(start_epoch, options.epochs):
@@ -691,7 +689,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
             log.flush()
             if epoch < options.epochs - 1:  # to resume from, and a look at the run so far
                 training_state = {
-                    "options": _options_dict(options),
+                    "options": run_options,
                     "torch": str(torch.__version__),
                     "optimizer": optimizer.state_dict(),
                     "epoch_losses": list(epoch_losses),
@@ -707,7 +705,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 )
         model.eval()
         meta = {
-            "options": _options_dict(options),
+            "options": run_options,
             "steps": step,
             "epoch_losses": [round(x, 6) for x in epoch_losses],
             "torch": str(torch.__version__),
@@ -737,8 +735,11 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     )
 
 
-def _load_training_state(options: TrainOptions, spec: ModelSpec, partial_path: Path) -> dict[str, Any] | None:
-    """The state of an interrupted run to resume, or None (nothing to resume: start afresh)."""
+def _load_training_state(
+    wanted: dict[str, Any], spec: ModelSpec, partial_path: Path
+) -> dict[str, Any] | None:
+    """The state of an interrupted run with the options ``wanted`` to resume, or None
+    (nothing to resume: start afresh)."""
     import torch
 
     from grasplog.pipeline.learned.weights import load_training_state
@@ -753,7 +754,6 @@ def _load_training_state(options: TrainOptions, spec: ModelSpec, partial_path: P
         msg = f"{partial_path} was trained with another network ({state['spec']}); give the same --input-width, --depth-feature and --fine-channels, or delete it to start afresh"
         raise InputError(msg)
     recorded = dict(state["options"])
-    wanted = _options_dict(options)
     if recorded != wanted:
         differ = sorted(k for k in recorded.keys() | wanted.keys() if recorded.get(k) != wanted.get(k))
         shown = "; ".join(f"{k}: {recorded.get(k)!r} in the run, {wanted.get(k)!r} now" for k in differ)
@@ -762,8 +762,8 @@ def _load_training_state(options: TrainOptions, spec: ModelSpec, partial_path: P
     if state["torch"] != str(torch.__version__):
         msg = f"cannot resume {partial_path} bit for bit: it was trained with torch {state['torch']}, this is torch {torch.__version__}; delete it to start afresh"
         raise InputError(msg)
-    if len(state["epoch_losses"]) >= options.epochs:
-        msg = f"{partial_path} already holds {len(state['epoch_losses'])} epochs of a {options.epochs}-epoch run; delete it to start afresh"
+    if len(state["epoch_losses"]) >= wanted["epochs"]:
+        msg = f"{partial_path} already holds {len(state['epoch_losses'])} epochs of a {wanted['epochs']}-epoch run; delete it to start afresh"
         raise InputError(msg)
     return state
 
@@ -812,7 +812,8 @@ def _half(n: int) -> int:
     return (n + 1) // 2
 
 
-def _options_dict(options: TrainOptions) -> dict[str, Any]:
+def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str, Any]:
+    """The options a run records (``init_sha256``: of the weights it starts from)."""
     return {
         "scenes": options.scenes,
         "epochs": options.epochs,
@@ -830,6 +831,6 @@ def _options_dict(options: TrainOptions) -> dict[str, Any]:
         **({"class_weights": False} if not options.class_weights else {}),
         **({"vary_camera": True} if options.vary_camera else {}),
         **({"scale_augment": False} if not options.scale_augment else {}),
-        **({"init": options.init, "init_sha256": _load_init(options).sha256} if options.init else {}),
+        **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }

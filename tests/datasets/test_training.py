@@ -293,8 +293,9 @@ def test_the_varied_factory_shows_the_same_scene_from_another_view() -> None:
 def test_vary_camera_is_recorded_and_needs_the_synthetic_cell(tmp_path: Path) -> None:
     from grasplog.datasets.training import _options_dict
 
-    assert _options_dict(replace(_options(tmp_path / "w.pt"), vary_camera=True))["vary_camera"] is True
-    assert "vary_camera" not in _options_dict(_options(tmp_path / "w.pt"))
+    on = _options_dict(replace(_options(tmp_path / "w.pt"), vary_camera=True), init_sha256=None)
+    assert on["vary_camera"] is True
+    assert "vary_camera" not in _options_dict(_options(tmp_path / "w.pt"), init_sha256=None)
     with pytest.raises(InputError, match="scene_factory"):
         train_segmenter(_options(tmp_path / "w.pt", vary_camera=True))
 
