@@ -56,6 +56,7 @@ import numpy.typing as npt
 from grasplog.datasets.presets import BOTTLE_COLORS, scene_spec
 from grasplog.datasets.synthetic import Scene, render_scene
 from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS, held_out_seeds
+from grasplog.errors import ConfigError
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.registry import get_stage
 from grasplog.progress import progress
@@ -191,10 +192,12 @@ def build_segmenter(
     def run(scene: Scene) -> DetectionArray:
         return classify(scene.observation, seg.segment(scene.observation))  # type: ignore[no-any-return]
 
-    fitted = getattr(classify, "fitted_for_sha256", None)
-    if fitted is not None and fitted not in dict(seg.model_info()).values():
-        msg = f"the fused classifier's table {cls_cfg.params.confusion!r} was fitted for other weights than {flag}; add --set classify.confusion='\"TABLE\"' (grasplog train fusion --weights {flag} -o TABLE.json) or --classes segmenter"
-        raise SystemExit(msg)
+    check = getattr(classify, "check_segmenter", None)
+    if callable(check):
+        try:
+            check(tuple(seg.model_info()))
+        except ConfigError as err:  # one line, as the CLI says it
+            raise SystemExit(str(err)) from err
     tables = getattr(classify, "model_info", None)
     return run, tuple(seg.model_info()) + (tuple(tables()) if callable(tables) else ())
 

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from grasplog.errors import ConfigError, PipelineError
+from grasplog.errors import PipelineError
 from grasplog.pipeline.base import StageSkipped, instance_image
 from grasplog.pipeline.config import PipelineConfig, default_config
 from grasplog.pipeline.registry import SLOTS, get_stage
@@ -48,15 +48,10 @@ class Pipeline:
 
     def _check_classifier_fits_segmenter(self) -> None:
         """A classifier fitted on one segmenter's masks (classify.fused) refuses another's."""
-        fitted = getattr(self._stages["classify"], "fitted_for_sha256", None)
-        if fitted is None:
-            return
-        get = getattr(self._stages["segment"], "model_info", None)
-        models = dict(get()) if callable(get) else {}
-        if fitted not in models.values():
-            weights = ", ".join(models) or "a segmenter without weights"
-            msg = f"classify.fused's table {self.config.stage('classify').params.confusion!r} was fitted on other segmenter weights (sha256 {fitted[:12]}…) than {weights}; fit one for these with `grasplog train fusion --weights W -o table.json` and --set classify.confusion='\"table.json\"', or use --set classify.impl='\"segmenter\"'"
-            raise ConfigError(msg)
+        check = getattr(self._stages["classify"], "check_segmenter", None)
+        if callable(check):
+            get = getattr(self._stages["segment"], "model_info", None)
+            check(tuple(get()) if callable(get) else ())
 
     @property
     def segmenter(self) -> Any:

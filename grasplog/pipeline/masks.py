@@ -163,16 +163,11 @@ def replace_masks(
     """
     masks = list(masks)
     box_list = [bbox_of_mask(m) for m in masks] if boxes is None else list(boxes)
-    out = []
-    for det, mask, box in zip(detections.detections, masks, box_list, strict=True):
-        out.append(dataclasses.replace(det, bbox_px=box, mask=mask))
-    return DetectionArray(
-        stamp_ns=detections.stamp_ns,
-        width=detections.width,
-        height=detections.height,
-        detections=tuple(out),
-        frame_id=detections.frame_id,
+    out = tuple(
+        dataclasses.replace(det, bbox_px=box, mask=mask)
+        for det, mask, box in zip(detections.detections, masks, box_list, strict=True)
     )
+    return dataclasses.replace(detections, detections=out)
 
 
 def _area(box: tuple[int, int, int, int]) -> int:

@@ -90,21 +90,22 @@ def detection_contexts(
     masks: Sequence[npt.NDArray[np.bool_]], boxes: Sequence[tuple[int, int, int, int]]
 ) -> list[str]:
     """``alone`` or ``crowded`` for each mask: whether it comes within TOUCH_PX of another."""
+    kernel = np.ones((2 * TOUCH_PX + 1,) * 2, np.uint8)
     crowded = [False] * len(masks)
-    for i in range(len(masks)):
-        x0, y0, x1, y1 = boxes[i]
-        gx0, gy0, gx1, gy1 = x0 - TOUCH_PX, y0 - TOUCH_PX, x1 + TOUCH_PX, y1 + TOUCH_PX
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        # mask i grown by TOUCH_PX inside its box grown as much (once, when a box comes near)
+        gx0, gy0 = max(0, x0 - TOUCH_PX), max(0, y0 - TOUCH_PX)
+        gx1, gy1 = x1 + TOUCH_PX, y1 + TOUCH_PX
+        grown: npt.NDArray[np.bool_] | None = None
         for j in range(i + 1, len(masks)):
+            if crowded[i] and crowded[j]:
+                continue
             a0, b0, a1, b1 = boxes[j]
             if a0 >= gx1 or a1 <= gx0 or b0 >= gy1 or b1 <= gy0:
                 continue
-            # grow mask i inside the union of the two boxes, then test the overlap
-            ux0, uy0 = max(0, min(gx0, a0)), max(0, min(gy0, b0))
-            ux1, uy1 = max(gx1, a1), max(gy1, b1)
-            grown = cv2.dilate(
-                masks[i][uy0:uy1, ux0:ux1].astype(np.uint8), np.ones((2 * TOUCH_PX + 1,) * 2, np.uint8)
-            )
-            if np.any(grown.astype(bool) & masks[j][uy0:uy1, ux0:ux1]):
+            if grown is None:
+                grown = cv2.dilate(masks[i][gy0:gy1, gx0:gx1].astype(np.uint8), kernel).astype(bool)
+            if np.any(grown & masks[j][gy0:gy1, gx0:gx1]):
                 crowded[i] = crowded[j] = True
     return ["crowded" if c else "alone" for c in crowded]
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -40,12 +40,14 @@ import numpy.typing as npt
 from grasplog.errors import ConfigError, PipelineError
 from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.shape_confusion import (
+    CONTEXTS,
+    ShapeConfusion,
+    detection_contexts,
+    load_shape_confusion,
+)
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
 from grasplog.pipeline.table import default_table_plane
-
-if TYPE_CHECKING:
-    from grasplog.pipeline.shape_confusion import ShapeConfusion
-
 from grasplog.types import (
     SUBCATEGORIES,
     SUBCATEGORY_TO_CATEGORY,
@@ -247,13 +249,7 @@ class ShapeClassifier:
             _with_class(det, *classify_features(f, self.config))
             for det, f in zip(detections.detections, feats, strict=True)
         )
-        return DetectionArray(
-            stamp_ns=detections.stamp_ns,
-            width=detections.width,
-            height=detections.height,
-            detections=out,
-            frame_id=detections.frame_id,
-        )
+        return dataclasses.replace(detections, detections=out)
 
 
 @dataclass(frozen=True)
@@ -298,8 +294,6 @@ class FusedClassifier:
         self, config: FusedClassifyConfig, context: StageContext, table: ShapeConfusion | None = None
     ) -> None:
         """``table`` replaces the one ``config.confusion`` names (a fit in progress)."""
-        from grasplog.pipeline.shape_confusion import CONTEXTS, load_shape_confusion
-
         self.config = config
         self.context = context
         self._shape = ShapeClassifier(config, context)
@@ -308,9 +302,9 @@ class FusedClassifier:
         fitted = self._table.provenance.get("shape_params")
         if isinstance(fitted, dict):
             changed = [
-                (name, fitted[name], getattr(config, name))
-                for name in shape_params(config)
-                if name in fitted and fitted[name] != getattr(config, name)
+                (name, fitted[name], value)
+                for name, value in shape_params(config).items()
+                if name in fitted and fitted[name] != value
             ]
             if changed:
                 what = ", ".join(f"{n} ({a} -> {b})" for n, a, b in changed)
@@ -323,6 +317,15 @@ class FusedClassifier:
         """The sha256 of the segmenter weights the table was fitted on (None when unrecorded)."""
         value = self._table.provenance.get("segmenter_sha256")
         return value if isinstance(value, str) else None
+
+    def check_segmenter(self, models: tuple[tuple[str, str], ...]) -> None:
+        """Refuse a segmenter (its ``model_info``) other than the one the table was fitted on."""
+        fitted = self.fitted_for_sha256
+        if fitted is None or fitted in dict(models).values():
+            return
+        weights = ", ".join(name for name, _ in models) or "a segmenter without weights"
+        msg = f"classify.fused's table {self.config.confusion!r} was fitted on other segmenter weights (sha256 {fitted[:12]}…) than {weights}; fit one for these with `grasplog train fusion --weights W -o table.json` and --set classify.confusion='\"table.json\"', or use --set classify.impl='\"segmenter\"'"
+        raise ConfigError(msg)
 
     def model_info(self) -> tuple[tuple[str, str], ...]:
         """(table name, sha256) of the shape-confusion table in use."""
@@ -353,8 +356,6 @@ class FusedClassifier:
         if missing:
             msg = f'classify.fused needs the segmenter\'s per-subcategory probabilities, and detection(s) {missing} have none; use it after segment.learned, or set classify.impl = "shape"'
             raise PipelineError(msg)
-        from grasplog.pipeline.shape_confusion import detection_contexts
-
         shaped = self._shape(observation, detections)
         contexts = detection_contexts(
             [d.mask for d in detections.detections], [d.bbox_px for d in detections.detections]
@@ -364,18 +365,13 @@ class FusedClassifier:
             posterior = self.posterior(det.subcategory_probs, shape_det.subcategory, context)
             chosen = int(np.argmax(posterior))
             sub = SUBCATEGORIES[chosen]
-            fused = _with_class(det, SUBCATEGORY_TO_CATEGORY[sub], sub)
+            score = det.score
             if self.config.rescore:
-                score = det.score * float(posterior[chosen]) / max(det.subcategory_probs)
-                fused = dataclasses.replace(fused, score=score)
-            out.append(fused)
-        return DetectionArray(
-            stamp_ns=detections.stamp_ns,
-            width=detections.width,
-            height=detections.height,
-            detections=tuple(out),
-            frame_id=detections.frame_id,
-        )
+                score *= float(posterior[chosen]) / max(det.subcategory_probs)
+            out.append(
+                dataclasses.replace(det, category=SUBCATEGORY_TO_CATEGORY[sub], subcategory=sub, score=score)
+            )
+        return dataclasses.replace(detections, detections=tuple(out))
 
 
 @dataclass(frozen=True)
