@@ -186,7 +186,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         scenes=2000 if args.scenes is None else args.scenes,
         epochs=args.epochs,
         seed=args.seed,
-        threads=args.threads,
+        threads=2 if args.threads is None else args.threads,
         augment=not args.no_augment,
         replace_background=not args.no_background_replacement,
         instance_weights=args.instance_weights,
@@ -220,26 +220,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _train_presets(text: str | None) -> tuple[str, ...]:
+    """The ``--presets`` list (TrainOptions checks the names)."""
     from grasplog.datasets.training import TRAIN_PRESETS
 
     if text is None:
         return TRAIN_PRESETS
-    presets = tuple(name.strip() for name in text.split(",") if name.strip())
-    unknown = [name for name in presets if name not in TRAIN_PRESETS]
-    if not presets or unknown:
-        msg = f"--presets expects a comma-separated list of {', '.join(TRAIN_PRESETS)}, got {text!r}; for example isolated,touching,stacked,stacked,tools"
-        raise InputError(msg)
-    return presets
+    return tuple(name.strip() for name in text.split(",") if name.strip())
 
 
 def _train_fusion(args: argparse.Namespace) -> int:
     from grasplog.datasets.confusion import fit_fusion_table
+    from grasplog.pipeline.registry import StageContext
 
     report = fit_fusion_table(
         Path(args.output),
         weights=args.weights,
         scenes=1200 if args.scenes is None else args.scenes,
-        threads=args.threads,
+        threads=StageContext().threads if args.threads is None else args.threads,
         assignments=tuple(args.assignments),
         show_progress=True,
     )
@@ -477,7 +474,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (segmenter: default 2; fusion: default the pipeline's, 1, as the table's masks must be the pipeline's)",
+    )
     p.add_argument(
         "--input-width", type=int, default=512, help="network input width in px (multiple of 32; default 512)"
     )

@@ -366,6 +366,11 @@ class TrainOptions:
         if self.scenes >= 1_000_000:
             msg = f"--scenes must be below 1000000 (scene seeds are seed*1e6 + index), got {self.scenes}"
             raise InputError(msg)
+        # a custom scene factory may name its own presets; the synthetic cell has these
+        unknown = [name for name in self.presets if name not in TRAIN_PRESETS and self.scene_factory is None]
+        if not self.presets or unknown:
+            msg = f"--presets expects a comma-separated list of {', '.join(TRAIN_PRESETS)}, got {','.join(self.presets)!r}; for example isolated,touching,stacked,stacked,tools"
+            raise InputError(msg)
         if self.vary_camera and self.scene_factory is not None:
             msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
             raise InputError(msg)
