@@ -193,6 +193,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         class_weights=not args.no_class_weights,
         vary_camera=args.vary_camera,
         scale_augment=not args.no_scale_augment,
+        scale_range=_scale_range(args.scale_range),
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -217,6 +218,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise
     print(report.summary())
     return EXIT_OK
+
+
+def _scale_range(text: str | None) -> tuple[float, float]:
+    """The ``--scale-range LOW,HIGH`` pair (TrainOptions checks the bounds)."""
+    from grasplog.datasets.training import DEFAULT_SCALE_RANGE
+
+    if text is None:
+        return DEFAULT_SCALE_RANGE
+    parts = text.split(",")
+    try:
+        low, high = (float(p) for p in parts)
+    except ValueError:
+        msg = f"--scale-range expects LOW,HIGH (two numbers), got {text!r}; for example 0.75,2.2"
+        raise InputError(msg) from None
+    return low, high
 
 
 def _train_presets(text: str | None) -> tuple[str, ...]:
@@ -508,6 +524,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-scale-augment",
         action="store_true",
         help="augment without rescaling: an object's size in pixels stays a cue to its kind",
+    )
+    p.add_argument(
+        "--scale-range",
+        default=None,
+        metavar="LOW,HIGH",
+        help="range of the scale augmentation's factor (default 0.75,1.3; 0.75,2.2 also teaches the zoomed views of segment.max_zoom)",
     )
     p.add_argument(
         "--vary-camera",

@@ -86,6 +86,9 @@ HELD_OUT_BACKGROUNDS: Final[tuple[Background, ...]] = ("cloth", "clutter")
 #: Synthetic presets cycled through by training scene index.
 TRAIN_PRESETS: Final[tuple[str, ...]] = ("isolated", "touching", "stacked", "tools")
 
+#: The rescaling factors of the scale augmentation (``TrainOptions.scale_range``).
+DEFAULT_SCALE_RANGE: Final[tuple[float, float]] = (0.75, 1.3)
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class TrainingSample:
@@ -321,9 +324,11 @@ class TrainOptions:
         log_every: Steps between metrics-log lines.
         vary_camera: Draw the camera pose per scene (:func:`varied_T_world_from_camera`)
             instead of the mount's default; only with the synthetic cell.
-        scale_augment: With ``augment``, rescale images (0.75-1.3×); False keeps each
+        scale_augment: With ``augment``, rescale images (by ``scale_range``); False keeps each
             object's size in pixels, a cue to its kind (nuts, washers and a wrench's ring
             end look alike at any one scale).
+        scale_range: (low, high) of the uniform rescaling factor; above 1.3 the network
+            also learns the zoomed-in views ``segment.max_zoom`` gives it.
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -353,6 +358,7 @@ class TrainOptions:
     vary_camera: bool = False
     scale_augment: bool = True
     init: str | None = None
+    scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE
 
     @property
     def partial_path(self) -> Path:
@@ -370,6 +376,10 @@ class TrainOptions:
         unknown = [name for name in self.presets if name not in TRAIN_PRESETS and self.scene_factory is None]
         if not self.presets or unknown:
             msg = f"--presets expects a comma-separated list of {', '.join(TRAIN_PRESETS)}, got {','.join(self.presets)!r}; for example isolated,touching,stacked,stacked,tools"
+            raise InputError(msg)
+        low, high = self.scale_range
+        if not 0.1 <= low <= high <= 4.0:
+            msg = f"--scale-range expects LOW,HIGH with 0.1 <= LOW <= HIGH <= 4, got {low},{high}; for example 0.75,2.2"
             raise InputError(msg)
         if self.vary_camera and self.scene_factory is not None:
             msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
@@ -453,11 +463,14 @@ def augment_sample(
     replace_background: bool,
     crop_px: tuple[int, int],
     scale: bool = True,
+    scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE,
 ) -> TrainingSample:
     """One random augmentation + crop of a sample (labels transformed with the pixels).
 
     ``scale=False`` keeps the image scale (the draw is still made, so every later draw
-    is the same): an object's size in pixels then stays a cue to its kind.
+    is the same): an object's size in pixels then stays a cue to its kind. The scale is
+    drawn uniformly from ``scale_range``; factors above 1 zoom in, as the learned stage
+    does on a compact heap (``segment.max_zoom``).
     """
     rgb, depth, ids, height = sample.rgb, sample.depth_mm, sample.ids, sample.height_mm
     h, w = ids.shape
@@ -468,7 +481,7 @@ def augment_sample(
         rgb = np.clip(alpha * rgb + (1 - alpha) * bg, 0, 255).astype(np.uint8)
     if augment:
         angle_deg = rng.uniform(-180, 180)
-        drawn_scale = rng.uniform(0.75, 1.3)  # drawn either way, so later draws stay the same
+        drawn_scale = rng.uniform(*scale_range)  # drawn either way, so later draws stay the same
         factor = drawn_scale if scale else 1.0
         M = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, factor)
         if rng.random() < 0.5:  # horizontal flip folded into the affine
@@ -646,6 +659,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                         replace_background=options.replace_background,
                         crop_px=options.crop_px,
                         scale=options.scale_augment,
+                        scale_range=options.scale_range,
                     )
                     inputs.append(_network_input(spec, sample))
                     out_size = (_half(sample.ids.shape[1]), _half(sample.ids.shape[0]))
@@ -836,6 +850,7 @@ def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str
         **({"class_weights": False} if not options.class_weights else {}),
         **({"vary_camera": True} if options.vary_camera else {}),
         **({"scale_augment": False} if not options.scale_augment else {}),
+        **({"scale_range": list(options.scale_range)} if options.scale_range != DEFAULT_SCALE_RANGE else {}),
         **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }
