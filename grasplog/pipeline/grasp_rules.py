@@ -24,7 +24,10 @@ jaws need along that axis (pixels).
 - ``columnar.handle``: the handle is what an opening removes from the mug's body; the
   grasp centre is the handle's centre and the closing axis crosses the handle, at
   π/2 from the body → handle direction; the opening is at most the largest disc inside
-  the handle (seen obliquely, the loop's side face widens its outline).
+  the handle (seen obliquely, the loop's side face widens its outline). With the colour
+  crop, the handle's pixels that look like the table around the object (CIELAB distance)
+  are not the handle: a mask that fills the loop's hole would otherwise centre the grasp
+  in the hole; the centre is then on the nearest handle pixel.
 - ``blade.quadrant``: the object's principal axis splits it into a grasp part and a
   blade (the grasp part lies in the wider half unless configured otherwise); the grasp
   centre is the grasp part's centre and the angle is that of the blade-centre →
@@ -70,6 +73,7 @@ __all__ = [
     "line_segments",
     "long_lsd",
     "mug_handle",
+    "object_coloured",
     "object_view",
     "opening_along",
     "rotation_search_rule",
@@ -107,6 +111,7 @@ class ObjectView:
         points_px: (N, 2) crop coordinates (u, v) of the object's pixels, float64.
         centroid_px: The object's pixel centroid in crop coordinates (seed 002 eqs. 15-16).
         jaw_px: Jaw width in pixels at the object's depth (the grasp rectangle's height).
+        rgb_px: The colour frame's pixels in the same crop (H×W×3 uint8 RGB), or None.
     """
 
     mask_u8: Any
@@ -114,6 +119,7 @@ class ObjectView:
     points_px: FloatArray
     centroid_px: tuple[float, float]
     jaw_px: float
+    rgb_px: Any = None
 
     def to_image(self, uv: tuple[float, float]) -> tuple[float, float]:
         """Crop coordinates → image pixel coordinates."""
@@ -126,8 +132,12 @@ def object_view(
     bbox_px: tuple[int, int, int, int],
     jaw_px: float,
     margin_px: int = 4,
+    rgb: npt.NDArray[np.uint8] | None = None,
 ) -> ObjectView | None:
-    """The crop of ``mask`` around ``bbox_px`` (x0, y0 inclusive, x1, y1 exclusive); None when empty."""
+    """The crop of ``mask`` around ``bbox_px`` (x0, y0 inclusive, x1, y1 exclusive); None when empty.
+
+    ``rgb`` (the H×W×3 colour frame, RGB) is cropped alongside for the rules that look at colour.
+    """
     height, width = mask.shape
     x0, y0 = max(0, int(bbox_px[0]) - margin_px), max(0, int(bbox_px[1]) - margin_px)
     x1, y1 = min(width, int(bbox_px[2]) + margin_px), min(height, int(bbox_px[3]) + margin_px)
@@ -146,6 +156,7 @@ def object_view(
         points_px=points,
         centroid_px=(float(cols.mean()), float(rows.mean())),
         jaw_px=max(1.0, float(jaw_px)),
+        rgb_px=None if rgb is None else np.ascontiguousarray(rgb[y0:y1, x0:x1]),
     )
 
 
@@ -490,7 +501,7 @@ def mug_handle(
     body &= mask
     grown = cv2.dilate(body, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     rest = cv2.bitwise_and(mask, cv2.bitwise_not(grown))
-    count, labels, stats, centroids = cv2.connectedComponentsWithStats(rest, connectivity=8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(rest, connectivity=8)
     if count <= 1:
         return None
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
@@ -498,21 +509,62 @@ def mug_handle(
         return None
     body_rows, body_cols = np.nonzero(body)
     body_center = (float(body_cols.mean()), float(body_rows.mean()))
-    handle_center = (float(centroids[best][0]), float(centroids[best][1]))
-    rows, cols = np.nonzero(labels == best)
+    piece = labels == best
+    if view.rgb_px is not None:
+        piece = object_coloured(view.rgb_px, mask=view.mask_u8 > 0, body=body > 0, piece=piece)
+    rows, cols = np.nonzero(piece)
+    handle_center = (float(cols.mean()), float(rows.mean()))
     radial = math.atan2(handle_center[1] - body_center[1], handle_center[0] - body_center[0])
     handle_points = np.column_stack((cols, rows)).astype(np.float64)
     angle = normalize_angle_rad(radial + math.pi / 2)
     centred, width = opening_along(
         handle_points, center_px=handle_center, angle_rad=angle, jaw_px=view.jaw_px
     )
+    # The middle of a loop's opening is its hole: hold the handle itself, at its pixel
+    # nearest to that middle.
+    u, v = round(centred[0]), round(centred[1])
+    if not (0 <= v < piece.shape[0] and 0 <= u < piece.shape[1] and piece[v, u]):
+        nearest = int(
+            np.argmin((handle_points[:, 0] - centred[0]) ** 2 + (handle_points[:, 1] - centred[1]) ** 2)
+        )
+        centred = (float(handle_points[nearest, 0]), float(handle_points[nearest, 1]))
     # Seen obliquely, the loop's side face widens the handle's outline; its thickness is
     # at most the largest disc inside it.
-    handle_u8 = np.where(labels == best, 255, 0).astype(np.uint8)
+    handle_u8 = np.where(piece, 255, 0).astype(np.uint8)
     inscribed = 2.0 * float(cv2.distanceTransform(handle_u8, cv2.DIST_L2, 5).max()) + 1.0
     return RuleGrasp(
         center_px=view.to_image(centred), angle_rad=angle, width_px=min(width, inscribed), rule=rule
     )
+
+
+def object_coloured(
+    rgb: npt.NDArray[np.uint8],
+    *,
+    mask: BoolMask,
+    body: BoolMask,
+    piece: BoolMask,
+    min_share: float = 0.25,
+) -> BoolMask:
+    """The pixels of ``piece`` whose colour is nearer the body's than the surroundings'.
+
+    Colours are CIELAB; the body's is the median over ``body``, the surroundings' the
+    median over the crop's pixels outside ``mask`` (the table around the object and seen
+    through its holes). ``piece`` is returned unchanged when the crop has nothing outside
+    the mask, or when fewer than ``min_share`` of its pixels would be kept (an object the
+    colour of its table: colour cannot tell them apart).
+    """
+    outside = ~mask
+    if not outside.any() or not body.any():
+        return piece
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).astype(np.float32)
+    body_lab = np.median(lab[body], axis=0)
+    outside_lab = np.median(lab[outside], axis=0)
+    to_body = np.sum((lab - body_lab) ** 2, axis=2)
+    to_outside = np.sum((lab - outside_lab) ** 2, axis=2)
+    kept = piece & (to_body <= to_outside)
+    if np.count_nonzero(kept) < min_share * np.count_nonzero(piece):
+        return piece
+    return kept
 
 
 def _principal_axis(points: FloatArray, center: tuple[float, float]) -> float:

@@ -20,6 +20,7 @@ from grasplog.pipeline.grasp_rules import (
     line_segments,
     long_lsd,
     mug_handle,
+    object_coloured,
     object_view,
     opening_along,
     rotation_search_rule,
@@ -164,6 +165,51 @@ def test_mug_rule_is_not_fooled_by_a_hairline_rim() -> None:
     assert found is not None
     assert math.dist(found.center_px, (312.0, 180.0)) <= 5.0
     assert _axis_error_deg(found.angle_rad, math.pi / 2) <= 4.0
+
+
+TABLE_RGB = (150, 110, 70)
+MUG_RGB = (40, 140, 60)
+
+
+def _mug_with_filled_loop() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A mug seen from the side whose mask fills its handle's hole (as a network's does on
+    the real mug frame): (mask, colour frame, the handle's own pixels)."""
+    mask = np.zeros(SHAPE, np.uint8)
+    cv2.circle(mask, (240, 180), 50, 1, -1)
+    cv2.circle(mask, (305, 180), 22, 1, -1)  # the loop, hole filled
+    hole = np.zeros(SHAPE, np.uint8)
+    cv2.circle(hole, (305, 180), 12, 1, -1)
+    handle = np.zeros(SHAPE, np.uint8)
+    cv2.circle(handle, (305, 180), 22, 1, -1)
+    handle[:, :290] = 0  # beyond the body
+    rgb = np.empty((*SHAPE, 3), np.uint8)
+    rgb[:] = TABLE_RGB
+    rgb[(mask > 0) & (hole == 0)] = MUG_RGB  # the table shows through the hole
+    return mask, rgb, (handle > 0) & (hole == 0)
+
+
+def test_mug_rule_holds_the_handle_not_the_hole_a_mask_filled() -> None:
+    mask, rgb, material = _mug_with_filled_loop()
+    rows, cols = np.nonzero(mask)
+    bbox = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
+    blind = mug_handle(object_view(mask > 0, bbox_px=bbox, jaw_px=12.0))
+    seeing = mug_handle(object_view(mask > 0, bbox_px=bbox, jaw_px=12.0, rgb=rgb))
+    assert blind is not None and seeing is not None
+    # without colour the filled loop is one blob and its middle is the hole
+    assert math.dist(blind.center_px, (305.0, 180.0)) <= 4.0
+    u, v = seeing.center_px
+    assert material[round(v), round(u)], "the grasp centre is on the handle's own pixels"
+    assert _axis_error_deg(seeing.angle_rad, math.pi / 2) <= 4.0
+    assert seeing.width_px <= 12.0  # the loop's bar, not the whole loop
+
+
+def test_colour_cannot_cut_an_object_the_colour_of_its_table() -> None:
+    mask, _, _ = _mug_with_filled_loop()
+    grey = np.full((*SHAPE, 3), 128, np.uint8)
+    piece = np.zeros(SHAPE, bool)
+    piece[170:190, 290:320] = True
+    kept = object_coloured(grey, mask=mask > 0, body=np.asarray(mask > 0) & ~piece, piece=piece)
+    assert np.array_equal(kept, piece)
 
 
 def test_mug_without_a_visible_handle_falls_back() -> None:

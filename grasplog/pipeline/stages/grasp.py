@@ -112,6 +112,8 @@ class RulesGraspConfig:
     """LSD rules need a segment at least this share of the object's diagonal, else fall back."""
     mug_body_kernel_ratio: float = 0.5
     """Radius of the opening that removes a mug's handle, as a share of the mask's largest inscribed radius."""
+    handle_colour: bool = True
+    """A mug's handle is only its pixels coloured more like the mug than like the table around it (a mask that fills the loop's hole would centre the grasp in the hole)."""
     blade_grasp_part: BladeGraspPart = "wider"
     """Which half of a blade object is its grasp part: wider or narrower."""
     blade_part_width_ratio: float = 0.6
@@ -453,6 +455,7 @@ class RulesGraspStage:
             rule_depth = color_depth_m(observation)
         # The classical segmenter's plane (fine grid; shared with classify, so usually a cache hit).
         plane = default_table_plane(observation, seed=self.context.seed) if metric else None
+        rgb = observation.color.rgb() if cfg.handle_colour else None
         grasps = []
         for det in detections.detections:
             depth_m = depth_of.get(det.instance_id, math.nan)
@@ -460,7 +463,9 @@ class RulesGraspStage:
             # Jaw width in pixels at the object's depth (mean focal length when unknown).
             f_mean = (intrinsics.fx + intrinsics.fy) / 2.0
             jaw_px = cfg.jaw_m * f_mean / depth_m if has_depth else 0.0
-            view = object_view(det.mask, bbox_px=det.bbox_px, jaw_px=jaw_px, margin_px=cfg.crop_margin_px)
+            view = object_view(
+                det.mask, bbox_px=det.bbox_px, jaw_px=jaw_px, margin_px=cfg.crop_margin_px, rgb=rgb
+            )
             if view is None:
                 continue
             found = self.rule_grasp(view, det, depth_m=rule_depth)
