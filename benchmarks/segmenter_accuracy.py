@@ -192,7 +192,7 @@ def build_segmenter(
     def run(scene: Scene) -> DetectionArray:
         return classify(scene.observation, seg.segment(scene.observation))  # type: ignore[no-any-return]
 
-    check = getattr(classify, "check_segmenter", None)
+    check = getattr(classify, "bind_segmenter", None)
     if callable(check):
         try:
             check(tuple(seg.model_info()))

@@ -48,7 +48,7 @@ class Pipeline:
 
     def _check_classifier_fits_segmenter(self) -> None:
         """A classifier fitted on one segmenter's masks (classify.fused) refuses another's."""
-        check = getattr(self._stages["classify"], "check_segmenter", None)
+        check = getattr(self._stages["classify"], "bind_segmenter", None)
         if callable(check):
             get = getattr(self._stages["segment"], "model_info", None)
             check(tuple(get()) if callable(get) else ())

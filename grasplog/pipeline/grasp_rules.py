@@ -561,7 +561,7 @@ def object_coloured(
     outside_lab = np.median(lab[outside], axis=0)
     to_body = np.sum((lab - body_lab) ** 2, axis=2)
     to_outside = np.sum((lab - outside_lab) ** 2, axis=2)
-    kept = piece & (to_body <= to_outside)
+    kept: BoolMask = np.asarray(piece & (to_body <= to_outside), dtype=np.bool_)
     if np.count_nonzero(kept) < min_share * np.count_nonzero(piece):
         return piece
     return kept

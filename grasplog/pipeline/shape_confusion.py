@@ -138,6 +138,20 @@ def _shipped_path(name: str) -> Path | None:
     return Path(str(candidate)) if candidate.is_file() else None
 
 
+def shipped_table_for(segmenter_sha256: str) -> str | None:
+    """The name of the shipped table fitted on the segmenter weights with this sha256, or None."""
+    folder = resources.files("grasplog.models")
+    names = sorted(
+        entry.name[: -len(".json")]
+        for entry in folder.iterdir()
+        if entry.name.startswith("shape-confusion-") and entry.name.endswith(".json")
+    )
+    for name in names:
+        if load_shape_confusion(name).provenance.get("segmenter_sha256") == segmenter_sha256:
+            return name
+    return None
+
+
 def load_shape_confusion(name_or_path: str) -> ShapeConfusion:
     """A shipped table by name (``grasplog/models/NAME.json``) or a table file."""
     path = _shipped_path(name_or_path) if "/" not in name_or_path else None

@@ -306,15 +306,34 @@ def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
     from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.core import Pipeline
 
+    v6 = 'segment.weights="segmenter-v6"'
     with pytest.raises(ConfigError, match="fitted on other segmenter weights") as err:
-        Pipeline(apply_overrides(segmenter="learned", assignments=['segment.weights="segmenter-v6"']))
+        Pipeline(
+            apply_overrides(segmenter="learned", assignments=[v6, 'classify.confusion="shape-confusion-v7"'])
+        )
+    assert "grasplog train fusion --weights" in str(err.value)
+    # auto finds no shipped table for v6 and says so
+    with pytest.raises(ConfigError, match="no shipped table fitted on segment.learned/segmenter-v6") as err:
+        Pipeline(apply_overrides(segmenter="learned", assignments=[v6]))
     assert "grasplog train fusion --weights" in str(err.value)
     # the same weights with their own classes need no table
-    Pipeline(
-        apply_overrides(
-            segmenter="learned", assignments=['segment.weights="segmenter-v6"', 'classify.impl="segmenter"']
-        )
-    )
+    Pipeline(apply_overrides(segmenter="learned", assignments=[v6, 'classify.impl="segmenter"']))
+
+
+@pytest.mark.parametrize(
+    ("weights", "table"), [("segmenter-v8", "shape-confusion-v8"), ("segmenter-v9", "shape-confusion-v9")]
+)
+def test_the_auto_table_is_the_one_fitted_on_the_weights_in_use(weights: str, table: str) -> None:
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.core import Pipeline
+    from grasplog.pipeline.shape_confusion import load_shape_confusion
+
+    pipeline = Pipeline(apply_overrides(segmenter="learned", assignments=[f'segment.weights="{weights}"']))
+    expected = load_shape_confusion(table)
+    assert (f"classify.fused/{table}", expected.sha256) in pipeline.model_info()
+    # a default-built stage starts from the default weights' table
+    default = FusedClassifier(FusedClassifyConfig(), StageContext())
+    assert default.model_info()[0][0] == "classify.fused/shape-confusion-v7"
 
 
 def test_the_shape_call_counts_for_more_on_an_outline_no_other_object_hides() -> None:

@@ -194,7 +194,8 @@ def test_mug_rule_holds_the_handle_not_the_hole_a_mask_filled() -> None:
     bbox = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
     blind = mug_handle(object_view(mask > 0, bbox_px=bbox, jaw_px=12.0))
     seeing = mug_handle(object_view(mask > 0, bbox_px=bbox, jaw_px=12.0, rgb=rgb))
-    assert blind is not None and seeing is not None
+    assert blind is not None
+    assert seeing is not None
     # without colour the filled loop is one blob and its middle is the hole
     assert math.dist(blind.center_px, (305.0, 180.0)) <= 4.0
     u, v = seeing.center_px

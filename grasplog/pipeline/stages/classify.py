@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from grasplog.errors import ConfigError, PipelineError
+from grasplog.errors import ConfigError, ModelError, PipelineError
 from grasplog.pipeline.frame_cache import color_depth_m
 from grasplog.pipeline.registry import StageContext, register
 from grasplog.pipeline.shape_confusion import (
@@ -45,6 +45,7 @@ from grasplog.pipeline.shape_confusion import (
     ShapeConfusion,
     detection_contexts,
     load_shape_confusion,
+    shipped_table_for,
 )
 from grasplog.pipeline.shape_features import ShapeFeatures, shape_features
 from grasplog.pipeline.table import default_table_plane
@@ -256,8 +257,8 @@ class ShapeClassifier:
 class FusedClassifyConfig(ClassifyConfig):
     """The shape classifier's thresholds, plus how its call is weighed against the model's."""
 
-    confusion: str = "shape-confusion-v7"
-    """Shape-confusion table: a shipped name (grasplog/models/MODELS.md) or a file from `grasplog train fusion`; fit for the segmenter whose masks it classifies."""
+    confusion: str = "auto"
+    """Shape-confusion table: auto (the shipped table fitted on the learned segmenter's weights), a shipped name (grasplog/models/MODELS.md) or a file from `grasplog train fusion`; fit for the segmenter whose masks it classifies."""
     model_weight: float = 1.0
     """Exponent on the segmenter's probabilities (0 = the shape call with the table's most likely truth; large = the segmenter's class)."""
     smoothing: float = 0.5
@@ -278,6 +279,23 @@ class FusedClassifyConfig(ClassifyConfig):
             raise ConfigError(msg)
 
 
+#: ``classify.confusion`` value that picks the shipped table of the segmenter's weights.
+AUTO_TABLE = "auto"
+
+
+def _default_table() -> str:
+    """The shipped table fitted on the learned segmenter's default weights."""
+    from grasplog.pipeline.learned.weights import shipped
+    from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
+
+    weights = LearnedSegmentConfig().weights
+    name = shipped_table_for(shipped(weights).sha256)
+    if name is None:
+        msg = f"no shipped shape-confusion table fits the default segmenter {weights}; fit one with `grasplog train fusion --weights {weights} -o table.json`"
+        raise ModelError(msg)
+    return name
+
+
 def shape_params(config: ClassifyConfig) -> dict[str, Any]:
     """The shape classifier's parameters of a (possibly extended) classify config."""
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(ClassifyConfig)}
@@ -293,24 +311,35 @@ class FusedClassifier:
     def __init__(
         self, config: FusedClassifyConfig, context: StageContext, table: ShapeConfusion | None = None
     ) -> None:
-        """``table`` replaces the one ``config.confusion`` names (a fit in progress)."""
+        """``table`` replaces the one ``config.confusion`` names (a fit in progress).
+
+        With ``confusion = "auto"`` the table is first the default weights' and
+        :meth:`bind_segmenter` swaps in the one fitted on the segmenter actually used.
+        """
         self.config = config
         self.context = context
         self._shape = ShapeClassifier(config, context)
-        self._table = table if table is not None else load_shape_confusion(config.confusion)
-        self._log_likelihood = {c: np.log(self._table.likelihood(config.smoothing, c)) for c in CONTEXTS}
-        fitted = self._table.provenance.get("shape_params")
+        self._auto = table is None and config.confusion == AUTO_TABLE
+        if table is None:
+            table = load_shape_confusion(_default_table() if self._auto else config.confusion)
+        self._use(table)
+
+    def _use(self, table: ShapeConfusion) -> None:
+        """Classify with ``table`` (refused when fitted at other shape thresholds)."""
+        fitted = table.provenance.get("shape_params")
         if isinstance(fitted, dict):
             changed = [
                 (name, fitted[name], value)
-                for name, value in shape_params(config).items()
+                for name, value in shape_params(self.config).items()
                 if name in fitted and fitted[name] != value
             ]
             if changed:
                 what = ", ".join(f"{n} ({a} -> {b})" for n, a, b in changed)
                 sets = " ".join(f"--set classify.{n}={b!r}" for n, _, b in changed)
-                msg = f"classify.fused's table {self._table.name} counts the shape classifier's calls at other thresholds than this config's: {what}; refit it for them with `grasplog train fusion {sets} -o table.json` and --set classify.confusion='\"table.json\"'"
+                msg = f"classify.fused's table {table.name} counts the shape classifier's calls at other thresholds than this config's: {what}; refit it for them with `grasplog train fusion {sets} -o table.json` and --set classify.confusion='\"table.json\"'"
                 raise ConfigError(msg)
+        self._table = table
+        self._log_likelihood = {c: np.log(table.likelihood(self.config.smoothing, c)) for c in CONTEXTS}
 
     @property
     def fitted_for_sha256(self) -> str | None:
@@ -318,13 +347,28 @@ class FusedClassifier:
         value = self._table.provenance.get("segmenter_sha256")
         return value if isinstance(value, str) else None
 
-    def check_segmenter(self, models: tuple[tuple[str, str], ...]) -> None:
-        """Refuse a segmenter (its ``model_info``) other than the one the table was fitted on."""
+    def bind_segmenter(self, models: tuple[tuple[str, str], ...]) -> None:
+        """Fit the table to the segmenter (its ``model_info``) whose masks come in.
+
+        With ``confusion = "auto"`` the shipped table fitted on those weights replaces
+        the default one; a table named in the config (or none shipped for the weights)
+        fitted on other weights is refused, with the command that fits one.
+        """
         fitted = self.fitted_for_sha256
-        if fitted is None or fitted in dict(models).values():
+        shas = tuple(sha for _, sha in models)
+        if fitted is None or fitted in shas:
             return
         weights = ", ".join(name for name, _ in models) or "a segmenter without weights"
-        msg = f"classify.fused's table {self.config.confusion!r} was fitted on other segmenter weights (sha256 {fitted[:12]}…) than {weights}; fit one for these with `grasplog train fusion --weights W -o table.json` and --set classify.confusion='\"table.json\"', or use --set classify.impl='\"segmenter\"'"
+        fix = "fit one for these with `grasplog train fusion --weights W -o table.json` and --set classify.confusion='\"table.json\"', or use --set classify.impl='\"segmenter\"'"
+        if self._auto:
+            for sha in shas:
+                name = shipped_table_for(sha)
+                if name is not None:
+                    self._use(load_shape_confusion(name))
+                    return
+            msg = f"classify.fused has no shipped table fitted on {weights}; {fix}"
+            raise ConfigError(msg)
+        msg = f"classify.fused's table {self.config.confusion!r} was fitted on other segmenter weights (sha256 {fitted[:12]}…) than {weights}; {fix}"
         raise ConfigError(msg)
 
     def model_info(self) -> tuple[tuple[str, str], ...]:
