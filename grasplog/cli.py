@@ -529,7 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--scale-range",
         default=None,
         metavar="LOW,HIGH",
-        help="range of the scale augmentation's factor (default 0.75,1.3; 0.75,2.2 also teaches the zoomed views of segment.max_zoom)",
+        help="range of the scale augmentation's factor (default 0.75,1.3; above 1 zooms in)",
     )
     p.add_argument(
         "--vary-camera",

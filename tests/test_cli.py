@@ -76,6 +76,8 @@ def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.C
         ["recover", "/no/such/file.mcap", "-o", "/tmp/x.mcap"],
         ["info"],
         ["train", "segmenter", "--presets", "isolated,piles", "-o", "/tmp/never-written.pt"],
+        ["train", "segmenter", "--scale-range", "2.2,0.75", "-o", "/tmp/never-written.pt"],
+        ["train", "segmenter", "--scale-range", "0.75", "-o", "/tmp/never-written.pt"],
         [
             "train",
             "segmenter",
@@ -122,8 +124,10 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.meta["options"]["instance_weights"] is True
     assert checkpoint.meta["options"]["vary_camera"] is True
     assert checkpoint.meta["options"]["presets"] == ["isolated", "touching", "stacked", "tools"]
-    assert main([*args, "--presets", "stacked,tools", "-o", str(out)]) == 0
+    assert "scale_range" not in checkpoint.meta["options"]  # the default is not recorded
+    assert main([*args, "--presets", "stacked,tools", "--scale-range", "0.75,2.2", "-o", str(out)]) == 0
     assert load_checkpoint(out).meta["options"]["presets"] == ["stacked", "tools"]
+    assert load_checkpoint(out).meta["options"]["scale_range"] == [0.75, 2.2]
     assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0
     checkpoint = load_checkpoint(out)
     assert checkpoint.spec.depth_feature == "median"

@@ -327,8 +327,7 @@ class TrainOptions:
         scale_augment: With ``augment``, rescale images (by ``scale_range``); False keeps each
             object's size in pixels, a cue to its kind (nuts, washers and a wrench's ring
             end look alike at any one scale).
-        scale_range: (low, high) of the uniform rescaling factor; above 1.3 the network
-            also learns the zoomed-in views ``segment.max_zoom`` gives it.
+        scale_range: (low, high) of the uniform rescaling factor (above 1 zooms in).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -469,8 +468,7 @@ def augment_sample(
 
     ``scale=False`` keeps the image scale (the draw is still made, so every later draw
     is the same): an object's size in pixels then stays a cue to its kind. The scale is
-    drawn uniformly from ``scale_range``; factors above 1 zoom in, as the learned stage
-    does on a compact heap (``segment.max_zoom``).
+    drawn uniformly from ``scale_range``; factors above 1 zoom in.
     """
     rgb, depth, ids, height = sample.rgb, sample.depth_mm, sample.ids, sample.height_mm
     h, w = ids.shape

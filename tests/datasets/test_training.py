@@ -127,6 +127,24 @@ def test_augmentation_moves_labels_with_pixels() -> None:
     assert np.all(out.depth_mm[~on & valid] == 600)
 
 
+def test_the_scale_range_sets_how_large_objects_come_out() -> None:
+    sample = _sample()
+    h, w = sample.ids.shape
+    areas = {}
+    for factor in (0.5, 1.0):
+        out = augment_sample(
+            sample,
+            np.random.default_rng(3),
+            augment=True,
+            replace_background=False,
+            crop_px=(w, h),
+            scale_range=(factor, factor),
+        )
+        areas[factor] = int(np.count_nonzero(out.ids))
+    # the same draws otherwise (rotation, flip): half the size is a quarter of the pixels
+    assert areas[0.5] == pytest.approx(areas[1.0] / 4, rel=0.15)
+
+
 def test_augmentation_moves_table_heights_with_the_labels() -> None:
     base = _sample()
     height = np.where(base.ids > 0, 600 - base.depth_mm.astype(np.int32), 0).astype(np.int16)
