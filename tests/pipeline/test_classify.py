@@ -313,7 +313,7 @@ def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
         )
     assert "grasplog train fusion --weights" in str(err.value)
     # auto finds no shipped table for v6 and says so
-    with pytest.raises(ConfigError, match="no shipped table fitted on segment.learned/segmenter-v6") as err:
+    with pytest.raises(ConfigError, match=r"no shipped table fitted on segment\.learned/segmenter-v6") as err:
         Pipeline(apply_overrides(segmenter="learned", assignments=[v6]))
     assert "grasplog train fusion --weights" in str(err.value)
     # the same weights with their own classes need no table
