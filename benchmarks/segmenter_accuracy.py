@@ -59,6 +59,7 @@ from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS, hel
 from grasplog.errors import ConfigError
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.registry import get_stage
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 from grasplog.progress import progress
 from grasplog.replay.metrics import COCO_THRESHOLDS, average_precision, mask_iou_matrix, match_frame
 from grasplog.types import SUBCATEGORIES, DetectionArray
@@ -305,7 +306,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--scenes", type=int, default=200)
-    parser.add_argument("--weights", default="segmenter-v7", help="shipped weights name or a .pt file")
+    parser.add_argument(
+        "--weights",
+        default=LearnedSegmentConfig().weights,
+        help="shipped weights name or a .pt file (default: the learned stage's)",
+    )
     parser.add_argument("--ablation", nargs="*", default=[], metavar="W.pt", help="extra weights to compare")
     parser.add_argument("--no-baseline", action="store_true", help="skip the classical segmenter")
     parser.add_argument("--threads", type=int, default=1)

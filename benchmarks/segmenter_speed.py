@@ -11,7 +11,7 @@ processes hold the core. The load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v7]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v8]
 
 The last line printed is one JSON object.
 """
@@ -30,6 +30,7 @@ from grasplog.datasets.presets import scene_spec
 from grasplog.datasets.synthetic import render_scene
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.registry import get_stage
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 
 TARGET_MS = 60.0
 
@@ -43,7 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--weights", default="segmenter-v7")
+    parser.add_argument(
+        "--weights", default=LearnedSegmentConfig().weights, help="shipped name or .pt (default: the stage's)"
+    )
     args = parser.parse_args(argv)
 
     import torch

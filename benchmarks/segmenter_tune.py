@@ -14,7 +14,7 @@ beside it, and a setting that loses one of them (IoU < 0.5) is never chosen.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v7 --scenes 100 \\
+    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v8 --scenes 100 \\
         --grid segment.core_threshold=0.3,0.4,0.5 --grid segment.seam_core=0,0.3
 
 The last line printed is one JSON object: the best setting, its score, and the score of
@@ -47,6 +47,7 @@ from segmenter_accuracy import (
 )
 
 from grasplog.datasets.training import VALIDATION_SEED_BASE
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 
 
 def validation_seeds(n: int) -> list[int]:
@@ -76,7 +77,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--weights", default="segmenter-v7", help="shipped weights name or a .pt file")
+    parser.add_argument(
+        "--weights",
+        default=LearnedSegmentConfig().weights,
+        help="shipped weights name or a .pt file (default: the learned stage's)",
+    )
     parser.add_argument("--scenes", type=int, default=100)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
@@ -86,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--classes",
         choices=CLASSIFIERS,
         default="segmenter",
-        help="classifier on the masks (default segmenter: the model's own classes; fused is fitted for segmenter-v7)",
+        help="classifier on the masks (default segmenter: the model's own classes; fused: with the shipped table fitted on the weights)",
     )
     args = parser.parse_args(argv)
     combos = parse_grid(args.grid)

@@ -28,6 +28,7 @@ from grasplog.replay.diff_report import (
     Divergence,
     TopicCounts,
     config_differences,
+    model_differences,
     stage_of,
     stage_rank,
 )
@@ -51,6 +52,7 @@ __all__ = [
     "diff_messages",
     "diff_sessions",
     "golden_policy_path",
+    "model_differences",
     "session_path",
     "stage_of",
 ]
@@ -389,6 +391,9 @@ def diff_sessions(
         index_g = index_messages(reader_g.messages(decode=False))
         index_c = index_messages(reader_c.messages(decode=False))
         configs = config_differences(reader_g.pipeline_config(), reader_c.pipeline_config())
+        configs += model_differences(
+            reader_g.metadata().get("grasplog.models"), reader_c.metadata().get("grasplog.models")
+        )
         return _report(
             index_g,
             index_c,

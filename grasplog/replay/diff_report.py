@@ -23,6 +23,7 @@ __all__ = [
     "DivergenceKind",
     "TopicCounts",
     "config_differences",
+    "model_differences",
     "stage_of",
     "stage_rank",
 ]
@@ -246,6 +247,24 @@ def _flatten(prefix: str, value: Any, out: dict[str, Any]) -> None:
             _flatten(f"{prefix}.{k}" if prefix else str(k), value[k], out)
     else:
         out[prefix] = value
+
+
+def model_differences(
+    golden: Mapping[str, str] | None, candidate: Mapping[str, str] | None
+) -> tuple[ConfigDifference, ...]:
+    """Every model (``grasplog.models``: name → sha256) one session used and the other did
+    not, or used with other bytes: the same config can name another table or weights file
+    (``classify.confusion = "auto"``, a weights path rewritten)."""
+    golden, candidate = golden or {}, candidate or {}
+    return tuple(
+        ConfigDifference(
+            f"grasplog.models.{name}",
+            golden.get(name, "absent")[:12] if name in golden else "absent",
+            candidate.get(name, "absent")[:12] if name in candidate else "absent",
+        )
+        for name in sorted(set(golden) | set(candidate))
+        if golden.get(name) != candidate.get(name)
+    )
 
 
 def config_differences(

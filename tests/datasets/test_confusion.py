@@ -11,6 +11,7 @@ from grasplog.cli import main
 from grasplog.datasets.confusion import fit_fusion_table
 from grasplog.pipeline.learned.weights import shipped
 from grasplog.pipeline.shape_confusion import load_shape_confusion
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 
 
 def test_a_fit_counts_every_matched_object_and_is_reproducible(tmp_path: Path) -> None:
@@ -23,7 +24,7 @@ def test_a_fit_counts_every_matched_object_and_is_reproducible(tmp_path: Path) -
     table = load_shape_confusion(str(path))
     assert table.sha256 == first.sha256
     assert table.objects == first.objects == table.provenance["objects"] > 0
-    assert table.provenance["segmenter_sha256"] == shipped("segmenter-v7").sha256
+    assert table.provenance["segmenter_sha256"] == shipped(LearnedSegmentConfig().weights).sha256
     assert table.provenance["scenes"] == 3
     assert 0.0 <= first.shape_accuracy <= 1.0
     assert 0.0 <= first.fused_accuracy <= 1.0

@@ -16,6 +16,7 @@ from grasplog.pipeline.shape_confusion import (
     detection_contexts,
     load_shape_confusion,
     save_shape_confusion,
+    shipped_table_for,
 )
 from grasplog.types import SUBCATEGORIES
 
@@ -103,8 +104,11 @@ def test_the_shipped_table_was_fitted_for_the_shipped_default_weights() -> None:
     from grasplog.pipeline.learned.weights import shipped
 
     config = default_config()
-    table = load_shape_confusion(config.stage("classify").params.confusion)
+    assert config.stage("classify").params.confusion == "auto"
     weights = config.stage("segment").params.weights
+    name = shipped_table_for(shipped(weights).sha256)
+    assert name is not None, f"no shipped table for the default weights {weights}"
+    table = load_shape_confusion(name)
     assert table.provenance["segmenter"] == f"segment.learned/{weights}"
     assert table.provenance["segmenter_sha256"] == shipped(weights).sha256
     assert table.objects == table.provenance["objects"] > 1000

@@ -359,3 +359,28 @@ def test_field_comparison_of_detections(seed: int, flips: int) -> None:
     assert mask_result.measure == pytest.approx(mask_iou(mask, changed))
     assert mask_result.within == (mask_iou(mask, changed) >= 0.95)
     assert results["detections[1].category"].within
+
+
+def test_the_same_config_with_other_model_bytes_is_a_config_difference(tmp_path: Path) -> None:
+    """``classify.confusion = "auto"`` (or a weights path) names no bytes: a session that
+    ran other tables or weights under the same config must still say so."""
+    from grasplog.pipeline.config import default_config
+    from grasplog.recorder import SessionInfo, SessionWriter, VirtualClock
+
+    config = default_config()
+
+    def write(name: str, models: list[tuple[str, str]]) -> Path:
+        path = tmp_path / name
+        with SessionWriter(path, clock=VirtualClock(), session_info=SessionInfo(start_time_ns=0)) as writer:
+            writer.set_pipeline(config.canonical_json(), config.sha256(), models)
+        return path
+
+    weights = ("segment.learned/segmenter-v8", "a" * 64)
+    golden = write("g.mcap", [weights, ("classify.fused/shape-confusion-v8", "b" * 64)])
+    same = write("s.mcap", [weights, ("classify.fused/shape-confusion-v8", "b" * 64)])
+    other = write("o.mcap", [weights, ("classify.fused/shape-confusion-v8", "c" * 64)])
+    assert diff_sessions(golden, same).config_differences == ()
+    diffs = diff_sessions(golden, other).config_differences
+    assert [(d.key, d.golden, d.candidate) for d in diffs] == [
+        ("grasplog.models.classify.fused/shape-confusion-v8", "b" * 12, "c" * 12)
+    ]

@@ -14,7 +14,7 @@ import pytest
 from grasplog import topics
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS
-from grasplog.pipeline.shape_confusion import load_shape_confusion
+from grasplog.pipeline.shape_confusion import load_shape_confusion, shipped_table_for
 from grasplog.recorder.live import record_scenario
 from grasplog.recorder.scenario import demo_scenario
 from grasplog.replay.engine import ReplayOptions, replay_session
@@ -40,7 +40,10 @@ def test_a_learned_session_names_its_weights_and_holds_their_detections(learned_
     name = config["segment"]["weights"]
     shipped = {w.name: w for w in SHIPPED_WEIGHTS}[name]
     assert config["segment"]["impl"] == "learned"
-    table = load_shape_confusion(config["classify"]["confusion"])
+    assert config["classify"]["confusion"] == "auto"  # the table fitted on those weights
+    table_name = shipped_table_for(shipped.sha256)
+    assert table_name is not None
+    table = load_shape_confusion(table_name)
     assert config["classify"]["impl"] == "fused"
     assert meta["grasplog.models"] == {
         f"segment.learned/{name}": shipped.sha256,

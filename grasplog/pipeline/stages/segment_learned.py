@@ -42,7 +42,7 @@ __all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
 class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
 
-    weights: str = "segmenter-v7"
+    weights: str = "segmenter-v8"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
     score_threshold: float = 0.1
     """Detections scoring below this (seed strength × class confidence) are dropped; benchmarks use 0.05."""
