@@ -194,6 +194,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         vary_camera=args.vary_camera,
         scale_augment=not args.no_scale_augment,
         scale_range=_scale_range(args.scale_range),
+        contact_core=args.contact_core,
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -530,6 +531,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="LOW,HIGH",
         help="range of the scale augmentation's factor (default 0.75,1.3; above 1 zooms in)",
+    )
+    p.add_argument(
+        "--contact-core",
+        action="store_true",
+        help="core target 0 where objects touch (occluded side), so touching thin tools get a seed each",
     )
     p.add_argument(
         "--vary-camera",

@@ -328,6 +328,9 @@ class TrainOptions:
             object's size in pixels, a cue to its kind (nuts, washers and a wrench's ring
             end look alike at any one scale).
         scale_range: (low, high) of the uniform rescaling factor (above 1 zooms in).
+        contact_core: Core target 0 where an object touches another, on the occluded
+            side (:func:`grasplog.pipeline.learned.targets.contact_band`), so touching
+            thin objects (hex keys, screws, nuts) get a seed each.
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -358,6 +361,7 @@ class TrainOptions:
     scale_augment: bool = True
     init: str | None = None
     scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE
+    contact_core: bool = False
 
     @property
     def partial_path(self) -> Path:
@@ -664,9 +668,19 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                     ids_out = np.asarray(
                         cv2.resize(sample.ids, out_size, interpolation=cv2.INTER_NEAREST), np.uint8
                     )
+                    depth_out = (
+                        cv2.resize(sample.depth_mm, out_size, interpolation=cv2.INTER_NEAREST)
+                        if options.contact_core
+                        else None
+                    )
                     targets.append(
                         encode_targets(
-                            spec, ids_out, sample.classes, fine_ids=sample.ids if spec.has_fine else None
+                            spec,
+                            ids_out,
+                            sample.classes,
+                            fine_ids=sample.ids if spec.has_fine else None,
+                            contact_core=options.contact_core,
+                            depth_mm=depth_out,
                         )
                     )
                 x = torch.from_numpy(np.stack(inputs)).contiguous(memory_format=torch.channels_last)
@@ -849,6 +863,7 @@ def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str
         **({"vary_camera": True} if options.vary_camera else {}),
         **({"scale_augment": False} if not options.scale_augment else {}),
         **({"scale_range": list(options.scale_range)} if options.scale_range != DEFAULT_SCALE_RANGE else {}),
+        **({"contact_core": True} if options.contact_core else {}),
         **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }

@@ -13,6 +13,14 @@ on the heatmap, L1 on the offsets of object pixels, cross-entropy on both class 
 over object pixels and, for core heads, binary cross-entropy on the soft core target
 (object pixels weighted ``CORE_OBJECT_WEIGHT`` against background pixels) plus a soft
 Dice term on the foreground, which keeps small objects from fading into the background.
+
+With ``contact_core`` the core target is also 0 on the contact band: an object's pixels
+next to another object's, on the farther (occluded) object's side. The normalised
+distance to the edge is ~1 everywhere on an object one or two output pixels wide (a hex
+key, a screw, a nut's ring), so two such objects that touch have one connected core and
+decode as one instance; a valley at every contact gives each its own seed. One side is
+enough (the two cores are then never 8-adjacent), and it is the occluded side so that
+the object on top keeps one connected core across the one it lies on.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ __all__ = [
     "IGNORE_INDEX",
     "LossParts",
     "Targets",
+    "contact_band",
     "encode_targets",
     "segmenter_loss",
     "stack_targets",
@@ -83,6 +92,49 @@ def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
     return out
 
 
+def contact_band(
+    labels: npt.NDArray[np.uint8], depth_mm: npt.NDArray[np.integer] | None = None
+) -> npt.NDArray[np.bool_]:
+    """Pixels of an instance whose 8-neighbourhood holds another instance (not background),
+    kept on one side of each contact: the instance farther from the camera there (the
+    larger median ``depth_mm`` over the pair's band pixels; missing depth, 0, is ignored),
+    or, when that is not known or equal, the one with the larger id.
+
+    Args:
+        labels: h×w instance ids, 0 = background.
+        depth_mm: h×w depth (mm, 0 = missing) on the same grid, or None.
+    """
+    kernel = np.ones((3, 3), np.uint8)
+    neighbour_max = cv2.dilate(labels, kernel)
+    neighbour_min = cv2.erode(np.where(labels == 0, np.uint8(255), labels), kernel)
+    obj = labels > 0
+    # the other instance in the neighbourhood (the larger id if there are two others)
+    other = np.where(
+        neighbour_max != labels, neighbour_max, np.where(neighbour_min != labels, neighbour_min, 0)
+    )
+    band = obj & (other > 0) & (other != 255)
+    if not band.any():
+        return band
+    a = labels[band].astype(np.int64)
+    b = other[band].astype(np.int64)
+    key = a * 256 + b
+    keep = a > b  # fallback: the larger id's side
+    if depth_mm is not None:
+        d = depth_mm[band].astype(np.float64)
+        for k in np.unique(key):
+            ia, ib = int(k // 256), int(k % 256)
+            mine = (key == k) & (d > 0)
+            theirs = (key == ib * 256 + ia) & (d > 0)
+            if mine.any() and theirs.any():
+                dm, dt = float(np.median(d[mine])), float(np.median(d[theirs]))
+                if dm != dt:
+                    keep[key == k] = dm > dt
+    out = np.zeros(labels.shape, bool)
+    rows, cols = np.nonzero(band)
+    out[rows[keep], cols[keep]] = True
+    return out
+
+
 def encode_targets(
     spec: ModelSpec,
     ids: npt.NDArray[np.integer],
@@ -90,6 +142,8 @@ def encode_targets(
     *,
     sigma_px: float = 2.0,
     fine_ids: npt.NDArray[np.integer] | None = None,
+    contact_core: bool = False,
+    depth_mm: npt.NDArray[np.integer] | None = None,
 ) -> Targets:
     """Targets from an instance-id image at output resolution.
 
@@ -101,6 +155,8 @@ def encode_targets(
         sigma_px: Heatmap Gaussian σ in output pixels.
         fine_ids: The instance ids at twice the output resolution (the network input),
             for the fine foreground target of networks with a fine branch.
+        contact_core: Set the core target to 0 on the :func:`contact_band` (core heads).
+        depth_mm: h×w depth (mm, 0 = missing), which side of a contact is occluded.
     """
     h, w = ids.shape
     fg = np.zeros((h, w), np.float32)
@@ -138,6 +194,8 @@ def encode_targets(
     kernel = np.ones((3, 3), np.uint8)
     boundary = cv2.dilate(labels, kernel) != cv2.erode(labels, kernel)
     weight[boundary] *= np.float32(BOUNDARY_WEIGHT)
+    if contact_core and spec.has_core:
+        core[contact_band(labels, depth_mm)] = 0.0
     fine_fg = None
     if spec.has_fine:
         if fine_ids is None or fine_ids.shape != (2 * h, 2 * w):
