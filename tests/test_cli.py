@@ -125,7 +125,23 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.meta["options"]["vary_camera"] is True
     assert checkpoint.meta["options"]["presets"] == ["isolated", "touching", "stacked", "tools"]
     assert "scale_range" not in checkpoint.meta["options"]  # the default is not recorded
-    assert main([*args, "--presets", "stacked,tools", "--scale-range", "0.75,2.2", "-o", str(out)]) == 0
+    assert "contact_core" not in checkpoint.meta["options"]
+    assert (
+        main(
+            [
+                *args,
+                "--presets",
+                "stacked,tools",
+                "--scale-range",
+                "0.75,2.2",
+                "--contact-core",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert load_checkpoint(out).meta["options"]["contact_core"] is True
     assert load_checkpoint(out).meta["options"]["presets"] == ["stacked", "tools"]
     assert load_checkpoint(out).meta["options"]["scale_range"] == [0.75, 2.2]
     assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0

@@ -19,6 +19,7 @@ from grasplog.pipeline.learned.model import ModelSpec, build_model, fuse_for_inf
 from grasplog.pipeline.learned.targets import (
     BALANCE_MAX,
     BOUNDARY_WEIGHT,
+    contact_band,
     encode_targets,
     segmenter_loss,
     stack_targets,
@@ -39,10 +40,10 @@ SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, he
 
 
 def _logits_from_targets(
-    spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]]
+    spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]], *, contact_core: bool = False
 ) -> torch.Tensor:
     """A perfect network output for an instance image (what training aims at)."""
-    t = encode_targets(spec, ids, classes)
+    t = encode_targets(spec, ids, classes, contact_core=contact_core)
     h, w = ids.shape
     out = torch.zeros((1, spec.out_channels, h, w))
     out[0, 0] = torch.from_numpy(np.where(t.fg > 0, 8.0, -8.0))
@@ -100,6 +101,54 @@ def test_core_target_peaks_inside_each_object_and_dips_where_they_touch() -> Non
     assert t.core[10, 19] < 0.25  # the seam between them
     assert t.core[10, 20] < 0.25
     assert np.all(t.core[ids == 0] == 0)
+
+
+def _thin_bars() -> np.ndarray:
+    """A hex key (2 px wide) touching a screw end to end, and a nut ring touching the screw."""
+    ids = np.zeros((30, 48), np.uint8)
+    ids[10:12, 4:20] = 1
+    ids[10:12, 20:36] = 2
+    ids[8:14, 36:42] = 3
+    ids[10:12, 38:40] = 0  # the nut's hole: its ring is 2 px wide
+    return ids
+
+
+def test_contact_core_gives_touching_thin_objects_a_seed_each() -> None:
+    spec = replace(SMALL, head="core")
+    ids = _thin_bars()
+    classes = {1: (0, 2), 2: (0, 13), 3: (1, 5)}
+    params = DecodeParams(min_area_px=10, grouping="core", core_threshold=0.5)
+    # the plain core target is ~1 all over objects this thin: the three decode as one
+    plain = decode_outputs(
+        spec, _logits_from_targets(spec, ids, classes), frame_width=96, frame_height=60, params=params
+    )
+    assert len(plain) == 1
+    raw = _logits_from_targets(spec, ids, classes, contact_core=True)
+    found = decode_outputs(spec, raw, frame_width=96, frame_height=60, params=params)
+    assert len(found) == 3
+    full = np.kron(ids, np.ones((2, 2), np.uint8))
+    for inst in found:
+        k = int(np.bincount(full[inst.mask]).argmax())
+        truth = full == k
+        assert (inst.mask & truth).sum() / (inst.mask | truth).sum() > 0.8
+
+
+def test_contact_band_lies_on_the_occluded_side() -> None:
+    ids = _thin_bars()
+    band = contact_band(ids)  # no depth: the larger id's side
+    assert set(np.unique(ids[band])) == {2, 3}
+    assert band[10:12, 20].all()
+    assert not band[10:12, 19].any()
+    depth = np.full(ids.shape, 500, np.uint16)
+    depth[ids == 1] = 520  # the hex key lies below the screw
+    depth[ids == 3] = 0  # the nut has no depth: the fallback decides its contact
+    band = contact_band(ids, depth)
+    assert band[10:12, 19].all()
+    assert not band[10:12, 20].any()
+    assert band[10:12, 36].all()
+    assert not band[10:12, 35].any()
+    assert not band[ids == 0].any()
+    assert not contact_band(np.where(ids == 1, 1, 0).astype(np.uint8)).any()  # alone: no contact
 
 
 def test_core_grouping_needs_a_core_head() -> None:
