@@ -669,7 +669,9 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                         cv2.resize(sample.ids, out_size, interpolation=cv2.INTER_NEAREST), np.uint8
                     )
                     depth_out = (
-                        cv2.resize(sample.depth_mm, out_size, interpolation=cv2.INTER_NEAREST)
+                        np.asarray(
+                            cv2.resize(sample.depth_mm, out_size, interpolation=cv2.INTER_NEAREST), np.uint16
+                        )
                         if options.contact_core
                         else None
                     )

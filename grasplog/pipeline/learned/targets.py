@@ -112,7 +112,7 @@ def contact_band(
     other = np.where(
         neighbour_max != labels, neighbour_max, np.where(neighbour_min != labels, neighbour_min, 0)
     )
-    band = obj & (other > 0) & (other != 255)
+    band: npt.NDArray[np.bool_] = obj & (other > 0) & (other != 255)
     if not band.any():
         return band
     a = labels[band].astype(np.int64)
