@@ -40,6 +40,7 @@ __all__ = [
     "BALANCE_AREA_PX",
     "BALANCE_MAX",
     "BOUNDARY_WEIGHT",
+    "CONTACT_WEIGHT",
     "CORE_OBJECT_WEIGHT",
     "IGNORE_INDEX",
     "LossParts",
@@ -63,6 +64,11 @@ CORE_OBJECT_WEIGHT = 4.0
 BALANCE_AREA_PX = 1024.0
 BALANCE_MAX = 6.0
 BOUNDARY_WEIGHT = 2.0
+
+#: With ``contact_core``, pixels of the contact band weigh this many times more (on top
+#: of the boundary weight): they are a few per contact, and the valley they carry is
+#: what separates two touching thin objects.
+CONTACT_WEIGHT = 4.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -195,7 +201,9 @@ def encode_targets(
     boundary = cv2.dilate(labels, kernel) != cv2.erode(labels, kernel)
     weight[boundary] *= np.float32(BOUNDARY_WEIGHT)
     if contact_core and spec.has_core:
-        core[contact_band(labels, depth_mm)] = 0.0
+        band = contact_band(labels, depth_mm)
+        core[band] = 0.0
+        weight[band] *= np.float32(CONTACT_WEIGHT)
     fine_fg = None
     if spec.has_fine:
         if fine_ids is None or fine_ids.shape != (2 * h, 2 * w):
