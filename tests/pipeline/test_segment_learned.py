@@ -19,6 +19,7 @@ from grasplog.pipeline.learned.model import ModelSpec, build_model, fuse_for_inf
 from grasplog.pipeline.learned.targets import (
     BALANCE_MAX,
     BOUNDARY_WEIGHT,
+    CONTACT_WEIGHT,
     contact_band,
     encode_targets,
     segmenter_loss,
@@ -149,6 +150,19 @@ def test_contact_band_lies_on_the_occluded_side() -> None:
     assert not band[10:12, 35].any()
     assert not band[ids == 0].any()
     assert not contact_band(np.where(ids == 1, 1, 0).astype(np.uint8)).any()  # alone: no contact
+
+
+def test_contact_band_weighs_more_in_the_balanced_loss() -> None:
+    spec = replace(SMALL, head="core")
+    ids = _thin_bars()
+    classes = {1: (0, 2), 2: (0, 13), 3: (1, 5)}
+    plain = encode_targets(spec, ids, classes)
+    t = encode_targets(spec, ids, classes, contact_core=True)
+    band = contact_band(ids)
+    assert np.allclose(t.weight[band], plain.weight[band] * CONTACT_WEIGHT)
+    assert np.array_equal(t.weight[~band], plain.weight[~band])
+    assert np.all(t.core[band] == 0)
+    assert np.array_equal(t.core[~band], plain.core[~band])
 
 
 def test_core_grouping_needs_a_core_head() -> None:
