@@ -134,6 +134,22 @@ def test_contact_core_gives_touching_thin_objects_a_seed_each() -> None:
         assert (inst.mask & truth).sum() / (inst.mask | truth).sum() > 0.8
 
 
+def test_split_kinds_keeps_touching_thin_objects_of_different_kinds_apart() -> None:
+    spec = replace(SMALL, head="core")
+    ids = _thin_bars()
+    ids[ids == 3] = 0  # the hex key (kind 2) and the screw (kind 13) only
+    classes = {1: (0, 2), 2: (0, 13)}
+    raw = _logits_from_targets(spec, ids, classes)
+    params = DecodeParams(min_area_px=10, grouping="core", core_threshold=0.5)
+    assert len(decode_outputs(spec, raw, frame_width=96, frame_height=60, params=params)) == 1
+    split = replace(params, split_kinds=0.5)
+    found = decode_outputs(spec, raw, frame_width=96, frame_height=60, params=split)
+    assert sorted(inst.kind_index for inst in found) == [2, 13]
+    # one kind on both: nothing to tell them apart
+    same = _logits_from_targets(spec, ids, {1: (0, 2), 2: (0, 2)})
+    assert len(decode_outputs(spec, same, frame_width=96, frame_height=60, params=split)) == 1
+
+
 def test_contact_band_lies_on_the_occluded_side() -> None:
     ids = _thin_bars()
     band = contact_band(ids)  # no depth: the larger id's side

@@ -80,6 +80,10 @@ class DecodeParams:
             instance merges into it if it does not touch it or is at most a quarter of
             its area (a piece of a box's side cut off from the box still votes for the
             box's centre).
+        split_kinds: With ``core``, seed pixels whose most likely object kind differs
+            never join one seed where both kinds' probabilities reach this (0 = off): a
+            nut touching a hex key has one connected core when both are one or two
+            output pixels wide, but the kind head tells them apart.
     """
 
     fg_threshold: float = 0.5
@@ -95,6 +99,7 @@ class DecodeParams:
     seam_core: float = 0.0
     vote_merge_px: float = 0.0
     vote_into: bool = False
+    split_kinds: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -231,18 +236,40 @@ def _component_labels(
     return relabel[target[inverse]].reshape(h, w)
 
 
+def _seed_components(
+    seeds: npt.NDArray[np.uint8], kind_map: npt.NDArray[np.int64] | None
+) -> tuple[int, npt.NDArray[np.int32], npt.NDArray[np.int64]]:
+    """Connected seed regions (count incl. background, h×w labels, areas); with a
+    ``kind_map`` (h×w kind index, -1 = not confident) a region holds one kind only."""
+    if kind_map is None:
+        n_cc, cc = cv2.connectedComponents(seeds, connectivity=8)
+        return n_cc, cc.astype(np.int32), np.bincount(cc.reshape(-1), minlength=n_cc).astype(np.int64)
+    labels = np.zeros(seeds.shape, np.int32)
+    n = 1
+    on = seeds > 0
+    # unconfident seed pixels (-1) form regions of their own, as one more "kind"
+    for k in np.unique(kind_map[on]).tolist():
+        n_k, cc = cv2.connectedComponents((on & (kind_map == k)).astype(np.uint8), connectivity=8)
+        inside = cc > 0
+        labels[inside] = cc[inside] + (n - 1)
+        n += n_k - 1
+    return n, labels, np.bincount(labels.reshape(-1), minlength=n).astype(np.int64)
+
+
 def _core_labels(
     fg_pixels: npt.NDArray[np.bool_],
     core: npt.NDArray[np.float32],
     params: DecodeParams,
+    *,
     votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
     vote_merge: float = 0.0,
+    kind_map: npt.NDArray[np.int64] | None = None,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value."""
     seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
-    n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(seeds, connectivity=8)
+    n_cc, cc, area = _seed_components(seeds, kind_map)
     keep = np.zeros(n_cc, np.int32)
-    big = [c for c in range(1, n_cc) if stats[c, cv2.CC_STAT_AREA] >= params.min_seed_px]
+    big = [c for c in range(1, n_cc) if area[c] >= params.min_seed_px]
     keep[big] = np.arange(1, len(big) + 1, dtype=np.int32)
     seed_labels = keep[cc]
     peak = np.zeros(len(big) + 1, np.float32)
@@ -454,8 +481,18 @@ def decode_outputs(
                 (np.arange(h, dtype=np.float32)[:, None] + shift[1]).astype(np.float32),
                 (np.arange(w, dtype=np.float32)[None, :] + shift[0]).astype(np.float32),
             )
+        kind_map = None
+        if params.split_kinds > 0:
+            prob = torch.softmax(out["kind"][0].float(), dim=0)
+            best, index = prob.max(dim=0)
+            kind_map = torch.where(best >= params.split_kinds, index, -1).numpy().astype(np.int64)
         labels_np, core_peak = _core_labels(
-            (fg > params.fg_threshold).numpy(), core, params, votes=votes, vote_merge=vote_merge
+            (fg > params.fg_threshold).numpy(),
+            core,
+            params,
+            votes=votes,
+            vote_merge=vote_merge,
+            kind_map=kind_map,
         )
         return _instances(
             spec,

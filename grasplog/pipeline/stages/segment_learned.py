@@ -72,6 +72,8 @@ class LearnedSegmentConfig:
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
     min_height_mm: float = 2.0
     """Instances whose 90th-percentile height above the fitted table plane is below this are dropped (0 = keep all): a patch of table texture taken for an object stands nowhere above it. 2 mm keeps the thinnest synthetic objects (rulers, washers: 2.5 mm); validation scenes lose nothing up to 3 mm."""
+    split_kinds: float = 0.0
+    """With core: seed pixels of different predicted object kinds never form one seed where both kinds' probabilities reach this (0 = off): touching tools one or two network pixels wide have one connected core, but the kind head tells a nut from a hex key."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
@@ -83,6 +85,7 @@ class LearnedSegmentConfig:
             "core_threshold",
             "seam_core",
             "min_depth_support",
+            "split_kinds",
         ):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
@@ -173,6 +176,7 @@ class LearnedSegmenter:
             seam_core=config.seam_core,
             vote_merge_px=config.vote_merge_px,
             vote_into=config.vote_into,
+            split_kinds=config.split_kinds,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
