@@ -155,7 +155,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     if args.what == "fusion":
         return _train_fusion(args)
-    from grasplog.datasets.training import TrainOptions, train_segmenter
+    import dataclasses
+
+    from grasplog.datasets.training import TrainOptions, init_checkpoint, train_segmenter
     from grasplog.pipeline.learned.model import ModelSpec
 
     if args.assignments:
@@ -170,16 +172,29 @@ def _cmd_train(args: argparse.Namespace) -> int:
             f"--input-width must be a multiple of 32 and at least 64, got {args.input_width}; try 384 or 512"
         )
         raise InputError(msg)
-    network_flags = (args.input_width, args.depth_feature, args.fine_channels) != (512, "plane", 0)
-    if args.init is not None and network_flags:
-        msg = f"--init {args.init} brings its own network; drop --input-width, --depth-feature and --fine-channels when fine-tuning"
+    if args.fine_core and args.fine_channels == 0:
+        msg = "--fine-core predicts the core in the fine branch: add --fine-channels N (try 8)"
         raise InputError(msg)
+    spec: ModelSpec | None = ModelSpec(
+        input_width=args.input_width,
+        depth_feature=args.depth_feature,
+        fine_channels=args.fine_channels,
+        fine_core=args.fine_core,
+    )
+    if args.init is not None:
+        if (args.input_width, args.depth_feature) != (512, "plane"):
+            msg = f"--init {args.init} brings its own network; drop --input-width and --depth-feature when fine-tuning"
+            raise InputError(msg)
+        # --fine-channels (and --fine-core) grow the init network by a fine branch
+        spec = (
+            None
+            if args.fine_channels == 0
+            else dataclasses.replace(
+                init_checkpoint(args.init).spec, fine_channels=args.fine_channels, fine_core=args.fine_core
+            )
+        )
     options = TrainOptions(
-        spec=None
-        if args.init is not None
-        else ModelSpec(
-            input_width=args.input_width, depth_feature=args.depth_feature, fine_channels=args.fine_channels
-        ),
+        spec=spec,
         init=args.init,
         learning_rate=args.learning_rate,
         output=Path(args.output),
@@ -514,7 +529,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--fine-channels",
         type=int,
         default=0,
-        help="channels of a foreground branch at the input resolution that cuts the masks (0 = none; try 8)",
+        help="channels of a foreground branch at the input resolution that cuts the masks (0 = none; try 8); with --init, adds one to weights without it",
+    )
+    p.add_argument(
+        "--fine-core",
+        action="store_true",
+        help="with --fine-channels: the fine branch predicts the core too and instances grow from it at the input resolution",
     )
     p.add_argument(
         "--instance-weights",

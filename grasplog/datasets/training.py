@@ -28,6 +28,7 @@ same bytes as an uninterrupted one. A run with other options refuses to resume.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import platform
@@ -62,6 +63,7 @@ __all__ = [
     "TrainingSample",
     "augment_sample",
     "held_out_seeds",
+    "init_checkpoint",
     "sample_from_scene",
     "synthetic_scene_factory",
     "toy_scene_factory",
@@ -582,7 +584,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
     from grasplog.progress import progress
 
     init = _load_init(options) if options.init is not None else None
-    spec = init.spec if init is not None else (options.spec if options.spec is not None else ModelSpec())
+    spec = options.spec if options.spec is not None else (init.spec if init is not None else ModelSpec())
     run_options = _options_dict(options, init_sha256=None if init is None else init.sha256)
     factory = options.scene_factory
     if factory is None:
@@ -594,7 +596,11 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         torch.manual_seed(options.seed)
         model = build_model(spec)
     if init is not None:
-        model.load_state_dict(init.state_dict)
+        # a grown network (a fine branch added) keeps its fresh fine layers
+        missing, unexpected = model.load_state_dict(init.state_dict, strict=False)
+        if unexpected or any(not key.startswith("fine_") for key in missing):
+            msg = f"--init {options.init}: its weights do not fit the network (missing {missing}, unexpected {unexpected})"
+            raise InputError(msg)
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     model.train()
     steps_per_epoch = math.ceil(options.scenes / options.batch_size)
@@ -683,6 +689,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                             fine_ids=sample.ids if spec.has_fine else None,
                             contact_core=options.contact_core,
                             depth_mm=depth_out,
+                            fine_depth_mm=sample.depth_mm if spec.fine_core else None,
                         )
                     )
                 x = torch.from_numpy(np.stack(inputs)).contiguous(memory_format=torch.channels_last)
@@ -822,22 +829,40 @@ def _truncate_log(metrics_path: Path, epochs_done: int) -> None:
     metrics_path.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
 
 
-def _load_init(options: TrainOptions) -> Checkpoint:
-    """The weights a fine-tuning run starts from (``options.init``), checked."""
+def init_checkpoint(init: str) -> Checkpoint:
+    """The weights ``--init`` names (shipped name, hash-checked, or a weights file)."""
     from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, load_checkpoint, shipped_path
 
-    assert options.init is not None
-    entry = next((w for w in SHIPPED_WEIGHTS if w.name == options.init), None)
-    path = shipped_path(options.init) if entry is not None else Path(options.init)
+    entry = next((w for w in SHIPPED_WEIGHTS if w.name == init), None)
+    path = shipped_path(init) if entry is not None else Path(init)
     if not path.is_file():
         known = ", ".join(w.name for w in SHIPPED_WEIGHTS)
-        msg = f"--init {options.init!r} is neither shipped weights ({known}) nor a weights file"
+        msg = f"--init {init!r} is neither shipped weights ({known}) nor a weights file"
         raise InputError(msg)
-    checkpoint = load_checkpoint(path, expected_sha256=entry.sha256 if entry is not None else None)
-    if options.spec is not None and options.spec != checkpoint.spec:
-        msg = f"--init {options.init} has its own network ({checkpoint.spec.to_dict()}); drop the network options (--input-width, --depth-feature, --fine-channels) when fine-tuning"
+    return load_checkpoint(path, expected_sha256=entry.sha256 if entry is not None else None)
+
+
+def _load_init(options: TrainOptions) -> Checkpoint:
+    """The weights a fine-tuning run starts from (``options.init``), checked."""
+    assert options.init is not None
+    checkpoint = init_checkpoint(options.init)
+    if (
+        options.spec is not None
+        and options.spec != checkpoint.spec
+        and not _grows(checkpoint.spec, options.spec)
+    ):
+        msg = f"--init {options.init} has its own network ({checkpoint.spec.to_dict()}); drop the network options (--input-width, --depth-feature) when fine-tuning (--fine-channels and --fine-core may add a fine branch to weights without one)"
         raise InputError(msg)
     return checkpoint
+
+
+def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
+    """Whether ``spec`` is ``base`` with a fine branch added (trained from ``base``'s weights)."""
+    return (
+        not base.has_fine
+        and spec.has_fine
+        and dataclasses.replace(spec, fine_channels=0, fine_core=False) == base
+    )
 
 
 def _half(n: int) -> int:

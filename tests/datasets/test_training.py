@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -374,3 +375,29 @@ def test_fine_tuning_starts_from_the_given_weights_and_records_them(tmp_path: Pa
         )
     with pytest.raises(InputError, match="neither shipped weights"):
         train_segmenter(_options(tmp_path / "y.pt", epochs=1, spec=None, init=str(tmp_path / "none.pt")))
+
+
+def test_fine_tuning_can_grow_a_fine_core_branch(tmp_path: Path) -> None:
+    base = train_segmenter(_options(tmp_path / "base.pt", epochs=1))
+    grown_spec = replace(SPEC, fine_channels=2, fine_core=True)
+    grown = train_segmenter(
+        _options(
+            tmp_path / "grown.pt",
+            epochs=1,
+            spec=grown_spec,
+            init=str(base.output),
+            learning_rate=1e-12,
+            contact_core=True,
+        )
+    )
+    cb, cg = load_checkpoint(base.output), load_checkpoint(grown.output)
+    assert cg.spec == grown_spec
+    assert cg.meta["options"]["contact_core"] is True
+    fine = [k for k in cg.state_dict if k.startswith("fine_")]
+    assert fine
+    assert not any(k.startswith("fine_") for k in cb.state_dict)
+    # the base's layers start from its weights; the fine branch from a fresh initialisation
+    for key, value in cb.state_dict.items():
+        if key.endswith(".weight") and value.dtype.is_floating_point:
+            torch.testing.assert_close(cg.state_dict[key], value, rtol=0, atol=1e-6)
+    assert math.isfinite(grown.final_loss)

@@ -600,6 +600,39 @@ def test_fine_foreground_cuts_the_hole_of_a_small_ring() -> None:
         encode_targets(spec, ids, classes)
 
 
+def test_fine_core_separates_thin_objects_the_output_resolution_cannot() -> None:
+    spec = replace(SMALL, head="core", fine_channels=2, fine_core=True)
+    fine = np.zeros((60, 96), np.uint8)
+    fine[20:22, 8:40] = 1  # a hex key 2 input px wide, touching a screw end to end
+    fine[20:22, 40:72] = 2
+    ids = fine[::2, ::2]  # one output px wide: one connected core at the output resolution
+    classes = {1: (0, 2), 2: (0, 13)}
+    t = encode_targets(spec, ids, classes, fine_ids=fine, contact_core=True)
+    assert t.fine_core is not None
+    assert t.fine_core_weight is not None
+    assert t.fine_core[20:22, 40].max() == 0  # the contact band, on the larger id's side
+    assert t.fine_core_weight[20, 40] == CONTACT_WEIGHT
+    coarse = _logits_from_targets(replace(spec, fine_channels=0, fine_core=False), ids, classes)
+    logit = lambda p: np.log(np.clip(p, 1e-4, 1 - 1e-4) / (1 - np.clip(p, 1e-4, 1 - 1e-4)))  # noqa: E731
+    fine_maps = np.stack([logit(t.fine_fg), logit(t.fine_core)]).astype(np.float32)
+    raw = torch.cat(
+        [coarse, torch.nn.functional.pixel_unshuffle(torch.from_numpy(fine_maps)[None], 2)], dim=1
+    )
+    params = DecodeParams(grouping="core", min_area_px=10, core_threshold=0.5)
+    found = decode_outputs(spec, raw, frame_width=96, frame_height=60, params=params)
+    assert sorted(inst.kind_index for inst in found) == [2, 13]
+    for inst in found:
+        truth = fine == (1 if inst.kind_index == 2 else 2)
+        assert (inst.mask & truth).sum() / (inst.mask | truth).sum() > 0.8
+    # the same network without its fine core: one instance
+    plain = decode_outputs(
+        replace(spec, fine_core=False), raw[:, :-4], frame_width=96, frame_height=60, params=params
+    )
+    assert len(plain) == 1
+    with pytest.raises(ModelError, match="fine_core needs"):
+        replace(SMALL, fine_core=True)
+
+
 def test_balanced_loss_can_leave_the_class_terms_unweighted() -> None:
     spec, ids, classes = _big_and_small_objects()
     batch = stack_targets([encode_targets(spec, ids, classes)])

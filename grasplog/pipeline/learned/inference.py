@@ -23,8 +23,8 @@ network has one).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Final, Literal
+from dataclasses import dataclass, replace
+from typing import Any, Final, Literal
 
 import cv2
 import numpy as np
@@ -456,6 +456,13 @@ def _class_means(
     return np.asarray(sums / denom[:, None])
 
 
+def _upsample(maps: npt.NDArray[Any], scale: int) -> npt.NDArray[Any]:
+    """C×h×w maps repeated ``scale``×``scale`` (nearest neighbour)."""
+    if scale == 1:
+        return maps
+    return np.repeat(np.repeat(maps, scale, axis=1), scale, axis=2)
+
+
 def decode_outputs(
     spec: ModelSpec,
     raw: torch.Tensor,
@@ -472,24 +479,30 @@ def decode_outputs(
         if "core" not in out:
             msg = "grouping 'core' needs a network with a core head (ModelSpec.head = 'core'); use grouping 'centers' with these weights"
             raise ModelError(msg)
-        core = torch.sigmoid(out["core"][0, 0]).numpy()
+        # instances grow at the finest resolution that has a core: the fine branch's
+        # (scale 2: the network input) or the output's (scale 1)
+        scale = 2 if "fine_core" in out else 1
+        core = torch.sigmoid(out["fine_core" if scale == 2 else "core"][0, 0]).numpy()
+        fg_l = torch.sigmoid(out["fine_fg"][0, 0]) if scale == 2 else fg
+        lh, lw = core.shape
         votes = None
-        vote_merge = params.vote_merge_px * w / frame_width  # frame pixels -> output pixels
+        vote_merge = params.vote_merge_px * lw / frame_width  # frame pixels -> label pixels
         if vote_merge > 0 or params.vote_into:
-            shift = (out["offset"][0] * spec.offset_scale).numpy()
+            shift = _upsample(out["offset"][0].numpy() * np.float32(spec.offset_scale * scale), scale)
             votes = (
-                (np.arange(h, dtype=np.float32)[:, None] + shift[1]).astype(np.float32),
-                (np.arange(w, dtype=np.float32)[None, :] + shift[0]).astype(np.float32),
+                (np.arange(lh, dtype=np.float32)[:, None] + shift[1, :lh, :lw]).astype(np.float32),
+                (np.arange(lw, dtype=np.float32)[None, :] + shift[0, :lh, :lw]).astype(np.float32),
             )
         kind_map = None
         if params.split_kinds > 0:
             prob = torch.softmax(out["kind"][0].float(), dim=0)
             best, index = prob.max(dim=0)
             kind_map = torch.where(best >= params.split_kinds, index, -1).numpy().astype(np.int64)
+            kind_map = _upsample(kind_map[None], scale)[0, :lh, :lw]
         labels_np, core_peak = _core_labels(
-            (fg > params.fg_threshold).numpy(),
+            (fg_l > params.fg_threshold).numpy(),
             core,
-            params,
+            params if scale == 1 else replace(params, min_seed_px=params.min_seed_px * scale * scale),
             votes=votes,
             vote_merge=vote_merge,
             kind_map=kind_map,
@@ -497,7 +510,7 @@ def decode_outputs(
         return _instances(
             spec,
             out,
-            fg,
+            fg_l,
             torch.from_numpy(labels_np.astype(np.int64)),
             None,
             frame_width=frame_width,
@@ -546,8 +559,11 @@ def _instances(
     params: DecodeParams,
     core_peak: npt.NDArray[np.float32] | None,
 ) -> list[RawInstance]:
-    """Masks, boxes, classes and scores of labelled instances (labels h×w, 0 = none)."""
+    """Masks, boxes, classes and scores of labelled instances (labels and ``fg`` h×w at the
+    output resolution or at twice it, the fine branch's; 0 = none)."""
     h, w = fg.shape
+    out_h, out_w = out["fg"].shape[-2:]
+    scale = h // out_h
     flat = labels.reshape(-1)
     n = int(flat.max())
     if n == 0:
@@ -556,7 +572,8 @@ def _instances(
     area = np.bincount(flat_np, minlength=n + 1)[1:].astype(np.float64)
     denom = np.maximum(area, 1.0)
     labelled = np.flatnonzero(flat_np)
-    rows = out["pixels"].numpy()[labelled]  # labelled pixels × channels
+    coarse = (labelled // w // scale) * out_w + (labelled % w) // scale  # the output pixel under each
+    rows = out["pixels"].numpy()[coarse]  # labelled pixels × channels
     first = 4 + int(spec.has_core)
     n_sub = len(spec.subcategories)
     sub_mean = _class_means(rows[:, first : first + n_sub], flat_np[labelled], n, denom)

@@ -98,6 +98,10 @@ class ModelSpec:
             a 2×2 space-to-depth (4 more channels at the output resolution), so that
             masks are cut at twice the output resolution: the holes of nuts and
             washers and the width of hex keys and screws are 1-3 output pixels.
+        fine_core: With a fine branch and a core head, the fine branch predicts the
+            distance-to-edge channel too, and instances are grown from its seeds at the
+            input resolution: tools one or two output pixels wide are three or four
+            input pixels wide, wide enough for a valley where two of them touch.
         depth_feature: ``plane``: the depth channel is the height above the fitted table
             plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
             ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
@@ -115,6 +119,7 @@ class ModelSpec:
     head: str = "core"
     depth_feature: str = "plane"
     fine_channels: int = 0
+    fine_core: bool = False
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -122,6 +127,9 @@ class ModelSpec:
             raise ModelError(msg)
         if self.fine_channels < 0:
             msg = f"model fine_channels must be >= 0, got {self.fine_channels}"
+            raise ModelError(msg)
+        if self.fine_core and not (self.fine_channels > 0 and self.head == "core"):
+            msg = f"model fine_core needs a fine branch (fine_channels > 0) and the core head, got fine_channels {self.fine_channels}, head {self.head!r}"
             raise ModelError(msg)
         if self.depth_feature not in DEPTH_FEATURES:
             msg = (
@@ -144,8 +152,13 @@ class ModelSpec:
         return self.fine_channels > 0
 
     @property
+    def fine_outputs(self) -> int:
+        """Channels of the fine branch at the input resolution (foreground, and core)."""
+        return (1 + int(self.fine_core)) if self.has_fine else 0
+
+    @property
     def out_channels(self) -> int:
-        fine = 4 if self.has_fine else 0
+        fine = 4 * self.fine_outputs
         return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + fine
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,6 +180,7 @@ class ModelSpec:
         values.setdefault("head", "centers")  # files written before the core head existed
         values.setdefault("depth_feature", "median")  # ... and before the plane feature
         values.setdefault("fine_channels", 0)  # ... and before the fine branch
+        values.setdefault("fine_core", False)  # ... and before its core channel
         try:
             return cls(**values)
         except TypeError as err:
@@ -219,7 +233,7 @@ class SegmenterNet(nn.Module):
         self.reduce = nn.Conv2d(d, h, 1)
         self.lat0 = nn.Conv2d(w0, h, 1)
         self.dec0 = _separable(h, h)
-        n_fine = 4 if spec.has_fine else 0
+        n_fine = 4 * spec.fine_outputs
         self.head = nn.Conv2d(h, spec.out_channels - n_fine, 1)
         if spec.has_fine:
             f = spec.fine_channels
@@ -233,10 +247,10 @@ class SegmenterNet(nn.Module):
                 nn.BatchNorm2d(f),
                 nn.ReLU(inplace=True),
             )
-            self.fine_head = nn.Conv2d(f, 1, 1)
+            self.fine_head = nn.Conv2d(f, spec.fine_outputs, 1)
             with torch.no_grad():
                 assert self.fine_head.bias is not None
-                self.fine_head.bias[0] = -2.5
+                self.fine_head.bias[:] = -2.5
         with torch.no_grad():  # priors: few pixels are objects, fewer are centres (CenterNet)
             assert self.head.bias is not None
             self.head.bias[0] = -2.5
@@ -302,8 +316,9 @@ def build_model(spec: ModelSpec) -> SegmenterNet:
 
 def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]:
     """Name the head's channels: ``fg``, ``center`` (N×1×h×w), ``offset`` (N×2×h×w),
-    ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits), and
-    ``fine_fg`` (N×1×2h×2w, networks with a fine branch only)."""
+    ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits),
+    ``fine_fg`` (N×1×2h×2w, networks with a fine branch only) and ``fine_core``
+    (N×1×2h×2w, with ``spec.fine_core``)."""
     n_sub = len(spec.subcategories)
     n_kind = len(spec.kinds)
     first = 4 + int(spec.has_core)
@@ -317,5 +332,8 @@ def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]
     if spec.has_core:
         parts["core"] = out[:, 4:5]
     if spec.has_fine:
-        parts["fine_fg"] = F.pixel_shuffle(out[:, first + n_sub + n_kind :], 2)
+        fine = F.pixel_shuffle(out[:, first + n_sub + n_kind :], 2)
+        parts["fine_fg"] = fine[:, 0:1]
+        if spec.fine_core:
+            parts["fine_core"] = fine[:, 1:2]
     return parts

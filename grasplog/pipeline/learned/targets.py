@@ -83,6 +83,8 @@ class Targets:
     core: npt.NDArray[np.float32]
     weight: npt.NDArray[np.float32]
     fine_fg: npt.NDArray[np.float32] | None = None
+    fine_core: npt.NDArray[np.float32] | None = None
+    fine_core_weight: npt.NDArray[np.float32] | None = None
 
 
 def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
@@ -150,6 +152,7 @@ def encode_targets(
     fine_ids: npt.NDArray[np.integer] | None = None,
     contact_core: bool = False,
     depth_mm: npt.NDArray[np.integer] | None = None,
+    fine_depth_mm: npt.NDArray[np.integer] | None = None,
 ) -> Targets:
     """Targets from an instance-id image at output resolution.
 
@@ -163,6 +166,7 @@ def encode_targets(
             for the fine foreground target of networks with a fine branch.
         contact_core: Set the core target to 0 on the :func:`contact_band` (core heads).
         depth_mm: h×w depth (mm, 0 = missing), which side of a contact is occluded.
+        fine_depth_mm: The depth at the fine resolution, for the fine core's contact band.
     """
     h, w = ids.shape
     fg = np.zeros((h, w), np.float32)
@@ -211,17 +215,40 @@ def encode_targets(
             msg = f"a network with a fine branch needs fine_ids of shape {(2 * h, 2 * w)}, got {got}"
             raise ValueError(msg)
         fine_fg = np.isin(fine_ids, list(classes)).astype(np.float32)
+    fine_core = fine_core_weight = None
+    if spec.fine_core and fine_ids is not None:
+        fine_labels = np.where(np.isin(fine_ids, list(classes)), fine_ids, 0).astype(np.uint8)
+        fine_core = np.zeros(fine_labels.shape, np.float32)
+        for instance_id in sorted(classes):
+            mask = fine_labels == instance_id
+            if mask.any():
+                np.maximum(fine_core, _core_target(mask), out=fine_core)
+        fine_core_weight = np.ones(fine_labels.shape, np.float32)
+        if contact_core:
+            band = contact_band(fine_labels, fine_depth_mm)
+            fine_core[band] = 0.0
+            fine_core_weight[band] = np.float32(CONTACT_WEIGHT)
     return Targets(
-        fg=fg, heat=heat, offset=offset, subcategory=sub, kind=kind, core=core, weight=weight, fine_fg=fine_fg
+        fg=fg,
+        heat=heat,
+        offset=offset,
+        subcategory=sub,
+        kind=kind,
+        core=core,
+        weight=weight,
+        fine_fg=fine_fg,
+        fine_core=fine_core,
+        fine_core_weight=fine_core_weight,
     )
 
 
 def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
     """A batch of targets as tensors (N×1×h×w, N×2×h×w, N×h×w)."""
-    fine = [t.fine_fg for t in targets if t.fine_fg is not None]
-    extra = (
-        {"fine_fg": torch.from_numpy(np.stack(fine))[:, None]} if fine and len(fine) == len(targets) else {}
-    )
+    extra: dict[str, torch.Tensor] = {}
+    for name in ("fine_fg", "fine_core", "fine_core_weight"):
+        maps = [getattr(t, name) for t in targets if getattr(t, name) is not None]
+        if maps and len(maps) == len(targets):
+            extra[name] = torch.from_numpy(np.stack(maps))[:, None]
     return {
         "fg": torch.from_numpy(np.stack([t.fg for t in targets]))[:, None],
         "heat": torch.from_numpy(np.stack([t.heat for t in targets]))[:, None],
@@ -332,6 +359,14 @@ def segmenter_loss(
         )
         fg_loss = fg_loss + fine_loss
         total = total + fine_loss
+        if spec.fine_core:
+            # the fine core, weighted like the coarse one (contact band pixels more)
+            fine_core_w = (1.0 + (CORE_OBJECT_WEIGHT - 1.0) * batch["fine_fg"]) * batch["fine_core_weight"]
+            if fine_w is not None:
+                fine_core_w = fine_core_w * fine_w
+            fine_core_loss = _bce(out["fine_core"], batch["fine_core"], fine_core_w)
+            core_loss = core_loss + fine_core_loss
+            total = total + 2.0 * fine_core_loss
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),
