@@ -520,18 +520,21 @@ def mug_handle(
     centred, width = opening_along(
         handle_points, center_px=handle_center, angle_rad=angle, jaw_px=view.jaw_px
     )
-    # The middle of a loop's opening is its hole: hold the handle itself, at its pixel
-    # nearest to that middle.
+    handle_u8 = np.where(piece, 255, 0).astype(np.uint8)
+    depth_in = cv2.distanceTransform(handle_u8, cv2.DIST_L2, 5)
+    # The middle of a loop's opening is its hole: hold the handle itself, at the pixel of
+    # its ridge (at least half its thickness from its outline) nearest to that middle, so
+    # that a mask a pixel or two loose around the handle still puts the jaws on it.
     u, v = round(centred[0]), round(centred[1])
-    if not (0 <= v < piece.shape[0] and 0 <= u < piece.shape[1] and piece[v, u]):
-        nearest = int(
-            np.argmin((handle_points[:, 0] - centred[0]) ** 2 + (handle_points[:, 1] - centred[1]) ** 2)
-        )
-        centred = (float(handle_points[nearest, 0]), float(handle_points[nearest, 1]))
+    ridge_at = depth_in[rows, cols] >= 0.5 * float(depth_in.max())
+    on_ridge = 0 <= v < piece.shape[0] and 0 <= u < piece.shape[1] and depth_in[v, u] >= 0.5 * depth_in.max()
+    if not on_ridge:
+        ridge = handle_points[ridge_at]
+        nearest = int(np.argmin((ridge[:, 0] - centred[0]) ** 2 + (ridge[:, 1] - centred[1]) ** 2))
+        centred = (float(ridge[nearest, 0]), float(ridge[nearest, 1]))
     # Seen obliquely, the loop's side face widens the handle's outline; its thickness is
     # at most the largest disc inside it.
-    handle_u8 = np.where(piece, 255, 0).astype(np.uint8)
-    inscribed = 2.0 * float(cv2.distanceTransform(handle_u8, cv2.DIST_L2, 5).max()) + 1.0
+    inscribed = 2.0 * float(depth_in.max()) + 1.0
     return RuleGrasp(
         center_px=view.to_image(centred), angle_rad=angle, width_px=min(width, inscribed), rule=rule
     )

@@ -200,6 +200,10 @@ def test_mug_rule_holds_the_handle_not_the_hole_a_mask_filled() -> None:
     assert math.dist(blind.center_px, (305.0, 180.0)) <= 4.0
     u, v = seeing.center_px
     assert material[round(v), round(u)], "the grasp centre is on the handle's own pixels"
+    # ... in the middle of the loop's bar (10 px thick), not on its edge by the hole: a
+    # mask a pixel or two loose would put an edge pixel off the real handle
+    inside = cv2.distanceTransform(material.astype(np.uint8), cv2.DIST_L2, 5)
+    assert inside[round(v), round(u)] >= 2.5
     assert _axis_error_deg(seeing.angle_rad, math.pi / 2) <= 4.0
     assert seeing.width_px <= 12.0  # the loop's bar, not the whole loop
 
