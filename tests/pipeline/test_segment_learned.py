@@ -468,6 +468,10 @@ def test_vote_into_joins_a_small_piece_that_votes_for_a_bigger_instance() -> Non
         spec, raw, frame_width=120, frame_height=60, params=replace(off, vote_into=True)
     )
     assert joined.mask.sum() == pytest.approx(4 * fg.sum(), rel=0.05)
+    # the body is ~16 times the piece: a ratio above that keeps the piece apart
+    for ratio, count in ((10.0, 1), (20.0, 2)):
+        params = replace(off, vote_into=True, vote_into_ratio=ratio)
+        assert len(decode_outputs(spec, raw, frame_width=120, frame_height=60, params=params)) == count
     # two touching objects of one size: the left one's votes land on the right one, no merge
     fg2 = np.zeros((30, 60), bool)
     fg2[10:20, 2:58] = True

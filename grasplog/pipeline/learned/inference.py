@@ -24,7 +24,7 @@ network has one).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Final, Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -77,9 +77,11 @@ class DecodeParams:
             frame pixels of each other (0 = never): the pieces of one object vote for one
             centre, two touching objects for two.
         vote_into: With ``core``, an instance whose pixels' mean vote lands on another
-            instance merges into it if it does not touch it or is at most a quarter of
-            its area (a piece of a box's side cut off from the box still votes for the
-            box's centre).
+            instance merges into it if it does not touch it or is at most
+            1/``vote_into_ratio`` of its area (a piece of a box's side cut off from the box
+            still votes for the box's centre).
+        vote_into_ratio: With ``vote_into``, how many times larger than a touching piece
+            the instance it votes into must be for the piece to merge into it.
         split_kinds: With ``core``, seed pixels whose most likely object kind differs
             never join one seed where both kinds' probabilities reach this (0 = off): a
             nut touching a hex key has one connected core when both are one or two
@@ -99,6 +101,7 @@ class DecodeParams:
     seam_core: float = 0.0
     vote_merge_px: float = 0.0
     vote_into: bool = False
+    vote_into_ratio: float = 4.0
     split_kinds: float = 0.0
 
 
@@ -300,6 +303,7 @@ def _core_labels(
             votes=votes,
             vote_merge=vote_merge,
             vote_into=params.vote_into,
+            vote_into_ratio=params.vote_into_ratio,
         )
     return labels, peak[1:]
 
@@ -365,10 +369,6 @@ def _merge_pairs(
     return renumber[roots][labels], merged_peak
 
 
-#: With ``vote_into``, a touching instance merges into one at least this many times its area.
-_VOTE_INTO_AREA_RATIO: Final = 4
-
-
 def _merge_seams(
     labels: npt.NDArray[np.int32],
     core: npt.NDArray[np.float32],
@@ -378,6 +378,7 @@ def _merge_seams(
     votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
     vote_merge: float = 0.0,
     vote_into: bool = False,
+    vote_into_ratio: float = 4.0,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Merge neighbouring labels whose shared seam has a mean core of at least
     ``seam_core`` (0 = not by seam), or whose pixels' mean votes (``votes``: h×w vote
@@ -408,7 +409,7 @@ def _merge_seams(
         into = labels[rows, cols].astype(np.int64)
         a, b = np.minimum(own, into), np.maximum(own, into)
         touching = np.isin(a * (n + 1) + b, lo * (n + 1) + hi)
-        much_bigger = count[into] >= _VOTE_INTO_AREA_RATIO * count[own]
+        much_bigger = count[into] >= vote_into_ratio * count[own]
         other = (into > 0) & (into != own) & (~touching | much_bigger)
         lo = np.concatenate([lo[merge], a[other]])
         hi = np.concatenate([hi[merge], b[other]])

@@ -68,6 +68,8 @@ class LearnedSegmentConfig:
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
     vote_into: bool = False
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or a quarter of its size or less (a piece cut off a box still votes for the box's centre; off: it also merges a half-hidden bottle into the one on top, stacked AP50 -0.03)."""
+    vote_into_ratio: float = 4.0
+    """With vote_into: a touching instance merges into the one its votes land on only when that one is at least this many times its area (20: only fragments of 5 % or less, which keeps half-hidden bottles apart)."""
     min_depth_support: float = 0.2
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
     min_height_mm: float = 2.0
@@ -96,6 +98,9 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.vote_merge_px < 0:
             msg = f"segment.vote_merge_px must be >= 0 (0 = no merging by votes), got {self.vote_merge_px}"
+            raise ConfigError(msg)
+        if self.vote_into_ratio < 1.0:
+            msg = f"segment.vote_into_ratio must be >= 1 (the instance voted into is at least this many times larger), got {self.vote_into_ratio}"
             raise ConfigError(msg)
         if self.min_seed_px < 1:
             msg = f"segment.min_seed_px must be >= 1, got {self.min_seed_px}"
@@ -176,6 +181,7 @@ class LearnedSegmenter:
             seam_core=config.seam_core,
             vote_merge_px=config.vote_merge_px,
             vote_into=config.vote_into,
+            vote_into_ratio=config.vote_into_ratio,
             split_kinds=config.split_kinds,
         )
         for sub in self.spec.subcategories:
