@@ -11,7 +11,7 @@ processes hold the core. The load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v8]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v10]
 
 The last line printed is one JSON object.
 """

@@ -14,7 +14,7 @@ beside it, and a setting that loses one of them (IoU < 0.5) is never chosen.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v8 --scenes 100 \\
+    .venv/bin/python benchmarks/segmenter_tune.py --weights segmenter-v10 --scenes 100 \\
         --grid segment.core_threshold=0.3,0.4,0.5 --grid segment.seam_core=0,0.3
 
 The last line printed is one JSON object: the best setting, its score, and the score of

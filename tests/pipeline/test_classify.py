@@ -257,13 +257,13 @@ def test_fused_classifier_keeps_everything_but_the_class_and_names_its_table() -
         assert c.score == pytest.approx(a.score * posterior.max() / 0.95)
         assert posterior.sum() == pytest.approx(1.0)
     ((name, sha),) = rescored.model_info()
-    assert name == "classify.fused/shape-confusion-v8"  # the default weights' table
+    assert name == "classify.fused/shape-confusion-v10"  # the default weights' table
     assert len(sha) == 64
 
 
 @pytest.mark.slow
 def test_default_chain_classifies_every_object_of_a_handful_of_scenes() -> None:
-    """The default weights' masks (segmenter-v8; v7 before it) with the fused classes, on the recall test's six isolated
+    """The default weights' masks (segmenter-v10; v8 and v7 before it) with the fused classes, on the recall test's six isolated
     scenes and six stacked ones: every object found at IoU >= 0.5 gets its subcategory.
     Measured when the fused classifier became the default: alone, the model gets 12 of
     the 14 isolated objects right (it calls a pair of scissors and a nut otherwise), the
@@ -321,7 +321,12 @@ def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
 
 
 @pytest.mark.parametrize(
-    ("weights", "table"), [("segmenter-v8", "shape-confusion-v8"), ("segmenter-v9", "shape-confusion-v9")]
+    ("weights", "table"),
+    [
+        ("segmenter-v10", "shape-confusion-v10"),
+        ("segmenter-v8", "shape-confusion-v8"),
+        ("segmenter-v9", "shape-confusion-v9"),
+    ],
 )
 def test_the_auto_table_is_the_one_fitted_on_the_weights_in_use(weights: str, table: str) -> None:
     from grasplog.pipeline.config import apply_overrides
@@ -333,7 +338,7 @@ def test_the_auto_table_is_the_one_fitted_on_the_weights_in_use(weights: str, ta
     assert (f"classify.fused/{table}", expected.sha256) in pipeline.model_info()
     # a default-built stage starts from the default weights' table
     default = FusedClassifier(FusedClassifyConfig(), StageContext())
-    assert default.model_info()[0][0] == "classify.fused/shape-confusion-v8"
+    assert default.model_info()[0][0] == "classify.fused/shape-confusion-v10"
 
 
 def test_the_shape_call_counts_for_more_on_an_outline_no_other_object_hides() -> None:

@@ -42,7 +42,7 @@ __all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
 class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
 
-    weights: str = "segmenter-v8"
+    weights: str = "segmenter-v10"
     """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
     score_threshold: float = 0.1
     """Detections scoring below this (seed strength × class confidence) are dropped; benchmarks use 0.05."""
@@ -66,10 +66,10 @@ class LearnedSegmentConfig:
     """With core: seeds smaller than this (network output pixels) are ignored."""
     vote_merge_px: float = 20.0
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
-    vote_into: bool = False
-    """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or a quarter of its size or less (a piece cut off a box still votes for the box's centre; off: it also merges a half-hidden bottle into the one on top, stacked AP50 -0.03)."""
-    vote_into_ratio: float = 4.0
-    """With vote_into: a touching instance merges into the one its votes land on only when that one is at least this many times its area (20: only fragments of 5 % or less, which keeps half-hidden bottles apart)."""
+    vote_into: bool = True
+    """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
+    vote_into_ratio: float = 20.0
+    """With vote_into: a touching instance merges into the one its votes land on only when that one is at least this many times its area (20: fragments of 5 % or less; at 4 it also merged half-hidden bottles into the one on top, stacked AP50 -0.015 with segmenter-v10)."""
     min_depth_support: float = 0.2
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
     min_height_mm: float = 2.0
