@@ -82,10 +82,10 @@ class DecodeParams:
             still votes for the box's centre).
         vote_into_ratio: With ``vote_into``, how many times larger than a touching piece
             the instance it votes into must be for the piece to merge into it.
-        split_kinds: With ``core``, seed pixels whose most likely object kind differs
-            never join one seed where both kinds' probabilities reach this (0 = off): a
-            nut touching a hex key has one connected core when both are one or two
-            output pixels wide, but the kind head tells them apart.
+        split_kinds: With ``core`` (0 = off), a seed holds pixels of one most likely
+            object kind only; pixels whose kind probability is below this form a group
+            of their own. A nut touching a hex key has one connected core when both are
+            one or two output pixels wide, but the kind head tells them apart.
     """
 
     fg_threshold: float = 0.5

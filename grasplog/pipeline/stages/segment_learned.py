@@ -75,7 +75,7 @@ class LearnedSegmentConfig:
     min_height_mm: float = 2.0
     """Instances whose 90th-percentile height above the fitted table plane is below this are dropped (0 = keep all): a patch of table texture taken for an object stands nowhere above it. 2 mm keeps the thinnest synthetic objects (rulers, washers: 2.5 mm); validation scenes lose nothing up to 3 mm."""
     split_kinds: float = 0.0
-    """With core: seed pixels of different predicted object kinds never form one seed where both kinds' probabilities reach this (0 = off): touching tools one or two network pixels wide have one connected core, but the kind head tells a nut from a hex key."""
+    """With core (0 = off): a seed holds pixels of one predicted object kind only, pixels whose kind probability is below this forming a group of their own: touching tools one or two network pixels wide have one connected core, but the kind head tells a nut from a hex key."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
 
