@@ -78,6 +78,7 @@ def test_recover_exit_codes(tiny_session: Path, tmp_path: Path, capsys: pytest.C
         ["train", "segmenter", "--presets", "isolated,piles", "-o", "/tmp/never-written.pt"],
         ["train", "segmenter", "--scale-range", "2.2,0.75", "-o", "/tmp/never-written.pt"],
         ["train", "segmenter", "--scale-range", "0.75", "-o", "/tmp/never-written.pt"],
+        ["train", "segmenter", "--fine-core", "-o", "/tmp/never-written.pt"],
         [
             "train",
             "segmenter",
@@ -149,6 +150,19 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.spec.depth_feature == "median"
     assert "instance_weights" not in checkpoint.meta["options"]
     assert "vary_camera" not in checkpoint.meta["options"]
+
+
+def test_train_segmenter_grows_init_weights_by_a_fine_core(tmp_path: Path) -> None:
+    from grasplog.pipeline.learned.weights import load_checkpoint
+
+    base, grown = tmp_path / "base.pt", tmp_path / "grown.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1"]
+    assert main([*args, "--input-width", "64", "-o", str(base)]) == 0
+    grow = ["--init", str(base), "--fine-channels", "2", "--fine-core", "--contact-core"]
+    assert main([*args, *grow, "-o", str(grown)]) == 0
+    spec = load_checkpoint(grown).spec
+    assert (spec.input_width, spec.fine_channels, spec.fine_core) == (64, 2, True)
+    assert load_checkpoint(grown).meta["options"]["init"] == str(base)
 
 
 def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
