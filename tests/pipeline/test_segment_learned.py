@@ -635,6 +635,10 @@ def test_fine_core_separates_thin_objects_the_output_resolution_cannot() -> None
     assert len(plain) == 1
     with pytest.raises(ModelError, match="fine_core needs"):
         replace(SMALL, fine_core=True)
+    # stored only when on: weights without it keep the bytes they had before it existed
+    assert "fine_core" not in replace(spec, fine_core=False).to_dict()
+    assert ModelSpec.from_dict(spec.to_dict()) == spec
+    assert ModelSpec.from_dict(replace(spec, fine_core=False).to_dict()).fine_core is False
 
 
 def test_balanced_loss_can_leave_the_class_terms_unweighted() -> None:

@@ -162,10 +162,12 @@ class ModelSpec:
         return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + fine
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists)."""
+        """Plain JSON-able dict (tuples become lists). ``fine_core`` is left out when off,
+        so that weights without it keep the bytes of files made before it existed."""
         return {
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in dataclasses.fields(self)
+            if not (f.name == "fine_core" and not self.fine_core)
         }
 
     @classmethod
