@@ -14,7 +14,9 @@ subcategory — with the mean score of those detections beside it.
 Real captures: the two RealSense tabletop frames of ``tests/data/6dof_graspnet_demo``
 (real sensor noise, an oblique camera, a real table) are segmented by every segmenter
 too; the figure per capture is the best mask IoU against the object's silhouette (its
-point cloud projected into the image and closed), and "found" is IoU >= 0.5. A
+point cloud projected into the image and closed), "found" is IoU >= 0.5, and "pieces"
+counts the detections a pipeline keeps that lie mostly on the object (1 = whole; a
+sliver cut off the cereal box makes it 2, and a plan then sees two objects). A
 segmenter that wins on the synthetic scenes but misses these is not ready to be the
 default.
 
@@ -239,13 +241,29 @@ def real_silhouette(name: str) -> npt.NDArray[np.bool_]:
     return np.asarray(cv2.morphologyEx(cloud, cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8)) > 0)
 
 
-def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, float]]:
-    """Best mask IoU with the object's silhouette, per segmenter and real capture."""
+@dataclass(frozen=True)
+class RealCapture:
+    """A segmenter on one real capture: the best mask IoU with the object's silhouette, and
+    how many detections the pipeline would keep (score >= the learned stage's default
+    threshold) lie mostly (>= half their mask) on the object: more than one is the object
+    cut into pieces, which a plan then counts as several objects."""
+
+    iou: float
+    pieces: int
+
+    @property
+    def whole(self) -> bool:
+        return self.iou >= 0.5 and self.pieces == 1
+
+
+def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, RealCapture]]:
+    """:class:`RealCapture` per segmenter and real capture."""
     from types import SimpleNamespace
 
     from grasplog.pipeline.camera_file import load_frame
 
-    out: dict[str, dict[str, float]] = {name: {} for name in segmenters}
+    keep_score = LearnedSegmentConfig().score_threshold
+    out: dict[str, dict[str, RealCapture]] = {name: {} for name in segmenters}
     for capture in REAL_CAPTURES:
         observation = load_frame(
             rgb_path=REAL_DATA / f"{capture}_color.png",
@@ -256,11 +274,14 @@ def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, float]]
         for name, segment in segmenters.items():
             dets = segment(SimpleNamespace(observation=observation))  # type: ignore[arg-type]
             best = 0.0
+            pieces = 0
             for det in dets:
                 mask = np.asarray(det.mask, dtype=bool)
                 union = int((mask | truth).sum())
-                best = max(best, int((mask & truth).sum()) / union if union else 0.0)
-            out[name][capture] = round(best, 3)
+                inter = int((mask & truth).sum())
+                best = max(best, inter / union if union else 0.0)
+                pieces += int(det.score >= keep_score and 2 * inter >= int(mask.sum()) > 0)
+            out[name][capture] = RealCapture(iou=round(best, 3), pieces=pieces)
     return out
 
 
@@ -358,11 +379,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary = print_tables(tallies)
     real = evaluate_real(segmenters)
     print(
-        "\nReal captures (tests/data/6dof_graspnet_demo): best mask IoU with the object, found = IoU >= 0.5"
+        "\nReal captures (tests/data/6dof_graspnet_demo): best mask IoU with the object, found = IoU >= 0.5;"
+        " pieces = kept detections mostly on the object (1 = whole)"
     )
     for name, by_capture in real.items():
         cells = "  ".join(
-            f"{c} {iou:.3f} ({'found' if iou >= 0.5 else 'missed'})" for c, iou in by_capture.items()
+            f"{c} {r.iou:.3f} ({'found' if r.iou >= 0.5 else 'missed'}, {r.pieces} piece{'s' * (r.pieces != 1)})"
+            for c, r in by_capture.items()
         )
         print(f"{name:<22} {cells}")
     print("\nTargets (class-aware mask AP50): " + ", ".join(f"{k} >= {v}" for k, v in TARGETS_AP50.items()))
@@ -377,7 +400,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "ratio": None if math.isnan(baseline) or baseline == 0 else round(value / baseline, 3),
         "target": TARGETS_AP50,
         "scenes": len(seeds),
-        "real_captures_iou": real,
+        "real_captures_iou": {n: {c: r.iou for c, r in by.items()} for n, by in real.items()},
+        "real_captures_pieces": {n: {c: r.pieces for c, r in by.items()} for n, by in real.items()},
         "by_scenario": {
             n: {
                 g: {

@@ -9,8 +9,9 @@ hundred), so a choice made here does not leak into the benchmark's figures. Chec
 choice afterwards with ``segmenter_accuracy.py --set ...``.
 
 The criterion is the mean over the four bench-v1 scenarios of class-aware mask AP50 (each
-scenario counts alike, as the targets do); the two real captures' mask IoUs are printed
-beside it, and a setting that loses one of them (IoU < 0.5) is never chosen.
+scenario counts alike, as the targets do); the two real captures' mask IoUs and pieces
+are printed beside it, and a setting that loses one of them (IoU < 0.5) or cuts it into
+more than one kept detection is never chosen.
 
 Usage::
 
@@ -109,15 +110,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     with contextlib.redirect_stdout(io.StringIO()):
         summary = print_tables(tallies)
     real = evaluate_real(segmenters)
-    print(f"\n{'setting':<60} {'score':>6} " + " ".join(f"{s:>9}" for s in SCENARIOS) + "  real captures")
+    print(
+        f"\n{'setting':<60} {'score':>6} "
+        + " ".join(f"{s:>9}" for s in SCENARIOS)
+        + "  real captures (IoU/pieces)"
+    )
     scores: dict[str, float] = {}
     for name in names:
         groups = summary[name]
         scores[name] = score(groups)
         cells = " ".join(f"{groups[s]['ap50']:9.3f}" if s in groups else f"{'n/a':>9}" for s in SCENARIOS)
-        captures = " ".join(f"{iou:.2f}" for iou in real[name].values())
+        captures = " ".join(f"{r.iou:.2f}/{r.pieces}" for r in real[name].values())
         print(f"{name:<60} {scores[name]:6.3f} {cells}  {captures}")
-    eligible = [n for n in names if all(iou >= 0.5 for iou in real[n].values()) and not math.isnan(scores[n])]
+    # a setting that misses a real object, or cuts it into pieces, is never chosen
+    eligible = [n for n in names if all(r.whole for r in real[n].values()) and not math.isnan(scores[n])]
     best = max(eligible, key=lambda n: scores[n]) if eligible else "defaults"
     print(f"\nbest: {best} (score {scores[best]:.3f}; the defaults {scores['defaults']:.3f})")
     baseline = scores["defaults"]
@@ -132,7 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "ratio": round(scores[best] / baseline, 3) if baseline else None,
                 "best": best,
                 "scenes": len(seeds),
-                "real_captures_iou": real[best],
+                "real_captures_iou": {c: r.iou for c, r in real[best].items()},
+                "real_captures_pieces": {c: r.pieces for c, r in real[best].items()},
             }
         )
     )
