@@ -526,10 +526,9 @@ def mug_handle(
     # its ridge (at least half its thickness from its outline) nearest to that middle, so
     # that a mask a pixel or two loose around the handle still puts the jaws on it.
     u, v = round(centred[0]), round(centred[1])
-    ridge_at = depth_in[rows, cols] >= 0.5 * float(depth_in.max())
-    on_ridge = 0 <= v < piece.shape[0] and 0 <= u < piece.shape[1] and depth_in[v, u] >= 0.5 * depth_in.max()
-    if not on_ridge:
-        ridge = handle_points[ridge_at]
+    ridge_depth = 0.5 * float(depth_in.max())
+    if not (0 <= v < piece.shape[0] and 0 <= u < piece.shape[1] and depth_in[v, u] >= ridge_depth):
+        ridge = handle_points[depth_in[rows, cols] >= ridge_depth]
         nearest = int(np.argmin((ridge[:, 0] - centred[0]) ** 2 + (ridge[:, 1] - centred[1]) ** 2))
         centred = (float(ridge[nearest, 0]), float(ridge[nearest, 1]))
     # Seen obliquely, the loop's side face widens the handle's outline; its thickness is

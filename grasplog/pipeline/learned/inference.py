@@ -245,8 +245,8 @@ def _seed_components(
     """Connected seed regions (count incl. background, h×w labels, areas); with a
     ``kind_map`` (h×w kind index, -1 = not confident) a region holds one kind only."""
     if kind_map is None:
-        n_cc, cc = cv2.connectedComponents(seeds, connectivity=8)
-        return n_cc, cc.astype(np.int32), np.bincount(cc.reshape(-1), minlength=n_cc).astype(np.int64)
+        n_cc, cc, stats, _ = cv2.connectedComponentsWithStats(seeds, connectivity=8)
+        return n_cc, cc.astype(np.int32, copy=False), stats[:, cv2.CC_STAT_AREA].astype(np.int64)
     labels = np.zeros(seeds.shape, np.int32)
     n = 1
     on = seeds > 0

@@ -143,6 +143,15 @@ def contact_band(
     return out
 
 
+def _cut_contacts(
+    core: npt.NDArray[np.float32], labels: npt.NDArray[np.uint8], depth_mm: npt.NDArray[np.integer] | None
+) -> npt.NDArray[np.bool_]:
+    """Zero ``core`` (in place) on the :func:`contact_band` of ``labels``; returns the band."""
+    band = contact_band(labels, depth_mm)
+    core[band] = 0.0
+    return band
+
+
 def encode_targets(
     spec: ModelSpec,
     ids: npt.NDArray[np.integer],
@@ -205,9 +214,7 @@ def encode_targets(
     boundary = cv2.dilate(labels, kernel) != cv2.erode(labels, kernel)
     weight[boundary] *= np.float32(BOUNDARY_WEIGHT)
     if contact_core and spec.has_core:
-        band = contact_band(labels, depth_mm)
-        core[band] = 0.0
-        weight[band] *= np.float32(CONTACT_WEIGHT)
+        weight[_cut_contacts(core, labels, depth_mm)] *= np.float32(CONTACT_WEIGHT)
     fine_fg = None
     if spec.has_fine:
         if fine_ids is None or fine_ids.shape != (2 * h, 2 * w):
@@ -225,9 +232,9 @@ def encode_targets(
                 np.maximum(fine_core, _core_target(mask), out=fine_core)
         fine_core_weight = np.ones(fine_labels.shape, np.float32)
         if contact_core:
-            band = contact_band(fine_labels, fine_depth_mm)
-            fine_core[band] = 0.0
-            fine_core_weight[band] = np.float32(CONTACT_WEIGHT)
+            fine_core_weight[_cut_contacts(fine_core, fine_labels, fine_depth_mm)] = np.float32(
+                CONTACT_WEIGHT
+            )
     return Targets(
         fg=fg,
         heat=heat,
