@@ -227,6 +227,7 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
                 classify_chosen = True
             if "impl" in values and values["impl"] != merged[section].get("impl"):
                 merged[section] = {"impl": values["impl"]}
+            merged[section].update(_linked_values(section, merged[section], values))
             merged[section].update(values)
     segment_impl, classify_impl = merged["segment"]["impl"], merged["classify"]["impl"]
     if classify_impl == "fused" and segment_impl != "learned":
@@ -254,6 +255,35 @@ def resolve_config(layers: Iterable[Mapping[str, Any]]) -> PipelineConfig:
             StageConfig(slot=slot, impl=impl, params=_build_params(info.config_cls, values, slot, impl))
         )
     return PipelineConfig(context=context, stages=tuple(stages))
+
+
+def _linked_values(slot: str, current: Mapping[str, Any], layer: Mapping[str, Any]) -> dict[str, Any]:
+    """The parameters that go with the values ``layer`` changes in ``current`` (a slot's
+    merged table so far): choosing other weights for ``segment.learned`` brings the
+    decoding those weights were tuned with, as choosing another ``impl`` brings its
+    defaults. Keys the layer itself sets are applied after these and win."""
+    impl = current.get("impl")
+    if not isinstance(impl, str):
+        return {}
+    info = get_stage(slot, impl)
+    out: dict[str, Any] = {}
+    for key, values_for in info.linked.items():
+        if key not in layer:
+            continue
+        before = current.get(key, _default_of(info.config_cls, key))
+        if layer[key] != before:
+            out.update(values_for(layer[key]))
+    return out
+
+
+def _default_of(cls: type[Any], name: str) -> Any:
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            if f.default is not dataclasses.MISSING:
+                return f.default
+            if f.default_factory is not dataclasses.MISSING:
+                return f.default_factory()
+    return None
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

@@ -23,7 +23,7 @@ become the comments of ``grasplog config``.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Final, TypeVar
 
@@ -69,6 +69,9 @@ class StageInfo:
     config_cls: type[Any]
     factory: Callable[..., Any]
     summary: str
+    linked: Mapping[str, Callable[[Any], Mapping[str, Any]]] = dataclasses.field(default_factory=dict)
+    """Per parameter, the values of other parameters that go with a new value of it
+    (``segment.learned``'s ``weights`` → the decoding those weights were tuned with)."""
 
 
 _REGISTRY: dict[tuple[str, str], StageInfo] = {}
@@ -76,8 +79,20 @@ _REGISTRY: dict[tuple[str, str], StageInfo] = {}
 _T = TypeVar("_T", bound=Callable[..., Any])
 
 
-def register(slot: str, name: str, config_cls: type[Any]) -> Callable[[_T], _T]:
-    """Class decorator: register ``cls(config, context)`` as ``slot.name``."""
+def register(
+    slot: str,
+    name: str,
+    config_cls: type[Any],
+    *,
+    linked: Mapping[str, Callable[[Any], Mapping[str, Any]]] | None = None,
+) -> Callable[[_T], _T]:
+    """Class decorator: register ``cls(config, context)`` as ``slot.name``.
+
+    ``linked`` maps a parameter to a function giving the parameters that go with each of
+    its values: when a config layer changes that parameter, those values replace what the
+    lower layers gave (the layer's own values still win). See
+    :func:`grasplog.pipeline.config.resolve_config`.
+    """
     if slot not in SLOTS:
         msg = f"unknown stage slot {slot!r}; slots are {', '.join(SLOTS)}"
         raise ConfigError(msg)
@@ -92,7 +107,12 @@ def register(slot: str, name: str, config_cls: type[Any]) -> Callable[[_T], _T]:
             raise ConfigError(msg)
         doc = (getattr(cls, "__doc__", "") or "").strip().splitlines()
         _REGISTRY[key] = StageInfo(
-            slot=slot, name=name, config_cls=config_cls, factory=cls, summary=doc[0] if doc else ""
+            slot=slot,
+            name=name,
+            config_cls=config_cls,
+            factory=cls,
+            summary=doc[0] if doc else "",
+            linked=dict(linked or {}),
         )
         return cls
 

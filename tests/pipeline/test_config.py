@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
@@ -10,16 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from grasplog.cli import main
-from grasplog.errors import ConfigError
+from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.config import (
     DEFAULT_IMPLEMENTATIONS,
+    PipelineConfig,
     apply_overrides,
     default_config,
     load_config_file,
     parse_set,
     resolve_config,
 )
+from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, shipped
 from grasplog.pipeline.registry import SLOTS, get_stage
+from grasplog.pipeline.stages.segment_learned import DECODING_KEYS, LearnedSegmentConfig, decoding_for
 
 
 def test_printed_toml_parses_back_to_the_same_config(capsys: pytest.CaptureFixture[str]) -> None:
@@ -155,6 +159,63 @@ def test_choosing_another_impl_drops_the_old_parameters() -> None:
     )
     assert config.stage("classify").impl == "segmenter"
     assert config.stage("classify").as_dict() == {"impl": "segmenter"}
+
+
+def _decoding(config: PipelineConfig) -> dict[str, object]:
+    params = config.stage("segment").params
+    return {key: getattr(params, key) for key in DECODING_KEYS}
+
+
+def test_the_default_weights_are_tuned_with_the_stage_defaults() -> None:
+    # the stage's defaults must be the default weights' decoding, or choosing the
+    # default weights by name would decode them differently from not naming them
+    defaults = LearnedSegmentConfig()
+    assert shipped(defaults.weights).decoding == {key: getattr(defaults, key) for key in DECODING_KEYS}
+    for entry in SHIPPED_WEIGHTS:  # every shipped entry says how it was measured
+        assert set(entry.decoding) == set(DECODING_KEYS), entry.name
+
+
+def test_choosing_weights_brings_their_decoding_and_the_same_layer_still_wins() -> None:
+    v8 = shipped("segmenter-v8").decoding
+    assert v8["vote_into"] != LearnedSegmentConfig().vote_into  # the case this guards
+    config = apply_overrides(assignments=['segment.weights="segmenter-v8"'])
+    assert _decoding(config) == v8
+    config = apply_overrides(assignments=['segment.weights="segmenter-v8"', "segment.vote_into=true"])
+    assert config.stage("segment").params.vote_into is True
+    assert config.stage("segment").params.vote_merge_px == v8["vote_merge_px"]
+
+
+def test_weights_chosen_over_a_session_replace_its_decoding_but_not_its_other_parameters(
+    tmp_path: Path,
+) -> None:
+    session = apply_overrides(
+        assignments=['segment.weights="segmenter-v3"', "segment.score_threshold=0.3"]
+    ).as_dict()
+    assert _decoding(resolve_config([session])) == shipped("segmenter-v3").decoding
+    config = apply_overrides(session, assignments=['segment.weights="segmenter-v8"'])
+    assert _decoding(config) == shipped("segmenter-v8").decoding
+    assert config.stage("segment").params.score_threshold == 0.3
+    # a weights file has no registry entry: it decodes with the stage defaults
+    config = apply_overrides(session, assignments=[f'segment.weights="{tmp_path / "mine.pt"}"'])
+    defaults = LearnedSegmentConfig()
+    assert _decoding(config) == {key: getattr(defaults, key) for key in DECODING_KEYS}
+
+
+def test_naming_the_weights_already_chosen_keeps_the_lower_layers_decoding(tmp_path: Path) -> None:
+    path = tmp_path / "f.toml"
+    path.write_text('[segment]\nweights = "segmenter-v10"\nvote_into = false\ncore_threshold = 0.45\n')
+    config = apply_overrides(config_file=path, assignments=['segment.weights="segmenter-v10"'])
+    assert config.stage("segment").params.vote_into is False
+    assert config.stage("segment").params.core_threshold == 0.45
+
+
+def test_a_registry_entry_with_an_unknown_decoding_key_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    from grasplog.pipeline.learned import weights
+
+    entry = dataclasses.replace(shipped("segmenter-v8"), decoding={"core_treshold": 0.3})
+    monkeypatch.setattr(weights, "SHIPPED_WEIGHTS", (entry,))
+    with pytest.raises(ModelError, match="core_treshold"):
+        decoding_for("segmenter-v8")
 
 
 @settings(max_examples=25, deadline=None)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
@@ -58,6 +58,9 @@ class ShippedWeights:
     sha256: str
     command: str
     notes: str = ""
+    decoding: dict[str, Any] = field(default_factory=dict)
+    """``segment.*`` decoding values the weights were tuned and measured with; choosing
+    the weights in a config brings them (keys the same layer sets win)."""
 
 
 def _load_registry() -> tuple[ShippedWeights, ...]:

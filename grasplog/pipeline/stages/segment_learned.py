@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams
     from grasplog.pipeline.learned.model import SegmenterNet
 
-__all__ = ["LearnedSegmentConfig", "LearnedSegmenter", "configure_torch"]
+__all__ = ["DECODING_KEYS", "LearnedSegmentConfig", "LearnedSegmenter", "configure_torch", "decoding_for"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +43,7 @@ class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
 
     weights: str = "segmenter-v10"
-    """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file."""
+    """Shipped weights name (grasplog/models/MODELS.md) or a path to a weights file; choosing shipped weights brings the decoding they were tuned with (models.json), a file the stage defaults."""
     score_threshold: float = 0.1
     """Detections scoring below this (seed strength × class confidence) are dropped; benchmarks use 0.05."""
     fg_threshold: float = 0.5
@@ -133,7 +133,35 @@ def _resolve_weights(weights: str) -> tuple[Path, str | None, str]:
     raise ModelError(msg)
 
 
-@register("segment", "learned", LearnedSegmentConfig)
+#: The decoding parameters a shipped weights entry may carry (models.json ``decoding``).
+DECODING_KEYS: tuple[str, ...] = (
+    "core_threshold",
+    "vote_merge_px",
+    "vote_into",
+    "vote_into_ratio",
+    "seam_core",
+)
+
+
+def decoding_for(weights: Any) -> dict[str, Any]:
+    """The decoding that goes with ``segment.weights``: a shipped entry's ``decoding``
+    (what its documented figures were measured with), the stage defaults for a weights
+    file, so that choosing other weights never keeps the previous weights' tuning."""
+    from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS
+
+    defaults = LearnedSegmentConfig()
+    values = {key: getattr(defaults, key) for key in DECODING_KEYS}
+    for entry in SHIPPED_WEIGHTS:
+        if entry.name == weights:
+            unknown = sorted(set(entry.decoding) - set(DECODING_KEYS))
+            if unknown:
+                msg = f"models.json entry {entry.name} has decoding key(s) {', '.join(unknown)}; known: {', '.join(DECODING_KEYS)}; fix the registry"
+                raise ModelError(msg)
+            values.update(entry.decoding)
+    return values
+
+
+@register("segment", "learned", LearnedSegmentConfig, linked={"weights": decoding_for})
 class LearnedSegmenter:
     """Learned instance segmenter + type classifier (grasplog's own torch model)."""
 
