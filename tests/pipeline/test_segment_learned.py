@@ -22,6 +22,7 @@ from grasplog.pipeline.learned.targets import (
     CONTACT_WEIGHT,
     contact_band,
     encode_targets,
+    ideal_output,
     segmenter_loss,
     stack_targets,
 )
@@ -44,24 +45,7 @@ def _logits_from_targets(
     spec: ModelSpec, ids: np.ndarray, classes: dict[int, tuple[int, int]], *, contact_core: bool = False
 ) -> torch.Tensor:
     """A perfect network output for an instance image (what training aims at)."""
-    t = encode_targets(spec, ids, classes, contact_core=contact_core)
-    h, w = ids.shape
-    out = torch.zeros((1, spec.out_channels, h, w))
-    out[0, 0] = torch.from_numpy(np.where(t.fg > 0, 8.0, -8.0))
-    heat = np.clip(t.heat, 1e-4, 1 - 1e-4)
-    out[0, 1] = torch.from_numpy(np.log(heat / (1 - heat)))
-    out[0, 2:4] = torch.from_numpy(t.offset)
-    first = 4
-    if spec.has_core:
-        core = np.clip(t.core, 1e-4, 1 - 1e-4)
-        out[0, 4] = torch.from_numpy(np.log(core / (1 - core)))
-        first = 5
-    n_sub = len(spec.subcategories)
-    for k, (sub, kind) in classes.items():
-        m = torch.from_numpy(ids == k)
-        out[0, first + sub][m] = 6.0
-        out[0, first + n_sub + kind][m] = 6.0
-    return out
+    return ideal_output(spec, encode_targets(spec, ids, classes, contact_core=contact_core))
 
 
 @pytest.mark.parametrize(
@@ -616,12 +600,10 @@ def test_fine_core_separates_thin_objects_the_output_resolution_cannot() -> None
     assert t.fine_core_weight is not None
     assert t.fine_core[20:22, 40].max() == 0  # the contact band, on the larger id's side
     assert t.fine_core_weight[20, 40] == CONTACT_WEIGHT
+    # the output-resolution maps without the contact band, the fine ones with it
     coarse = _logits_from_targets(replace(spec, fine_channels=0, fine_core=False), ids, classes)
-    logit = lambda p: np.log(np.clip(p, 1e-4, 1 - 1e-4) / (1 - np.clip(p, 1e-4, 1 - 1e-4)))  # noqa: E731
-    fine_maps = np.stack([logit(t.fine_fg), logit(t.fine_core)]).astype(np.float32)
-    raw = torch.cat(
-        [coarse, torch.nn.functional.pixel_unshuffle(torch.from_numpy(fine_maps)[None], 2)], dim=1
-    )
+    raw = torch.cat([coarse, ideal_output(spec, t)[:, coarse.shape[1] :]], dim=1)
+    assert raw.shape == (1, spec.out_channels, 30, 48)
     params = DecodeParams(grouping="core", min_area_px=10, core_threshold=0.5)
     found = decode_outputs(spec, raw, frame_width=96, frame_height=60, params=params)
     assert sorted(inst.kind_index for inst in found) == [2, 13]
@@ -653,3 +635,22 @@ def test_balanced_loss_can_leave_the_class_terms_unweighted() -> None:
     assert plain.subcategory == pytest.approx(unbalanced.subcategory)
     assert weighted.subcategory > plain.subcategory
     assert plain.fg == pytest.approx(weighted.fg)
+
+
+def test_ideal_output_decodes_to_its_targets_and_needs_the_fine_ones() -> None:
+    spec = replace(SMALL, head="core", fine_channels=2, fine_core=True)
+    fine = np.zeros((48, 64), np.uint8)
+    fine[6:20, 6:24] = 1
+    fine[26:44, 30:58] = 2
+    ids = fine[::2, ::2]
+    classes = {1: (0, 2), 2: (1, 5)}
+    raw = ideal_output(spec, encode_targets(spec, ids, classes, fine_ids=fine))
+    found = decode_outputs(
+        spec, raw, frame_width=64, frame_height=48, params=DecodeParams(grouping="core", min_area_px=10)
+    )
+    assert sorted((inst.subcategory_index, inst.kind_index) for inst in found) == [(0, 2), (1, 5)]
+    for inst in found:
+        truth = fine == (1 if inst.kind_index == 2 else 2)
+        assert (inst.mask == truth).all()
+    with pytest.raises(ValueError, match="fine targets"):
+        ideal_output(spec, encode_targets(replace(spec, fine_channels=0, fine_core=False), ids, classes))

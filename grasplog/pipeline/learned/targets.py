@@ -47,6 +47,7 @@ __all__ = [
     "Targets",
     "contact_band",
     "encode_targets",
+    "ideal_output",
     "segmenter_loss",
     "stack_targets",
 ]
@@ -247,6 +248,49 @@ def encode_targets(
         fine_core=fine_core,
         fine_core_weight=fine_core_weight,
     )
+
+
+def ideal_output(spec: ModelSpec, targets: Targets) -> torch.Tensor:
+    """The network output (1×C×h×w logits) that decodes to ``targets``: what training
+    aims at. Decoding it gives the ceiling of a decoding for a representation, the
+    figure no network trained on these targets can beat (``benchmarks/segmenter_ceiling.py``).
+
+    Foreground is ±8 (hard), heatmap and core are the logits of their soft targets
+    (clipped to [1e-4, 1 - 1e-4]), offsets are the targets, the class heads are 6 on the
+    labelled class and 0 elsewhere; with a fine branch its maps are folded in like the
+    network's (space-to-depth by 2).
+    """
+    h, w = targets.fg.shape
+    fine = 4 * spec.fine_outputs
+    out = np.zeros((spec.out_channels, h, w), np.float32)
+    out[0] = np.where(targets.fg > 0, 8.0, -8.0)
+    out[1] = _logit(targets.heat)
+    out[2:4] = targets.offset
+    first = 4
+    if spec.has_core:
+        out[4] = _logit(targets.core)
+        first = 5
+    n_sub = len(spec.subcategories)
+    for index_map, base in ((targets.subcategory, first), (targets.kind, first + n_sub)):
+        rows, cols = np.nonzero(index_map >= 0)
+        out[base + index_map[rows, cols], rows, cols] = 6.0
+    result = torch.from_numpy(out)[None]
+    if spec.has_fine:
+        if targets.fine_fg is None or (spec.fine_core and targets.fine_core is None):
+            msg = "ideal_output needs the fine targets of a network with a fine branch: encode them with fine_ids"
+            raise ValueError(msg)
+        maps = [np.where(targets.fine_fg > 0, 8.0, -8.0).astype(np.float32)]
+        if spec.fine_core and targets.fine_core is not None:
+            maps.append(_logit(targets.fine_core))
+        folded = F.pixel_unshuffle(torch.from_numpy(np.stack(maps))[None], 2)
+        result = torch.cat([result[:, : spec.out_channels - fine], folded], dim=1)
+    return result
+
+
+def _logit(p: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    q = np.clip(p, np.float32(1e-4), np.float32(1 - 1e-4))
+    out: npt.NDArray[np.float32] = np.log(q / (1 - q)).astype(np.float32)
+    return out
 
 
 def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
