@@ -210,6 +210,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         scale_augment=not args.no_scale_augment,
         scale_range=_scale_range(args.scale_range),
         contact_core=args.contact_core,
+        center_weight=args.center_weight,
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -556,6 +557,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--contact-core",
         action="store_true",
         help="core target 0 where objects touch (occluded side), so touching thin tools get a seed each",
+    )
+    p.add_argument(
+        "--center-weight",
+        type=float,
+        default=1.0,
+        metavar="W",
+        help="weight of the centre heatmap and offset losses (default 1; the centre representation's terms)",
     )
     p.add_argument(
         "--vary-camera",

@@ -127,6 +127,7 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.meta["options"]["presets"] == ["isolated", "touching", "stacked", "tools"]
     assert "scale_range" not in checkpoint.meta["options"]  # the default is not recorded
     assert "contact_core" not in checkpoint.meta["options"]
+    assert "center_weight" not in checkpoint.meta["options"]
     assert (
         main(
             [
@@ -136,6 +137,8 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
                 "--scale-range",
                 "0.75,2.2",
                 "--contact-core",
+                "--center-weight",
+                "4",
                 "-o",
                 str(out),
             ]
@@ -143,6 +146,8 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
         == 0
     )
     assert load_checkpoint(out).meta["options"]["contact_core"] is True
+    assert load_checkpoint(out).meta["options"]["center_weight"] == 4.0
+    assert main([*args, "--center-weight", "0", "-o", str(out)]) == 2
     assert load_checkpoint(out).meta["options"]["presets"] == ["stacked", "tools"]
     assert load_checkpoint(out).meta["options"]["scale_range"] == [0.75, 2.2]
     assert main([*args, "--depth-feature", "median", "-o", str(out)]) == 0

@@ -333,6 +333,10 @@ class TrainOptions:
         contact_core: Core target 0 where an object touches another, on the occluded
             side (:func:`grasplog.pipeline.learned.targets.contact_band`), so touching
             thin objects (hex keys, screws, nuts) get a seed each.
+        center_weight: Weight of the centre heatmap and offset loss terms (1 = the
+            default; the centre representation decodes same-colour tools far better than
+            the core one when its predictions are right, see
+            ``benchmarks/segmenter_ceiling.py``).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -364,6 +368,7 @@ class TrainOptions:
     init: str | None = None
     scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE
     contact_core: bool = False
+    center_weight: float = 1.0
 
     @property
     def partial_path(self) -> Path:
@@ -385,6 +390,9 @@ class TrainOptions:
         low, high = self.scale_range
         if not 0.1 <= low <= high <= 4.0:
             msg = f"--scale-range expects LOW,HIGH with 0.1 <= LOW <= HIGH <= 4, got {low},{high}; for example 0.75,2.2"
+            raise InputError(msg)
+        if not 0.0 < self.center_weight <= 100.0:
+            msg = f"--center-weight expects a weight in (0, 100], got {self.center_weight}; for example 4"
             raise InputError(msg)
         if self.vary_camera and self.scene_factory is not None:
             msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
@@ -703,6 +711,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                     batch,
                     balanced=options.instance_weights,
                     balance_classes=options.class_weights,
+                    center_weight=options.center_weight,
                 )
                 if not math.isfinite(parts.total):
                     msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
@@ -891,6 +900,7 @@ def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str
         **({"scale_augment": False} if not options.scale_augment else {}),
         **({"scale_range": list(options.scale_range)} if options.scale_range != DEFAULT_SCALE_RANGE else {}),
         **({"contact_core": True} if options.contact_core else {}),
+        **({"center_weight": options.center_weight} if options.center_weight != 1.0 else {}),
         **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }

@@ -654,3 +654,17 @@ def test_ideal_output_decodes_to_its_targets_and_needs_the_fine_ones() -> None:
         assert (inst.mask == truth).all()
     with pytest.raises(ValueError, match="fine targets"):
         ideal_output(spec, encode_targets(replace(spec, fine_channels=0, fine_core=False), ids, classes))
+
+
+def test_center_weight_scales_the_centre_terms_only() -> None:
+    spec, ids, classes = _big_and_small_objects()
+    batch = stack_targets([encode_targets(spec, ids, classes)])
+    raw = _logits_from_targets(spec, ids, classes)
+    raw[0, 1:4] += 0.5  # heatmap and offsets off by a margin, the rest perfect
+    one_total, one = segmenter_loss(spec, raw, batch, balanced=True)
+    four_total, four = segmenter_loss(spec, raw, batch, balanced=True, center_weight=4.0)
+    assert one.center > 0
+    assert one.offset > 0
+    assert (four.center, four.offset, four.fg, four.core) == (one.center, one.offset, one.fg, one.core)
+    centre_terms = one.center + one.offset  # a core head weighs its offsets 1
+    assert float(four_total - one_total) == pytest.approx(3.0 * centre_terms, rel=1e-5)

@@ -362,6 +362,7 @@ def segmenter_loss(
     *,
     balanced: bool = False,
     balance_classes: bool = True,
+    center_weight: float = 1.0,
 ) -> tuple[torch.Tensor, LossParts]:
     """The training loss of network output ``raw`` against stacked targets.
 
@@ -369,7 +370,9 @@ def segmenter_loss(
     (instance weighting and boundary emphasis, see :data:`BALANCE_AREA_PX`); otherwise
     every pixel counts the same (segmenter-v2 and -v3). ``balance_classes=False`` keeps
     the class terms unweighted under ``balanced`` (segmenter-v5's weighted class loss
-    traded big objects' classes for the small tools').
+    traded big objects' classes for the small tools'). ``center_weight`` multiplies the
+    centre heatmap and offset terms (the centre representation's, which core heads only
+    learn on the side).
     """
     out = split_outputs(spec, raw)
     pixel_w = batch["weight"] if balanced else None
@@ -389,7 +392,9 @@ def segmenter_loss(
         kind_loss = out["kind"].sum() * 0.0
     # the core head decodes from the core channel: its offsets are an auxiliary task
     offset_weight = 1.0 if spec.has_core else 4.0
-    total = fg_loss + center_loss + offset_weight * offset_loss + 0.5 * (sub_loss + kind_loss)
+    total = (
+        fg_loss + center_weight * (center_loss + offset_weight * offset_loss) + 0.5 * (sub_loss + kind_loss)
+    )
     if spec.has_core:
         # soft Dice on the foreground: BCE alone lets small objects (a few % of the pixels) fade
         dice = _soft_dice(out["fg"], batch["fg"])
