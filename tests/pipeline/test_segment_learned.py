@@ -434,6 +434,17 @@ def test_vote_merging_rejoins_pieces_that_vote_for_one_centre() -> None:
     (merged,) = decode_outputs(spec, one_centre, frame_width=120, frame_height=60, params=on)
     assert merged.mask.sum() == pytest.approx(4 * fg.sum(), rel=0.05)
     assert len(decode_outputs(spec, two_centres, frame_width=120, frame_height=60, params=on)) == 2
+    # with a seam threshold, only pieces whose seam crosses a body merge by votes
+    body = core.copy()
+    body[10:20, 18:40] = 0.3  # below the seed threshold, but no edge: one object
+    one_body = _with_votes(_core_logits(body, fg), spec, np.full(60, 30.0, np.float32), 15.0)
+    two_bodies = _with_votes(
+        _core_logits(body, fg), spec, np.where(np.arange(60) < 30, 13.0, 45.0).astype(np.float32), 15.0
+    )
+    seam = replace(on, seam_core=0.0, vote_merge_seam=0.2)
+    assert len(decode_outputs(spec, one_centre, frame_width=120, frame_height=60, params=seam)) == 2
+    assert len(decode_outputs(spec, one_body, frame_width=120, frame_height=60, params=seam)) == 1
+    assert len(decode_outputs(spec, two_bodies, frame_width=120, frame_height=60, params=seam)) == 2
 
 
 def test_vote_into_joins_a_small_piece_that_votes_for_a_bigger_instance() -> None:

@@ -76,6 +76,11 @@ class DecodeParams:
             pixels' mean votes for the object centre (pixel + offset) lie within this many
             frame pixels of each other (0 = never): the pieces of one object vote for one
             centre, two touching objects for two.
+        vote_merge_seam: With ``vote_merge_px``, the mean core probability the two
+            instances' seam must reach for them to merge by votes (0 = any seam): the
+            seam inside one object that the threshold cut runs through its body, where
+            the core is not ~0, while two crossing objects (whose centres coincide) meet
+            at an edge.
         vote_into: With ``core``, an instance whose pixels' mean vote lands on another
             instance merges into it if it does not touch it or is at most
             1/``vote_into_ratio`` of its area (a piece of a box's side cut off from the box
@@ -100,6 +105,7 @@ class DecodeParams:
     min_seed_px: int = 2
     seam_core: float = 0.0
     vote_merge_px: float = 0.0
+    vote_merge_seam: float = 0.0
     vote_into: bool = False
     vote_into_ratio: float = 4.0
     split_kinds: float = 0.0
@@ -302,6 +308,7 @@ def _core_labels(
             params.seam_core,
             votes=votes,
             vote_merge=vote_merge,
+            vote_merge_seam=params.vote_merge_seam,
             vote_into=params.vote_into,
             vote_into_ratio=params.vote_into_ratio,
         )
@@ -377,6 +384,7 @@ def _merge_seams(
     *,
     votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
     vote_merge: float = 0.0,
+    vote_merge_seam: float = 0.0,
     vote_into: bool = False,
     vote_into_ratio: float = 4.0,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
@@ -397,7 +405,7 @@ def _merge_seams(
     vy = np.bincount(flat, weights=votes[0].reshape(-1), minlength=n + 1) / count
     vx = np.bincount(flat, weights=votes[1].reshape(-1), minlength=n + 1) / count
     if vote_merge > 0:
-        merge |= np.hypot(vy[lo] - vy[hi], vx[lo] - vx[hi]) <= vote_merge
+        merge |= (np.hypot(vy[lo] - vy[hi], vx[lo] - vx[hi]) <= vote_merge) & (mean >= vote_merge_seam)
     if vote_into:
         # a piece whose pixels, on average, point into another instance is part of it
         # when it is apart from it or much smaller (two touching bottles of one size

@@ -66,6 +66,8 @@ class LearnedSegmentConfig:
     """With core: seeds smaller than this (network output pixels) are ignored."""
     vote_merge_px: float = 20.0
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
+    vote_merge_seam: float = 0.0
+    """With vote_merge_px: the mean core probability along two instances' seam needed for them to merge by votes (0 = any seam; inside one object cut by the threshold the seam crosses its body, two crossing objects whose centres coincide meet at an edge)."""
     vote_into: bool = True
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
     vote_into_ratio: float = 20.0
@@ -86,6 +88,7 @@ class LearnedSegmentConfig:
             "center_threshold",
             "core_threshold",
             "seam_core",
+            "vote_merge_seam",
             "min_depth_support",
             "split_kinds",
         ):
@@ -208,6 +211,7 @@ class LearnedSegmenter:
             min_seed_px=config.min_seed_px,
             seam_core=config.seam_core,
             vote_merge_px=config.vote_merge_px,
+            vote_merge_seam=config.vote_merge_seam,
             vote_into=config.vote_into,
             vote_into_ratio=config.vote_into_ratio,
             split_kinds=config.split_kinds,
