@@ -392,8 +392,13 @@ def segmenter_loss(
         kind_loss = out["kind"].sum() * 0.0
     # the core head decodes from the core channel: its offsets are an auxiliary task
     offset_weight = 1.0 if spec.has_core else 4.0
+    # summed in the order of runs before center_weight existed (float addition is not
+    # associative: at weight 1 the weights file keeps its bytes)
     total = (
-        fg_loss + center_weight * (center_loss + offset_weight * offset_loss) + 0.5 * (sub_loss + kind_loss)
+        fg_loss
+        + center_weight * center_loss
+        + center_weight * offset_weight * offset_loss
+        + 0.5 * (sub_loss + kind_loss)
     )
     if spec.has_core:
         # soft Dice on the foreground: BCE alone lets small objects (a few % of the pixels) fade
