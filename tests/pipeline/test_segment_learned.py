@@ -447,6 +447,33 @@ def test_vote_merging_rejoins_pieces_that_vote_for_one_centre() -> None:
     assert len(decode_outputs(spec, two_bodies, frame_width=120, frame_height=60, params=seam)) == 2
 
 
+def test_vote_growth_gives_a_seedless_piece_to_the_object_it_votes_for() -> None:
+    spec = replace(SMALL, head="core")
+    fg = np.zeros((30, 60), bool)
+    fg[10:20, 2:58] = True
+    core = np.zeros((30, 60), np.float32)
+    core[13:17, 6:14] = 0.9  # object A's seed (centre column 10)
+    core[13:17, 30:50] = 0.9  # object B's seed (centre column 40)
+    # columns 20-29 are a piece of A that B covers in part: no seed, nearer B's seed,
+    # voting for A's centre
+    centres = np.where(np.arange(60) < 30, 10.0, 40.0).astype(np.float32)
+    raw = _with_votes(_core_logits(core, fg), spec, centres, 15.0)
+    off = DecodeParams(grouping="core", min_area_px=10)
+    on = replace(off, grow_votes_px=10.0)  # frame pixels: 5 output pixels at this scale
+    piece = np.zeros((60, 120), bool)
+    piece[20:40, 40:60] = True  # columns 20-29 at twice the resolution
+
+    nearest = decode_outputs(spec, raw, frame_width=120, frame_height=60, params=off)
+    by_votes = decode_outputs(spec, raw, frame_width=120, frame_height=60, params=on)
+    left_nearest = min(nearest, key=lambda inst: inst.bbox_px[0])
+    left_votes = min(by_votes, key=lambda inst: inst.bbox_px[0])
+    assert (left_nearest.mask & piece).sum() < piece.sum() // 2  # the nearest seed is B's
+    assert len(by_votes) == 2
+    assert (left_votes.mask & piece).sum() == piece.sum()  # its votes give it to A
+    with pytest.raises(ConfigError, match="grow_votes_px"):
+        LearnedSegmentConfig(grow_votes_px=-1.0).validate()
+
+
 def test_vote_into_joins_a_small_piece_that_votes_for_a_bigger_instance() -> None:
     spec = replace(SMALL, head="core")
     fg = np.zeros((30, 60), bool)

@@ -81,6 +81,11 @@ class DecodeParams:
             seam inside one object that the threshold cut runs through its body, where
             the core is not ~0, while two crossing objects (whose centres coincide) meet
             at an edge.
+        grow_votes_px: With ``core`` (0 = off), after the nearest-seed growth, a pixel
+            moves to the seed whose centre (its pixels' mean vote) lies this many frame
+            pixels nearer to the pixel's own vote than the centre of the seed it grew
+            into (within one foreground region): a piece of a covered object with no
+            seed of its own votes for its object's centre, not for the nearest seed's.
         vote_into: With ``core``, an instance whose pixels' mean vote lands on another
             instance merges into it if it does not touch it or is at most
             1/``vote_into_ratio`` of its area (a piece of a box's side cut off from the box
@@ -106,6 +111,7 @@ class DecodeParams:
     seam_core: float = 0.0
     vote_merge_px: float = 0.0
     vote_merge_seam: float = 0.0
+    grow_votes_px: float = 0.0
     vote_into: bool = False
     vote_into_ratio: float = 4.0
     split_kinds: float = 0.0
@@ -272,9 +278,12 @@ def _core_labels(
     *,
     votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]] | None = None,
     vote_merge: float = 0.0,
+    grow_votes: float = 0.0,
     kind_map: npt.NDArray[np.int64] | None = None,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
-    """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value."""
+    """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value.
+
+    ``vote_merge`` and ``grow_votes`` are in label pixels (see :class:`DecodeParams`)."""
     seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
     n_cc, cc, area = _seed_components(seeds, kind_map)
     keep = np.zeros(n_cc, np.int32)
@@ -299,6 +308,8 @@ def _core_labels(
     seed_region = np.zeros(len(big) + 1, np.int32)
     seed_region[seed_labels[seed_mask]] = regions[seed_mask]
     labels[regions != seed_region[labels]] = 0
+    if votes is not None and grow_votes > 0:
+        labels = _regrow_by_votes(labels, seed_labels, regions, seed_region, votes, margin=grow_votes)
     by_votes = votes is not None and (vote_merge > 0 or params.vote_into)
     if (params.seam_core > 0 or by_votes) and len(big) > 1:
         labels, peak = _merge_seams(
@@ -313,6 +324,37 @@ def _core_labels(
             vote_into_ratio=params.vote_into_ratio,
         )
     return labels, peak[1:]
+
+
+def _regrow_by_votes(
+    labels: npt.NDArray[np.int32],
+    seed_labels: npt.NDArray[np.int32],
+    regions: npt.NDArray[Any],
+    seed_region: npt.NDArray[np.int32],
+    votes: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]],
+    *,
+    margin: float,
+) -> npt.NDArray[np.int32]:
+    """Move each grown (non-seed) pixel to the seed of its foreground region whose centre
+    (mean vote of the seed's pixels) is at least ``margin`` nearer to the pixel's vote
+    than the centre of the seed it grew into."""
+    n = len(seed_region) - 1
+    seed_mask = seed_labels > 0
+    owner = seed_labels[seed_mask]
+    count = np.maximum(np.bincount(owner, minlength=n + 1), 1)
+    cy = np.bincount(owner, weights=votes[0][seed_mask], minlength=n + 1) / count
+    cx = np.bincount(owner, weights=votes[1][seed_mask], minlength=n + 1) / count
+    ys, xs = np.nonzero((labels > 0) & ~seed_mask)
+    if ys.size == 0:
+        return labels
+    dist = np.hypot(votes[0][ys, xs][:, None] - cy[None, 1:], votes[1][ys, xs][:, None] - cx[None, 1:])
+    dist[regions[ys, xs][:, None] != seed_region[None, 1:]] = np.inf
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(ys.size)
+    move = dist[rows, best] + margin < dist[rows, labels[ys, xs] - 1]
+    out = labels.copy()
+    out[ys[move], xs[move]] = (best[move] + 1).astype(np.int32)
+    return out
 
 
 def _seam_pairs(
@@ -496,7 +538,8 @@ def decode_outputs(
         lh, lw = core.shape
         votes = None
         vote_merge = params.vote_merge_px * lw / frame_width  # frame pixels -> label pixels
-        if vote_merge > 0 or params.vote_into:
+        grow_votes = params.grow_votes_px * lw / frame_width
+        if vote_merge > 0 or params.vote_into or grow_votes > 0:
             shift = _upsample(out["offset"][0].numpy() * np.float32(spec.offset_scale * scale), scale)
             votes = (
                 (np.arange(lh, dtype=np.float32)[:, None] + shift[1, :lh, :lw]).astype(np.float32),
@@ -514,6 +557,7 @@ def decode_outputs(
             params if scale == 1 else replace(params, min_seed_px=params.min_seed_px * scale * scale),
             votes=votes,
             vote_merge=vote_merge,
+            grow_votes=grow_votes,
             kind_map=kind_map,
         )
         return _instances(

@@ -68,6 +68,8 @@ class LearnedSegmentConfig:
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
     vote_merge_seam: float = 0.0
     """With vote_merge_px: the mean core probability along two instances' seam needed for them to merge by votes (0 = any seam; inside one object cut by the threshold the seam crosses its body, two crossing objects whose centres coincide meet at an edge)."""
+    grow_votes_px: float = 0.0
+    """With core (0 = off): a pixel grown into one seed moves to the seed whose centre (its pixels' mean vote) is this many colour-frame pixels nearer to the pixel's own vote (a piece of a covered object without a seed of its own votes for its object, not for the nearest seed)."""
     vote_into: bool = True
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
     vote_into_ratio: float = 20.0
@@ -101,6 +103,9 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.vote_merge_px < 0:
             msg = f"segment.vote_merge_px must be >= 0 (0 = no merging by votes), got {self.vote_merge_px}"
+            raise ConfigError(msg)
+        if self.grow_votes_px < 0:
+            msg = f"segment.grow_votes_px must be >= 0 (0 = pixels stay with their nearest seed), got {self.grow_votes_px}"
             raise ConfigError(msg)
         if self.vote_into_ratio < 1.0:
             msg = f"segment.vote_into_ratio must be >= 1 (the instance voted into is at least this many times larger), got {self.vote_into_ratio}"
@@ -212,6 +217,7 @@ class LearnedSegmenter:
             seam_core=config.seam_core,
             vote_merge_px=config.vote_merge_px,
             vote_merge_seam=config.vote_merge_seam,
+            grow_votes_px=config.grow_votes_px,
             vote_into=config.vote_into,
             vote_into_ratio=config.vote_into_ratio,
             split_kinds=config.split_kinds,
