@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline.registry import SLOTS, StageContext, get_stage
+from grasplog.pipeline.registry import ABSENT, SLOTS, StageContext, get_stage
 
 __all__ = [
     "DEFAULT_IMPLEMENTATIONS",
@@ -31,6 +31,7 @@ __all__ = [
     "StageConfig",
     "apply_overrides",
     "classifier_for",
+    "complete_recorded",
     "default_config",
     "field_docs",
     "load_config_file",
@@ -329,6 +330,26 @@ def classifier_for(segment_impl: str) -> str:
     return {"learned": "fused", "torchscript": "segmenter"}.get(segment_impl, "shape")
 
 
+def complete_recorded(stored: Mapping[str, Any]) -> dict[str, Any]:
+    """A config recorded in a session, with the parameters added since then at the value
+    that reproduces what the stage did when it was recorded (their ``ABSENT`` field
+    metadata; the others keep their defaults, which are that behaviour)."""
+    out: dict[str, Any] = {k: dict(v) if isinstance(v, Mapping) else v for k, v in stored.items()}
+    for slot in SLOTS:
+        section = out.get(slot)
+        if not isinstance(section, dict):
+            continue
+        impl = section.get("impl", DEFAULT_IMPLEMENTATIONS[slot])
+        try:
+            info = get_stage(slot, str(impl))
+        except ConfigError:
+            continue  # resolving reports it
+        for f in dataclasses.fields(info.config_cls):
+            if ABSENT in f.metadata and f.name not in section:
+                section[f.name] = f.metadata[ABSENT]
+    return out
+
+
 def apply_overrides(
     base: Mapping[str, Any] | None = None,
     *,
@@ -338,12 +359,13 @@ def apply_overrides(
 ) -> PipelineConfig:
     """Resolve a config by the precedence of DESIGN.md §5.
 
-    ``base`` is the config stored in a session (or None); ``segmenter`` is the
+    ``base`` is the config stored in a session (or None), completed by
+    :func:`complete_recorded`; ``segmenter`` is the
     ``--segmenter`` flag (``classical``, ``learned`` or ``torchscript:PATH``).
     """
     layers: list[Mapping[str, Any]] = []
     if base:
-        layers.append(base)
+        layers.append(complete_recorded(base))
     if config_file is not None:
         layers.append(load_config_file(config_file))
     if segmenter:

@@ -30,6 +30,7 @@ from typing import Any, Final, TypeVar
 from grasplog.errors import ConfigError
 
 __all__ = [
+    "ABSENT",
     "SLOTS",
     "StageContext",
     "StageInfo",
@@ -37,6 +38,12 @@ __all__ = [
     "implementations",
     "register",
 ]
+
+#: Field metadata key: the value a parameter takes in a config recorded before the
+#: parameter existed (what the stage did then), when that is not its default.
+#: :func:`grasplog.pipeline.config.complete_recorded` fills it in, so that a session
+#: replays as it was recorded.
+ABSENT: Final = "absent"
 
 #: The slots of the chain, in execution order.
 SLOTS: Final = ("segment", "classify", "refine", "depth", "grasp", "locate", "plan")

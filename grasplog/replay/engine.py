@@ -43,7 +43,7 @@ from typing import Any, Final
 
 from grasplog import topics
 from grasplog.errors import ConfigError, GrasplogError, PipelineError, ReplayError
-from grasplog.pipeline.config import PipelineConfig, apply_overrides
+from grasplog.pipeline.config import PipelineConfig, apply_overrides, complete_recorded
 from grasplog.pipeline.core import Pipeline
 from grasplog.recorder.clock import VirtualClock
 from grasplog.recorder.metadata import SessionInfo
@@ -230,7 +230,11 @@ class ReplayEngine:
             self._reader.close()
             raise
         resolved = json.loads(self.config.canonical_json())
-        self.config_differences = config_differences(self._stored, resolved) if self._stored else ()
+        # against the stored config as it ran: a parameter added since, at the value that
+        # reproduces the recording, is no difference
+        self.config_differences = (
+            config_differences(complete_recorded(self._stored), resolved) if self._stored else ()
+        )
         self.all_frames = all_frames
         self.show_progress = show_progress
         self._timer = timer

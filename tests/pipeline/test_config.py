@@ -291,3 +291,30 @@ def test_the_default_classifier_follows_the_segmenter() -> None:
 def test_fused_classes_need_a_segmenter_with_class_probabilities() -> None:
     with pytest.raises(ConfigError, match=r'classify.impl = "shape"'):
         resolve_config([{"segment": {"impl": "classical"}, "classify": {"impl": "fused"}}])
+
+
+def test_a_config_recorded_before_a_parameter_existed_resolves_to_what_it_ran() -> None:
+    import json
+
+    from grasplog.pipeline.config import complete_recorded
+    from grasplog.replay.diff import config_differences
+
+    recorded = json.loads(default_config().canonical_json())
+    for key in ("grow_votes_px", "vote_into_ratio"):  # added after sessions were recorded
+        del recorded["segment"][key]
+    config = apply_overrides(recorded)
+    params = config.stage("segment").params
+    assert (params.grow_votes_px, params.vote_into_ratio) == (0.0, 4.0)  # what the stage did then
+    defaults = default_config().stage("segment").params
+    assert (defaults.grow_votes_px, defaults.vote_into_ratio) == (50.0, 20.0)  # new configs: the defaults
+    # a replay compares against the recorded config as it ran: no difference
+    assert config_differences(complete_recorded(recorded), json.loads(config.canonical_json())) == ()
+    # an override still wins, and is the one difference
+    changed = apply_overrides(recorded, assignments=["segment.grow_votes_px=50"])
+    assert changed.stage("segment").params.grow_votes_px == 50.0
+    diffs = config_differences(complete_recorded(recorded), json.loads(changed.canonical_json()))
+    assert [(d.key, d.golden, d.candidate) for d in diffs] == [("segment.grow_votes_px", 0.0, 50.0)]
+    # keys of another implementation are not filled in
+    classical = json.loads(apply_overrides(segmenter="classical").canonical_json())
+    assert "grow_votes_px" not in complete_recorded(classical)["segment"]
+    assert apply_overrides(classical).stage("segment").impl == "classical"

@@ -13,7 +13,7 @@ thread count is part of the recorded config.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ConfigError, ModelError
-from grasplog.pipeline.registry import StageContext, register
+from grasplog.pipeline.registry import ABSENT, StageContext, register
 from grasplog.types import (
     SUBCATEGORIES,
     SUBCATEGORY_TO_CATEGORY,
@@ -68,11 +68,11 @@ class LearnedSegmentConfig:
     """With core: neighbouring instances merge when their pixels' mean votes for the object centre lie within this many colour-frame pixels (0 = never; the pieces of one object vote for one centre, two touching objects for two)."""
     vote_merge_seam: float = 0.0
     """With vote_merge_px: the mean core probability along two instances' seam needed for them to merge by votes (0 = any seam; inside one object cut by the threshold the seam crosses its body, two crossing objects whose centres coincide meet at an edge)."""
-    grow_votes_px: float = 50.0
+    grow_votes_px: float = field(default=50.0, metadata={ABSENT: 0.0})
     """With core (0 = off): a pixel grown into one seed moves to the seed whose centre (its pixels' mean vote) is this many colour-frame pixels nearer to the pixel's own vote (a piece of a covered object without a seed of its own votes for its object, not for the nearest seed; 50 for segmenter-v10, chosen on validation scenes: stacked 0.801 -> 0.820; at 20 it cuts the real captures in two)."""
     vote_into: bool = True
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
-    vote_into_ratio: float = 20.0
+    vote_into_ratio: float = field(default=20.0, metadata={ABSENT: 4.0})
     """With vote_into: a touching instance merges into the one its votes land on only when that one is at least this many times its area (20: fragments of 5 % or less; at 4 it also merged half-hidden bottles into the one on top, stacked AP50 -0.015 with segmenter-v10)."""
     min_depth_support: float = 0.2
     """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
