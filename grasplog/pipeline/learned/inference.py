@@ -344,7 +344,9 @@ def _regrow_by_votes(
     count = np.maximum(np.bincount(owner, minlength=n + 1), 1)
     cy = np.bincount(owner, weights=votes[0][seed_mask], minlength=n + 1) / count
     cx = np.bincount(owner, weights=votes[1][seed_mask], minlength=n + 1) / count
-    ys, xs = np.nonzero((labels > 0) & ~seed_mask)
+    # only regions with two seeds or more have a choice
+    shared = np.bincount(seed_region[1:], minlength=int(regions.max()) + 1) >= 2
+    ys, xs = np.nonzero((labels > 0) & ~seed_mask & shared[regions])
     if ys.size == 0:
         return labels
     dist = np.hypot(votes[0][ys, xs][:, None] - cy[None, 1:], votes[1][ys, xs][:, None] - cx[None, 1:])
