@@ -11,7 +11,7 @@ processes hold the core. The load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v10]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v10] [--set segment.K=V]
 
 The last line printed is one JSON object.
 """
@@ -47,6 +47,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--weights", default=LearnedSegmentConfig().weights, help="shipped name or .pt (default: the stage's)"
     )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
+    )
     args = parser.parse_args(argv)
 
     import torch
@@ -62,6 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "pipeline.threads=1",
             f'segment.weights="{args.weights}"',
             "segment.score_threshold=0.05",
+            *args.set,
         ],
     )
     stage = config.stage("segment")
