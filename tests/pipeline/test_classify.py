@@ -323,6 +323,7 @@ def test_a_pipeline_refuses_a_table_fitted_on_other_weights() -> None:
 @pytest.mark.parametrize(
     ("weights", "table"),
     [
+        ("segmenter-v12", "shape-confusion-v12"),
         ("segmenter-v11", "shape-confusion-v11"),
         ("segmenter-v10", "shape-confusion-v10"),
         ("segmenter-v8", "shape-confusion-v8"),

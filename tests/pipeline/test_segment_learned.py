@@ -320,7 +320,7 @@ def test_the_default_pipeline_segments_with_the_shipped_learned_model() -> None:
 def test_shipped_segmenter_finds_every_isolated_object() -> None:
     """Issue 5: the learned segmenter finds every isolated object of a handful of scenes.
 
-    segmenter-v10 (the default weights), segmenter-v11, segmenter-v8 and segmenter-v7 find all 14 objects of these
+    segmenter-v10 (the default weights), segmenter-v12, segmenter-v11, segmenter-v8 and segmenter-v7 find all 14 objects of these
     scenes at mask IoU >= 0.5; segmenter-v6 found 12 (it missed a ruler, IoU 0.39, and a screw, 0.40),
     segmenter-v3 11, segmenter-v2 4.
     """

@@ -219,6 +219,7 @@ def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.Captu
 @pytest.mark.parametrize(
     ("weights", "floor"),
     [
+        ("segmenter-v12", 0.85),
         ("segmenter-v11", 0.85),
         ("segmenter-v10", 0.85),
         ("segmenter-v9", 0.8),
@@ -231,7 +232,7 @@ def test_cli_segmenter_flag_selects_the_classical_segmenter(capsys: pytest.Captu
 )
 @pytest.mark.parametrize("name", ["blue_mug", "cheezit"])
 def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, floor: float) -> None:
-    """Regression guards at the measured levels (MODELS.md): v11 0.90/0.92, v10 0.90/0.89, v9 0.89/0.85, v8 0.90/0.92, v7 0.90/0.92, v6 0.86/0.83, v5 0.91/0.86, v3 0.60/0.70."""
+    """Regression guards at the measured levels (MODELS.md): v12 0.89/0.91, v11 0.90/0.92, v10 0.90/0.89, v9 0.89/0.85, v8 0.90/0.92, v7 0.90/0.92, v6 0.86/0.83, v5 0.91/0.86, v3 0.60/0.70."""
     from grasplog.pipeline.camera_file import load_frame
     from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.registry import get_stage
@@ -249,7 +250,8 @@ def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, f
 
 
 @pytest.mark.parametrize(
-    "weights", ["segmenter-v6", "segmenter-v7", "segmenter-v8", "segmenter-v10", "segmenter-v11"]
+    "weights",
+    ["segmenter-v6", "segmenter-v7", "segmenter-v8", "segmenter-v10", "segmenter-v11", "segmenter-v12"],
 )
 def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     """Beyond the RealSense's range the mug capture has no depth; segmenter-v6 sees

@@ -69,7 +69,7 @@ class LearnedSegmentConfig:
     vote_merge_seam: float = 0.0
     """With vote_merge_px: the mean core probability along two instances' seam needed for them to merge by votes (0 = any seam; inside one object cut by the threshold the seam crosses its body, two crossing objects whose centres coincide meet at an edge)."""
     grow_votes_px: float = field(default=50.0, metadata={ABSENT: 0.0})
-    """With core (0 = off): a pixel grown into one seed moves to the seed whose centre (its pixels' mean vote) is this many colour-frame pixels nearer to the pixel's own vote (a piece of a covered object without a seed of its own votes for its object, not for the nearest seed; 50 for segmenter-v10, chosen on validation scenes: stacked 0.801 -> 0.820; at 20 it cuts the real captures in two)."""
+    """With core (0 = off): a pixel grown into one seed moves to the seed whose centre (its pixels' mean vote) is this many colour-frame pixels nearer to the pixel's own vote (a piece of a covered object without a seed of its own votes for its object, not for the nearest seed; 50 for segmenter-v10 and v12, chosen on validation scenes for v10: stacked 0.801 -> 0.820; at 20 it cuts the real captures in two)."""
     vote_into: bool = True
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
     vote_into_ratio: float = field(default=20.0, metadata={ABSENT: 4.0})
