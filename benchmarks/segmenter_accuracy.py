@@ -15,8 +15,11 @@ Real captures: the two RealSense tabletop frames of ``tests/data/6dof_graspnet_d
 (real sensor noise, an oblique camera, a real table) are segmented by every segmenter
 too; the figure per capture is the best mask IoU against the object's silhouette (its
 point cloud projected into the image and closed), "found" is IoU >= 0.5, and "pieces"
-counts the detections a pipeline keeps that lie mostly on the object (1 = whole; a
-sliver cut off the cereal box makes it 2, and a plan then sees two objects). A
+counts the detections a pipeline keeps that lie mostly within the object's box (its
+silhouette's bounding box grown by ``PIECE_MARGIN_PX``; 1 = whole: a sliver cut off the
+cereal box or a mug's handle cut off the mug makes it 2, and a plan then sees two
+objects; the box, not the silhouette, because the point cloud's silhouette leaves out
+part of the real mug's handle). A
 segmenter that wins on the synthetic scenes but misses these is not ready to be the
 default.
 
@@ -225,6 +228,8 @@ def evaluate(
 
 REAL_DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "6dof_graspnet_demo"
 REAL_CAPTURES = ("blue_mug", "cheezit")
+#: How far (px) around the silhouette's bounding box a detection still counts as a piece.
+PIECE_MARGIN_PX = 10
 
 
 def real_silhouette(name: str) -> npt.NDArray[np.bool_]:
@@ -245,8 +250,9 @@ def real_silhouette(name: str) -> npt.NDArray[np.bool_]:
 class RealCapture:
     """A segmenter on one real capture: the best mask IoU with the object's silhouette, and
     how many detections the pipeline would keep (score >= the learned stage's default
-    threshold) lie mostly (>= half their mask) on the object: more than one is the object
-    cut into pieces, which a plan then counts as several objects."""
+    threshold) lie mostly (>= half their mask) within the object's box (the silhouette's
+    bounding box grown by ``PIECE_MARGIN_PX``): more than one is the object cut into
+    pieces, which a plan then counts as several objects."""
 
     iou: float
     pieces: int
@@ -271,6 +277,10 @@ def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, RealCap
             camera_path=REAL_DATA / "camera.json",
         )
         truth = real_silhouette(capture)
+        rows, cols = np.nonzero(truth)
+        box = np.zeros_like(truth)
+        m = PIECE_MARGIN_PX
+        box[max(0, rows.min() - m) : rows.max() + m + 1, max(0, cols.min() - m) : cols.max() + m + 1] = True
         for name, segment in segmenters.items():
             dets = segment(SimpleNamespace(observation=observation))  # type: ignore[arg-type]
             best = 0.0
@@ -280,7 +290,8 @@ def evaluate_real(segmenters: dict[str, Segment]) -> dict[str, dict[str, RealCap
                 union = int((mask | truth).sum())
                 inter = int((mask & truth).sum())
                 best = max(best, inter / union if union else 0.0)
-                pieces += int(det.score >= keep_score and 2 * inter >= int(mask.sum()) > 0)
+                in_box = int((mask & box).sum())
+                pieces += int(det.score >= keep_score and 2 * in_box >= int(mask.sum()) > 0)
             out[name][capture] = RealCapture(iou=round(best, 3), pieces=pieces)
     return out
 
@@ -380,7 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     real = evaluate_real(segmenters)
     print(
         "\nReal captures (tests/data/6dof_graspnet_demo): best mask IoU with the object, found = IoU >= 0.5;"
-        " pieces = kept detections mostly on the object (1 = whole)"
+        " pieces = kept detections mostly within the object's box (1 = whole)"
     )
     for name, by_capture in real.items():
         cells = "  ".join(
