@@ -47,7 +47,7 @@ from segmenter_accuracy import SCENARIOS, Tally, bench_scenario, eval_seeds
 
 from grasplog.datasets.presets import scene_spec
 from grasplog.datasets.synthetic import Scene, render_scene
-from grasplog.datasets.training import sample_from_scene
+from grasplog.datasets.training import TrainingSample, sample_from_scene
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.learned.inference import DecodeParams, RawInstance, decode_outputs
 from grasplog.pipeline.learned.model import ModelSpec
@@ -64,14 +64,14 @@ REPRESENTATIONS: dict[str, tuple[dict[str, object], bool, str]] = {
     "centers": ({}, False, "centers"),
 }
 
-Decode = Callable[[Scene], list[RawInstance]]
+Decode = Callable[[Scene, TrainingSample], list[RawInstance]]
 
 
 def ceiling_decoder(spec: ModelSpec, params: DecodeParams, *, contact: bool) -> Decode:
-    """Scene → the instances decoded from its own targets (no network)."""
+    """(scene, its training sample at the network input size) → the instances decoded
+    from its own targets (no network)."""
 
-    def run(scene: Scene) -> list[RawInstance]:
-        sample = sample_from_scene(scene, spec)
+    def run(scene: Scene, sample: TrainingSample) -> list[RawInstance]:
         in_h, in_w = sample.ids.shape
         out_size = (in_w // 2, in_h // 2)
         ids = cv2.resize(sample.ids, out_size, interpolation=cv2.INTER_NEAREST)
@@ -143,8 +143,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         scene = render_scene(scene_spec("bench-v1", seed=seed))
         color = scene.observation.color
         runs = {"network": segmenter.segment(scene.observation)}
+        # one sample for every representation: they share the network's input size
+        sample = sample_from_scene(scene, spec)
         for name, decode in decoders.items():
-            runs[name] = as_detections(decode(scene), color.width, color.height)
+            runs[name] = as_detections(decode(scene, sample), color.width, color.height)
         for name, dets in runs.items():
             for group in ("all", scenario):
                 tallies[name][group].add(scene, dets, scenario=None)

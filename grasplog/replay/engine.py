@@ -224,17 +224,15 @@ class ReplayEngine:
             raise ReplayError(msg)
         self._reader = SessionReader(self.session)
         try:
-            self._stored = _stored_config(self._reader)
+            stored = _stored_config(self._reader)
+            # as it ran: a parameter added since takes the value that reproduces the recording
+            self._stored = complete_recorded(stored) if stored else None
             self.config = config if config is not None else self._resolve(config_file, assignments, segmenter)
         except BaseException:
             self._reader.close()
             raise
         resolved = json.loads(self.config.canonical_json())
-        # against the stored config as it ran: a parameter added since, at the value that
-        # reproduces the recording, is no difference
-        self.config_differences = (
-            config_differences(complete_recorded(self._stored), resolved) if self._stored else ()
-        )
+        self.config_differences = config_differences(self._stored, resolved) if self._stored else ()
         self.all_frames = all_frames
         self.show_progress = show_progress
         self._timer = timer

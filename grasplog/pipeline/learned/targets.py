@@ -261,8 +261,7 @@ def ideal_output(spec: ModelSpec, targets: Targets) -> torch.Tensor:
     network's (space-to-depth by 2).
     """
     h, w = targets.fg.shape
-    fine = 4 * spec.fine_outputs
-    out = np.zeros((spec.out_channels, h, w), np.float32)
+    out = np.zeros((spec.out_channels - 4 * spec.fine_outputs, h, w), np.float32)
     out[0] = np.where(targets.fg > 0, 8.0, -8.0)
     out[1] = _logit(targets.heat)
     out[2:4] = targets.offset
@@ -283,7 +282,7 @@ def ideal_output(spec: ModelSpec, targets: Targets) -> torch.Tensor:
         if spec.fine_core and targets.fine_core is not None:
             maps.append(_logit(targets.fine_core))
         folded = F.pixel_unshuffle(torch.from_numpy(np.stack(maps))[None], 2)
-        result = torch.cat([result[:, : spec.out_channels - fine], folded], dim=1)
+        result = torch.cat([result, folded], dim=1)
     return result
 
 

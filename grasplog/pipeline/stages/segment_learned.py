@@ -160,13 +160,13 @@ def decoding_for(weights: Any) -> dict[str, Any]:
 
     defaults = LearnedSegmentConfig()
     values = {key: getattr(defaults, key) for key in DECODING_KEYS}
-    for entry in SHIPPED_WEIGHTS:
-        if entry.name == weights:
-            unknown = sorted(set(entry.decoding) - set(DECODING_KEYS))
-            if unknown:
-                msg = f"models.json entry {entry.name} has decoding key(s) {', '.join(unknown)}; known: {', '.join(DECODING_KEYS)}; fix the registry"
-                raise ModelError(msg)
-            values.update(entry.decoding)
+    entry = next((e for e in SHIPPED_WEIGHTS if e.name == weights), None)
+    if entry is not None:
+        unknown = sorted(set(entry.decoding) - set(DECODING_KEYS))
+        if unknown:
+            msg = f"models.json entry {entry.name} has decoding key(s) {', '.join(unknown)}; known: {', '.join(DECODING_KEYS)}; fix the registry"
+            raise ModelError(msg)
+        values.update(entry.decoding)
     return values
 
 
