@@ -167,6 +167,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.fine_channels < 0:
         msg = f"--fine-channels must be >= 0 (0 = no fine branch), got {args.fine_channels}; try 8"
         raise InputError(msg)
+    if args.embed_channels < 0:
+        msg = f"--embed-channels must be >= 0 (0 = no embedding branch), got {args.embed_channels}; try 8"
+        raise InputError(msg)
     if args.input_width < 64 or args.input_width % 32:
         msg = (
             f"--input-width must be a multiple of 32 and at least 64, got {args.input_width}; try 384 or 512"
@@ -180,19 +183,21 @@ def _cmd_train(args: argparse.Namespace) -> int:
         depth_feature=args.depth_feature,
         fine_channels=args.fine_channels,
         fine_core=args.fine_core,
+        embed_channels=args.embed_channels,
     )
     if args.init is not None:
         if (args.input_width, args.depth_feature) != (512, "plane"):
             msg = f"--init {args.init} brings its own network; drop --input-width and --depth-feature when fine-tuning"
             raise InputError(msg)
-        # --fine-channels (and --fine-core) grow the init network by a fine branch
-        spec = (
-            None
-            if args.fine_channels == 0
-            else dataclasses.replace(
-                init_checkpoint(args.init).spec, fine_channels=args.fine_channels, fine_core=args.fine_core
-            )
-        )
+        # --fine-channels (and --fine-core) grow the init network by a fine branch,
+        # --embed-channels by an embedding branch
+        spec = None
+        if args.fine_channels or args.embed_channels:
+            spec = init_checkpoint(args.init).spec
+            if args.fine_channels:
+                spec = dataclasses.replace(spec, fine_channels=args.fine_channels, fine_core=args.fine_core)
+            if args.embed_channels:
+                spec = dataclasses.replace(spec, embed_channels=args.embed_channels)
     options = TrainOptions(
         spec=spec,
         init=args.init,
@@ -536,6 +541,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--fine-core",
         action="store_true",
         help="with --fine-channels: the fine branch predicts the core too and instances grow from it at the input resolution",
+    )
+    p.add_argument(
+        "--embed-channels",
+        type=int,
+        default=0,
+        help="channels of a pixel-embedding branch trained with the discriminative loss (0 = none; try 8), decoded by segment.embed_split; with --init, adds one to weights without it",
     )
     p.add_argument(
         "--instance-weights",

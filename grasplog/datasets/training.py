@@ -604,9 +604,9 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         torch.manual_seed(options.seed)
         model = build_model(spec)
     if init is not None:
-        # a grown network (a fine branch added) keeps its fresh fine layers
+        # a grown network (a fine or embedding branch added) keeps its fresh layers
         missing, unexpected = model.load_state_dict(init.state_dict, strict=False)
-        if unexpected or any(not key.startswith("fine_") for key in missing):
+        if unexpected or any(not key.startswith(("fine_", "embed_head.")) for key in missing):
             msg = f"--init {options.init}: its weights do not fit the network (missing {missing}, unexpected {unexpected})"
             raise InputError(msg)
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -725,7 +725,13 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                 count += 1
                 if step % options.log_every == 0 or step == total_steps - 1:
                     line = {"event": "step", "epoch": epoch, "step": step, "lr": lr_at(step)}
-                    line.update({k: round(getattr(parts, k), 6) for k in parts.__slots__})
+                    line.update(
+                        {
+                            k: round(getattr(parts, k), 6)
+                            for k in parts.__slots__
+                            if k != "embed" or spec.has_embed
+                        }
+                    )
                     line["elapsed_s"] = round(prior_elapsed_s + time.perf_counter() - started, 1)
                     log.write(json.dumps(line) + "\n")
                     log.flush()
@@ -866,12 +872,18 @@ def _load_init(options: TrainOptions) -> Checkpoint:
 
 
 def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
-    """Whether ``spec`` is ``base`` with a fine branch added (trained from ``base``'s weights)."""
-    return (
-        not base.has_fine
-        and spec.has_fine
-        and dataclasses.replace(spec, fine_channels=0, fine_core=False) == base
-    )
+    """Whether ``spec`` is ``base`` with a fine branch and/or an embedding branch added
+    (trained from ``base``'s weights)."""
+    fine = not base.has_fine and spec.has_fine
+    embed = not base.has_embed and spec.has_embed
+    if not (fine or embed):
+        return False
+    grown = spec
+    if fine:
+        grown = dataclasses.replace(grown, fine_channels=0, fine_core=False)
+    if embed:
+        grown = dataclasses.replace(grown, embed_channels=0)
+    return grown == base
 
 
 def _half(n: int) -> int:

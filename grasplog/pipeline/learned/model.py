@@ -20,6 +20,11 @@ that predicts, per output pixel (Panoptic-DeepLab style, decoded in
   divided by the object's largest such distance (1 on the medial axis, 0 at the edge and
   on the background). Thresholding it gives one seed per object even where objects touch
   or overlap, which a small network learns far more easily than the centre offsets.
+- ``embed`` (``embed_channels > 0`` only): a pixel embedding trained with the
+  discriminative loss (De Brabandere et al. 2017): the pixels of one object lie close
+  together, two objects' means lie apart, whatever their shape, so that the pieces of a
+  covered tool and two tools crossing at their middles can be told apart where the core
+  and the centre votes cannot (``benchmarks/segmenter_ceiling.py``).
 
 This module imports torch at import time; only the learned stages import it, and only
 when they are built.
@@ -102,6 +107,9 @@ class ModelSpec:
             distance-to-edge channel too, and instances are grown from its seeds at the
             input resolution: tools one or two output pixels wide are three or four
             input pixels wide, wide enough for a valley where two of them touch.
+        embed_channels: Channels of the pixel-embedding branch at the output resolution
+            (0 = none): a depthwise-separable 3×3 layer of its own and a 1×1 projection,
+            trained with the discriminative loss.
         depth_feature: ``plane``: the depth channel is the height above the fitted table
             plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
             ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
@@ -120,6 +128,7 @@ class ModelSpec:
     depth_feature: str = "plane"
     fine_channels: int = 0
     fine_core: bool = False
+    embed_channels: int = 0
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -127,6 +136,9 @@ class ModelSpec:
             raise ModelError(msg)
         if self.fine_channels < 0:
             msg = f"model fine_channels must be >= 0, got {self.fine_channels}"
+            raise ModelError(msg)
+        if self.embed_channels < 0:
+            msg = f"model embed_channels must be >= 0, got {self.embed_channels}"
             raise ModelError(msg)
         if self.fine_core and not (self.fine_channels > 0 and self.head == "core"):
             msg = f"model fine_core needs a fine branch (fine_channels > 0) and the core head, got fine_channels {self.fine_channels}, head {self.head!r}"
@@ -152,6 +164,11 @@ class ModelSpec:
         return self.fine_channels > 0
 
     @property
+    def has_embed(self) -> bool:
+        """Whether the network has the pixel-embedding branch."""
+        return self.embed_channels > 0
+
+    @property
     def fine_outputs(self) -> int:
         """Channels of the fine branch at the input resolution (foreground, and core)."""
         return (1 + int(self.fine_core)) if self.has_fine else 0
@@ -159,15 +176,17 @@ class ModelSpec:
     @property
     def out_channels(self) -> int:
         fine = 4 * self.fine_outputs
-        return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + fine
+        return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + self.embed_channels + fine
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists). ``fine_core`` is left out when off,
-        so that weights without it keep the bytes of files made before it existed."""
+        """Plain JSON-able dict (tuples become lists). ``fine_core`` and ``embed_channels``
+        are left out when off, so that weights without them keep the bytes of files made
+        before they existed."""
         return {
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in dataclasses.fields(self)
             if not (f.name == "fine_core" and not self.fine_core)
+            and not (f.name == "embed_channels" and not self.has_embed)
         }
 
     @classmethod
@@ -183,6 +202,7 @@ class ModelSpec:
         values.setdefault("depth_feature", "median")  # ... and before the plane feature
         values.setdefault("fine_channels", 0)  # ... and before the fine branch
         values.setdefault("fine_core", False)  # ... and before its core channel
+        values.setdefault("embed_channels", 0)  # ... and before the embedding branch
         try:
             return cls(**values)
         except TypeError as err:
@@ -236,7 +256,9 @@ class SegmenterNet(nn.Module):
         self.lat0 = nn.Conv2d(w0, h, 1)
         self.dec0 = _separable(h, h)
         n_fine = 4 * spec.fine_outputs
-        self.head = nn.Conv2d(h, spec.out_channels - n_fine, 1)
+        self.head = nn.Conv2d(h, spec.out_channels - n_fine - spec.embed_channels, 1)
+        if spec.has_embed:
+            self.embed_head = nn.Sequential(_separable(h, h), nn.Conv2d(h, spec.embed_channels, 1))
         if spec.has_fine:
             f = spec.fine_channels
             self.fine_reduce = nn.Conv2d(h, f, 1)
@@ -272,6 +294,8 @@ class SegmenterNet(nn.Module):
         p = self.dec1(_up_add(p, self.lat1(x1)))
         p = self.dec0(_up_add(self.reduce(p), self.lat0(x0)))
         out: torch.Tensor = self.head(p)
+        if self.spec.has_embed:
+            out = torch.cat([out, self.embed_head(p)], dim=1)
         if self.spec.has_fine:
             fine = self.fine_head(self.fine_dec(_up_add(self.fine_reduce(p), self.fine_lat(x))))
             out = torch.cat([out, F.pixel_unshuffle(fine, 2)], dim=1)
@@ -319,8 +343,8 @@ def build_model(spec: ModelSpec) -> SegmenterNet:
 def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]:
     """Name the head's channels: ``fg``, ``center`` (N×1×h×w), ``offset`` (N×2×h×w),
     ``core`` (N×1×h×w, core heads only), ``subcategory`` and ``kind`` (class logits),
-    ``fine_fg`` (N×1×2h×2w, networks with a fine branch only) and ``fine_core``
-    (N×1×2h×2w, with ``spec.fine_core``)."""
+    ``embed`` (N×E×h×w, networks with an embedding branch only), ``fine_fg`` (N×1×2h×2w,
+    networks with a fine branch only) and ``fine_core`` (N×1×2h×2w, with ``spec.fine_core``)."""
     n_sub = len(spec.subcategories)
     n_kind = len(spec.kinds)
     first = 4 + int(spec.has_core)
@@ -333,8 +357,12 @@ def split_outputs(spec: ModelSpec, out: torch.Tensor) -> dict[str, torch.Tensor]
     }
     if spec.has_core:
         parts["core"] = out[:, 4:5]
+    end = first + n_sub + n_kind
+    if spec.has_embed:
+        parts["embed"] = out[:, end : end + spec.embed_channels]
+        end += spec.embed_channels
     if spec.has_fine:
-        fine = F.pixel_shuffle(out[:, first + n_sub + n_kind :], 2)
+        fine = F.pixel_shuffle(out[:, end:], 2)
         parts["fine_fg"] = fine[:, 0:1]
         if spec.fine_core:
             parts["fine_core"] = fine[:, 1:2]

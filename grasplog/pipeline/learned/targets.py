@@ -14,6 +14,11 @@ over object pixels and, for core heads, binary cross-entropy on the soft core ta
 (object pixels weighted ``CORE_OBJECT_WEIGHT`` against background pixels) plus a soft
 Dice term on the foreground, which keeps small objects from fading into the background.
 
+With an embedding branch (``spec.embed_channels``) the loss adds the discriminative loss
+of De Brabandere et al. (2017) on the instance ids: each object's pixel embeddings are
+pulled to within ``EMBED_PULL_MARGIN`` of their mean, every two objects' means of one
+sample are pushed ``2·EMBED_PUSH_MARGIN`` apart, and the means are kept near the origin.
+
 With ``contact_core`` the core target is also 0 on the contact band: an object's pixels
 next to another object's, on the farther (occluded) object's side. The normalised
 distance to the edge is ~1 everywhere on an object one or two output pixels wide (a hex
@@ -46,6 +51,7 @@ __all__ = [
     "LossParts",
     "Targets",
     "contact_band",
+    "discriminative_loss",
     "encode_targets",
     "ideal_output",
     "segmenter_loss",
@@ -65,6 +71,13 @@ CORE_OBJECT_WEIGHT = 4.0
 BALANCE_AREA_PX = 1024.0
 BALANCE_MAX = 6.0
 BOUNDARY_WEIGHT = 2.0
+
+#: The discriminative loss (embedding branch): pixels farther than the pull margin from
+#: their object's mean embedding are pulled in; two objects' means nearer than twice the
+#: push margin are pushed apart (the paper's δv and δd); the regulariser's weight.
+EMBED_PULL_MARGIN = 0.5
+EMBED_PUSH_MARGIN = 1.5
+EMBED_REG_WEIGHT = 0.001
 
 #: With ``contact_core``, pixels of the contact band weigh this many times more (on top
 #: of the boundary weight): they are a few per contact, and the valley they carry is
@@ -86,6 +99,8 @@ class Targets:
     fine_fg: npt.NDArray[np.float32] | None = None
     fine_core: npt.NDArray[np.float32] | None = None
     fine_core_weight: npt.NDArray[np.float32] | None = None
+    instance: npt.NDArray[np.int64] | None = None
+    """Instance ids (0 = background), for the embedding branch's loss."""
 
 
 def _core_target(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
@@ -247,6 +262,7 @@ def encode_targets(
         fine_fg=fine_fg,
         fine_core=fine_core,
         fine_core_weight=fine_core_weight,
+        instance=labels.astype(np.int64) if spec.has_embed else None,
     )
 
 
@@ -257,7 +273,9 @@ def ideal_output(spec: ModelSpec, targets: Targets) -> torch.Tensor:
 
     Foreground is ±8 (hard), heatmap and core are the logits of their soft targets
     (clipped to [1e-4, 1 - 1e-4]), offsets are the targets, the class heads are 6 on the
-    labelled class and 0 elsewhere; with a fine branch its maps are folded in like the
+    labelled class and 0 elsewhere, the embedding of the k-th instance (in id order) is
+    ``2·EMBED_PUSH_MARGIN·(1 + k // E)`` along axis ``k mod E`` (any two at least twice
+    the push margin apart); with a fine branch its maps are folded in like the
     network's (space-to-depth by 2).
     """
     h, w = targets.fg.shape
@@ -273,6 +291,14 @@ def ideal_output(spec: ModelSpec, targets: Targets) -> torch.Tensor:
     for index_map, base in ((targets.subcategory, first), (targets.kind, first + n_sub)):
         rows, cols = np.nonzero(index_map >= 0)
         out[base + index_map[rows, cols], rows, cols] = 6.0
+    if spec.has_embed:
+        if targets.instance is None:
+            msg = "ideal_output needs the instance ids of a network with an embedding branch: encode them with its spec"
+            raise ValueError(msg)
+        base = first + n_sub + len(spec.kinds)
+        for k, instance_id in enumerate(np.unique(targets.instance[targets.instance > 0]).tolist()):
+            axis, ring = k % spec.embed_channels, k // spec.embed_channels
+            out[base + axis][targets.instance == instance_id] = 2.0 * EMBED_PUSH_MARGIN * (1 + ring)
     result = torch.from_numpy(out)[None]
     if spec.has_fine:
         if targets.fine_fg is None or (spec.fine_core and targets.fine_core is None):
@@ -299,6 +325,9 @@ def stack_targets(targets: Sequence[Targets]) -> dict[str, torch.Tensor]:
         maps = [getattr(t, name) for t in targets if getattr(t, name) is not None]
         if maps and len(maps) == len(targets):
             extra[name] = torch.from_numpy(np.stack(maps))[:, None]
+    instances = [t.instance for t in targets if t.instance is not None]
+    if instances and len(instances) == len(targets):
+        extra["instance"] = torch.from_numpy(np.stack(instances))
     return {
         "fg": torch.from_numpy(np.stack([t.fg for t in targets]))[:, None],
         "heat": torch.from_numpy(np.stack([t.heat for t in targets]))[:, None],
@@ -322,6 +351,7 @@ class LossParts:
     subcategory: float
     kind: float
     core: float
+    embed: float = 0.0
 
 
 def _focal(logit: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -352,6 +382,38 @@ def _weighted_ce(logits: torch.Tensor, target: torch.Tensor, pixel_weight: torch
     ce = F.cross_entropy(logits, target, ignore_index=IGNORE_INDEX, reduction="none")
     w = pixel_weight * (target != IGNORE_INDEX)
     return (ce * w).sum() / w.sum().clamp(min=1e-6)
+
+
+def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor) -> torch.Tensor:
+    """De Brabandere et al.'s discriminative loss of embeddings ``embed`` (N×E×h×w) for
+    instance ids ``instance`` (N×h×w, 0 = background, not trained), averaged over the
+    samples that hold an object: pull (each object's pixels to within
+    :data:`EMBED_PULL_MARGIN` of its mean, the mean over its pixels, then over objects),
+    push (two objects' means to ``2·EMBED_PUSH_MARGIN`` apart, the mean over pairs) and
+    a small pull of the means to the origin."""
+    total = embed.new_zeros(())
+    used = 0
+    for e, ids in zip(embed, instance, strict=True):
+        flat_ids = ids.reshape(-1)
+        on = flat_ids > 0
+        if not bool(on.any()):
+            continue
+        _, index = torch.unique(flat_ids[on], return_inverse=True)
+        n = int(index.max()) + 1
+        x = e.reshape(e.shape[0], -1)[:, on].T  # pixels × E
+        count = torch.bincount(index, minlength=n).to(x.dtype)
+        means = torch.zeros(n, x.shape[1], dtype=x.dtype).index_add_(0, index, x) / count[:, None]
+        dist = torch.sqrt(((x - means[index]) ** 2).sum(dim=1) + 1e-12)  # finite gradient at 0
+        hinge = torch.clamp(dist - EMBED_PULL_MARGIN, min=0.0) ** 2
+        pull = (torch.zeros(n, dtype=x.dtype).index_add_(0, index, hinge) / count).mean()
+        loss = pull + EMBED_REG_WEIGHT * torch.linalg.vector_norm(means, dim=1).mean()
+        if n > 1:
+            a, b = torch.triu_indices(n, n, offset=1)
+            gap = torch.sqrt(((means[a] - means[b]) ** 2).sum(dim=1) + 1e-12)
+            loss = loss + (torch.clamp(2.0 * EMBED_PUSH_MARGIN - gap, min=0.0) ** 2).mean()
+        total = total + loss
+        used += 1
+    return total / max(used, 1)
 
 
 def segmenter_loss(
@@ -427,6 +489,13 @@ def segmenter_loss(
             fine_core_loss = _bce(out["fine_core"], batch["fine_core"], fine_core_w)
             core_loss = core_loss + fine_core_loss
             total = total + 2.0 * fine_core_loss
+    embed_loss = None
+    if spec.has_embed:
+        if "instance" not in batch:
+            msg = "a network with an embedding branch needs the instance ids in its targets (encode_targets with its spec)"
+            raise ValueError(msg)
+        embed_loss = discriminative_loss(out["embed"], batch["instance"])
+        total = total + embed_loss
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),
@@ -435,5 +504,6 @@ def segmenter_loss(
         subcategory=float(sub_loss.detach()),
         kind=float(kind_loss.detach()),
         core=float(core_loss.detach()),
+        embed=0.0 if embed_loss is None else float(embed_loss.detach()),
     )
     return total, parts
