@@ -401,3 +401,29 @@ def test_fine_tuning_can_grow_a_fine_core_branch(tmp_path: Path) -> None:
         if key.endswith(".weight") and value.dtype.is_floating_point:
             torch.testing.assert_close(cg.state_dict[key], value, rtol=0, atol=1e-6)
     assert math.isfinite(grown.final_loss)
+
+
+def test_fine_tuning_can_grow_an_embedding_branch(tmp_path: Path) -> None:
+    base = train_segmenter(_options(tmp_path / "base.pt", epochs=1))
+    grown_spec = replace(SPEC, embed_channels=3)
+    grown = train_segmenter(_options(tmp_path / "grown.pt", epochs=2, spec=grown_spec, init=str(base.output)))
+    cb, cg = load_checkpoint(base.output), load_checkpoint(grown.output)
+    assert cg.spec == grown_spec
+    assert any(k.startswith("embed_head.") for k in cg.state_dict)
+    assert not any(k.startswith("embed_head.") for k in cb.state_dict)
+    steps = [json.loads(line) for line in grown.metrics_path.read_text().splitlines()]
+    embed = [s["embed"] for s in steps if s.get("event") == "step"]
+    assert embed
+    assert all(math.isfinite(v) and v > 0 for v in embed)
+    base_steps = [json.loads(line) for line in base.metrics_path.read_text().splitlines()]
+    assert all("embed" not in s for s in base_steps)  # logs without the branch keep their form
+    # another network than the init's (not just a branch added) is refused
+    with pytest.raises(InputError, match="has its own network"):
+        train_segmenter(
+            _options(
+                tmp_path / "bad.pt",
+                epochs=1,
+                spec=replace(grown_spec, head_channels=8),
+                init=str(base.output),
+            )
+        )

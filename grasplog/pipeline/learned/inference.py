@@ -23,6 +23,7 @@ network has one).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -34,6 +35,7 @@ import torch.nn.functional as F  # noqa: N812 - the conventional alias
 from scipy.ndimage import find_objects
 
 from grasplog.errors import ModelError
+from grasplog.pipeline.learned.embedding import merge_by_embedding, split_by_embedding
 from grasplog.pipeline.learned.model import ModelSpec, split_outputs
 
 __all__ = [
@@ -96,6 +98,13 @@ class DecodeParams:
             object kind only; pixels whose kind probability is below this form a group
             of their own. A nut touching a hex key has one connected core when both are
             one or two output pixels wide, but the kind head tells them apart.
+        embed_split: With ``core`` and an embedding branch (0 = off), the embedding
+            distance within which pixels cluster: an instance whose pixels form two
+            clusters of at least ``min_area_px`` becomes two
+            (:func:`~grasplog.pipeline.learned.embedding.split_by_embedding`).
+        embed_merge: With ``core`` and an embedding branch (0 = off), two instances of one
+            foreground region whose mean embeddings lie within this distance merge (the
+            pieces of a covered tool either side of the tool on top).
     """
 
     fg_threshold: float = 0.5
@@ -115,6 +124,8 @@ class DecodeParams:
     vote_into: bool = False
     vote_into_ratio: float = 4.0
     split_kinds: float = 0.0
+    embed_split: float = 0.0
+    embed_merge: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -280,10 +291,14 @@ def _core_labels(
     vote_merge: float = 0.0,
     grow_votes: float = 0.0,
     kind_map: npt.NDArray[np.int64] | None = None,
+    embed: npt.NDArray[np.float32] | None = None,
+    embed_min_px: int = 1,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value.
 
-    ``vote_merge`` and ``grow_votes`` are in label pixels (see :class:`DecodeParams`)."""
+    ``vote_merge`` and ``grow_votes`` are in label pixels (see :class:`DecodeParams`);
+    ``embed`` (E×h×w) is the embedding ``params.embed_split`` and ``params.embed_merge``
+    group by, ``embed_min_px`` the smallest instance a split makes (label pixels)."""
     seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
     n_cc, cc, area = _seed_components(seeds, kind_map)
     keep = np.zeros(n_cc, np.int32)
@@ -323,6 +338,15 @@ def _core_labels(
             vote_into=params.vote_into,
             vote_into_ratio=params.vote_into_ratio,
         )
+    if embed is not None and params.embed_split > 0:
+        labels, peak = split_by_embedding(
+            labels, peak, embed, core, threshold=params.embed_split, min_px=embed_min_px
+        )
+    if embed is not None and params.embed_merge > 0:
+        lo, hi = merge_by_embedding(
+            labels, embed, np.asarray(regions, np.int32), threshold=params.embed_merge
+        )
+        labels, peak = _merge_pairs(labels, peak, lo, hi)
     return labels, peak[1:]
 
 
@@ -553,6 +577,12 @@ def decode_outputs(
             best, index = prob.max(dim=0)
             kind_map = torch.where(best >= params.split_kinds, index, -1).numpy().astype(np.int64)
             kind_map = _upsample(kind_map[None], scale)[0, :lh, :lw]
+        embed = None
+        if params.embed_split > 0 or params.embed_merge > 0:
+            if "embed" not in out:
+                msg = "segment.embed_split and segment.embed_merge need weights with an embedding branch (grasplog train segmenter --embed-channels N); set them to 0 with these weights"
+                raise ModelError(msg)
+            embed = _upsample(np.ascontiguousarray(out["embed"][0].numpy()), scale)[:, :lh, :lw]
         labels_np, core_peak = _core_labels(
             (fg_l > params.fg_threshold).numpy(),
             core,
@@ -561,6 +591,8 @@ def decode_outputs(
             vote_merge=vote_merge,
             grow_votes=grow_votes,
             kind_map=kind_map,
+            embed=embed,
+            embed_min_px=max(1, math.ceil(params.min_area_px * lh * lw / (frame_width * frame_height))),
         )
         return _instances(
             spec,

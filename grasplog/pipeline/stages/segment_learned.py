@@ -82,6 +82,10 @@ class LearnedSegmentConfig:
     """With core (0 = off): a seed holds pixels of one predicted object kind only, pixels whose kind probability is below this forming a group of their own: touching tools one or two network pixels wide have one connected core, but the kind head tells a nut from a hex key."""
     seam_core: float = 0.0
     """With core: neighbouring instances merge when the mean core probability along their seam reaches this (0 = never; an object cut into several seeds has a high seam, two touching objects a seam near 0)."""
+    embed_split: float = 0.0
+    """With core and weights with an embedding branch (0 = off): the embedding distance within which pixels cluster; an instance whose pixels form two clusters of min_area_px or more becomes two (same-colour tools crossing in a heap share one core)."""
+    embed_merge: float = 0.0
+    """With core and weights with an embedding branch (0 = off): two instances of one foreground region whose mean embeddings lie within this distance merge (the pieces of a covered tool either side of the one on top)."""
 
     def validate(self) -> None:
         for name in (
@@ -103,6 +107,9 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.vote_merge_px < 0:
             msg = f"segment.vote_merge_px must be >= 0 (0 = no merging by votes), got {self.vote_merge_px}"
+            raise ConfigError(msg)
+        if self.embed_split < 0 or self.embed_merge < 0:
+            msg = f"segment.embed_split and segment.embed_merge must be >= 0 (0 = off), got {self.embed_split} and {self.embed_merge}"
             raise ConfigError(msg)
         if self.grow_votes_px < 0:
             msg = f"segment.grow_votes_px must be >= 0 (0 = pixels stay with their nearest seed), got {self.grow_votes_px}"
@@ -222,6 +229,8 @@ class LearnedSegmenter:
             vote_into=config.vote_into,
             vote_into_ratio=config.vote_into_ratio,
             split_kinds=config.split_kinds,
+            embed_split=config.embed_split,
+            embed_merge=config.embed_merge,
         )
         for sub in self.spec.subcategories:
             if sub not in SUBCATEGORY_TO_CATEGORY:
