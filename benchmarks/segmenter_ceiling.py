@@ -17,7 +17,10 @@ Representations, each with its ceiling per scenario:
   (``grasplog train segmenter --contact-core``);
 - ``fine core+contact``: the core at the input resolution (``--fine-channels 8
   --fine-core --contact-core``);
-- ``centers``: the centre heatmap and offsets (``segment.grouping = "centers"``).
+- ``centers``: the centre heatmap and offsets (``segment.grouping = "centers"``);
+- ``core+embed``: the core seeds, then the pixel embedding (``--embed-channels 8``)
+  splits and merges them (``segment.embed_split = embed_merge = 1.5``, the distance
+  between the discriminative loss's pull and push margins).
 
 Baseline, in the same run on the same scenes: the default weights' network, its own
 classes ignored (class-agnostic AP50), next to its ``core`` ceiling.
@@ -56,12 +59,13 @@ from grasplog.pipeline.registry import get_stage
 from grasplog.progress import progress
 from grasplog.types import Detection, DetectionArray
 
-#: name → (spec change, contact band, grouping)
-REPRESENTATIONS: dict[str, tuple[dict[str, object], bool, str]] = {
-    "core": ({}, False, "core"),
-    "core+contact": ({}, True, "core"),
-    "fine core+contact": ({"fine_channels": 8, "fine_core": True}, True, "core"),
-    "centers": ({}, False, "centers"),
+#: name → (spec change, contact band, grouping, decoding change)
+REPRESENTATIONS: dict[str, tuple[dict[str, object], bool, str, dict[str, object]]] = {
+    "core": ({}, False, "core", {}),
+    "core+contact": ({}, True, "core", {}),
+    "fine core+contact": ({"fine_channels": 8, "fine_core": True}, True, "core", {}),
+    "centers": ({}, False, "centers", {}),
+    "core+embed": ({"embed_channels": 8}, False, "core", {"embed_split": 1.5, "embed_merge": 1.5}),
 }
 
 Decode = Callable[[Scene, TrainingSample], list[RawInstance]]
@@ -129,9 +133,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     spec: ModelSpec = segmenter.spec
     base: DecodeParams = segmenter.decode_params
     decoders: dict[str, Decode] = {}
-    for name, (change, contact, grouping) in REPRESENTATIONS.items():
+    for name, (change, contact, grouping, decoding) in REPRESENTATIONS.items():
         # centres: the heatmap alone finds them (the stage's vote density is for noisy offsets)
-        params = dataclasses.replace(base, grouping=grouping)  # type: ignore[arg-type]
+        params = dataclasses.replace(base, grouping=grouping, **decoding)  # type: ignore[arg-type]
         if grouping == "centers":
             params = dataclasses.replace(params, vote_weight=0.0, center_threshold=0.3)
         decoders[name] = ceiling_decoder(dataclasses.replace(spec, **change), params, contact=contact)  # type: ignore[arg-type]
