@@ -13,7 +13,7 @@ thread count is part of the recorded config.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -32,8 +32,8 @@ from grasplog.types import (
 )
 
 if TYPE_CHECKING:
-    from grasplog.pipeline.learned.inference import DecodeParams
-    from grasplog.pipeline.learned.model import SegmenterNet
+    from grasplog.pipeline.learned.inference import DecodeParams, RawInstance
+    from grasplog.pipeline.learned.model import ModelSpec, SegmenterNet
 
 __all__ = ["DECODING_KEYS", "LearnedSegmentConfig", "LearnedSegmenter", "configure_torch", "decoding_for"]
 
@@ -86,6 +86,16 @@ class LearnedSegmentConfig:
     """With core and weights with an embedding branch (0 = off): the embedding distance within which pixels cluster; an instance whose pixels form two clusters of min_area_px or more becomes two (same-colour tools crossing in a heap share one core)."""
     embed_merge: float = 0.0
     """With core and weights with an embedding branch (0 = off): two instances of one foreground region whose mean embeddings lie within this distance merge (the pieces of a covered tool either side of the one on top)."""
+    heap_weights: str = ""
+    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there (grasplog.pipeline.learned.heaps)."""
+    heap_scale: float = 2.0
+    """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
+    heap_max_px: int = 256
+    """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared)."""
+    heap_embed_split: float = 1.5
+    """With heap_weights: segment.embed_split of the heap pass."""
+    heap_embed_merge: float = 1.0
+    """With heap_weights: segment.embed_merge of the heap pass."""
 
     def validate(self) -> None:
         for name in (
@@ -110,6 +120,15 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.embed_split < 0 or self.embed_merge < 0:
             msg = f"segment.embed_split and segment.embed_merge must be >= 0 (0 = off), got {self.embed_split} and {self.embed_merge}"
+            raise ConfigError(msg)
+        if not 0.5 <= self.heap_scale <= 4.0:
+            msg = f"segment.heap_scale must be in [0.5, 4] network pixels per frame pixel, got {self.heap_scale}; try 2"
+            raise ConfigError(msg)
+        if self.heap_max_px < 16:
+            msg = f"segment.heap_max_px must be >= 16 frame pixels, got {self.heap_max_px}; try 256"
+            raise ConfigError(msg)
+        if self.heap_embed_split < 0 or self.heap_embed_merge < 0:
+            msg = f"segment.heap_embed_split and segment.heap_embed_merge must be >= 0 (0 = off), got {self.heap_embed_split} and {self.heap_embed_merge}"
             raise ConfigError(msg)
         if self.grow_votes_px < 0:
             msg = f"segment.grow_votes_px must be >= 0 (0 = pixels stay with their nearest seed), got {self.grow_votes_px}"
@@ -184,34 +203,20 @@ class LearnedSegmenter:
     name = "learned"
 
     def __init__(self, config: LearnedSegmentConfig, context: StageContext) -> None:
-        import torch
 
         from grasplog.pipeline.learned.inference import DecodeParams
-        from grasplog.pipeline.learned.model import build_model, fuse_for_inference
-        from grasplog.pipeline.learned.weights import load_checkpoint
 
         configure_torch(context)
         self.config = config
         self._seed = context.seed
-        path, expected, self._model_name = _resolve_weights(config.weights)
-        checkpoint = load_checkpoint(path, expected_sha256=expected)
-        self._sha256 = checkpoint.sha256
-        self.spec = checkpoint.spec
-        model = build_model(self.spec)
-        try:
-            model.load_state_dict(checkpoint.state_dict)
-        except RuntimeError as err:
-            msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
-            raise ModelError(msg) from err
-        model.eval()
-        fuse_for_inference(model)  # conv + batch norm folded: one memory pass less per layer
+        path, model, self.spec, self._sha256, self._model_name = _load_network(config.weights)
         grouping = config.grouping
         if grouping == "auto":
             grouping = "core" if self.spec.has_core else "centers"
         elif grouping == "core" and not self.spec.has_core:
             msg = f"segment.grouping = 'core' needs weights with a core head, and {path} has none; use grouping 'auto' or 'centers'"
             raise ConfigError(msg)
-        self._model: SegmenterNet = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        self._model: SegmenterNet = model
         self._params: DecodeParams = DecodeParams(
             fg_threshold=config.fg_threshold,
             center_threshold=config.center_threshold,
@@ -242,6 +247,27 @@ class LearnedSegmenter:
             raise ModelError(msg)
         # head position of each of SUBCATEGORIES, to report the probabilities in that order
         self._sub_order = tuple(self.spec.subcategories.index(sub) for sub in SUBCATEGORIES)
+        self._heap: tuple[SegmenterNet, ModelSpec, DecodeParams, str, str] | None = None
+        if config.heap_weights:
+            heap_path, heap_model, heap_spec, heap_sha, heap_name = _load_network(config.heap_weights)
+            if (heap_spec.subcategories, heap_spec.kinds) != (self.spec.subcategories, self.spec.kinds):
+                msg = f"segment.heap_weights {heap_path} predict other classes than segment.weights {path}; use heap weights fine-tuned from the same class lists"
+                raise ConfigError(msg)
+            if not heap_spec.has_core:
+                msg = (
+                    f"segment.heap_weights {heap_path} have no core head; the heap pass decodes by core seeds"
+                )
+                raise ConfigError(msg)
+            if (config.heap_embed_split > 0 or config.heap_embed_merge > 0) and not heap_spec.has_embed:
+                msg = f"segment.heap_weights {heap_path} have no embedding branch; set segment.heap_embed_split and heap_embed_merge to 0 or use weights trained with --embed-channels"
+                raise ConfigError(msg)
+            heap_params = replace(
+                self._params,
+                grouping="core",
+                embed_split=config.heap_embed_split,
+                embed_merge=config.heap_embed_merge,
+            )
+            self._heap = (heap_model, heap_spec, heap_params, heap_sha, heap_name)
 
     @property
     def network(self) -> SegmenterNet:
@@ -254,8 +280,11 @@ class LearnedSegmenter:
         return self._params
 
     def model_info(self) -> tuple[tuple[str, str], ...]:
-        """(model name, sha256) of the weights in use."""
-        return ((f"segment.learned/{self._model_name}", self._sha256),)
+        """(model name, sha256) of the weights in use (the heap pass's second, when on)."""
+        info: tuple[tuple[str, str], ...] = ((f"segment.learned/{self._model_name}", self._sha256),)
+        if self._heap is not None:
+            info += ((f"segment.learned.heap/{self._heap[4]}", self._heap[3]),)
+        return info
 
     def forward_raw(self, observation: Observation) -> Any:
         """The network's raw output tensor for an observation (1×C×h×w)."""
@@ -284,6 +313,60 @@ class LearnedSegmenter:
         with torch.inference_mode():
             return self._model(x.contiguous(memory_format=torch.channels_last)), height_m
 
+    def _heap_pass(
+        self,
+        observation: Observation,
+        instances: list[RawInstance],
+        height_m: npt.NDArray[np.float32] | None,
+    ) -> list[RawInstance]:
+        """``instances`` with each heap of small tools segmented again by the heap weights
+        on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`)."""
+        import torch
+
+        from grasplog.pipeline.learned.heaps import find_heaps, replace_heaps, shifted
+        from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
+
+        assert self._heap is not None
+        model, spec, params, _, _ = self._heap
+        color = observation.color
+        scale = self.config.heap_scale
+        quantum = max(1, round(32 / scale))  # crop sides that zoom to multiples of 32
+        heaps = find_heaps(
+            instances,
+            self.spec.kinds,
+            width=color.width,
+            height=color.height,
+            max_side_px=self.config.heap_max_px,
+            quantum_px=quantum,
+        )
+        if not heaps:
+            return instances
+        depth_m = None
+        if observation.depth is not None:
+            from grasplog.pipeline.frame_cache import color_depth_m
+
+            depth_m = color_depth_m(observation)
+            if height_m is None and spec.depth_feature == "plane":
+                from grasplog.pipeline.table import table_heights_m
+
+                height_m = table_heights_m(observation, seed=self._seed)
+        rgb = color.rgb()
+        zoomed = []
+        for heap in heaps:
+            x0, y0, x1, y1 = heap.box
+            crop_spec = replace(spec, input_width=round((x1 - x0) * scale / 32) * 32)
+            x = prepare_input(
+                crop_spec,
+                np.ascontiguousarray(rgb[y0:y1, x0:x1]),
+                None if depth_m is None else np.ascontiguousarray(depth_m[y0:y1, x0:x1]),
+                height_m=None if height_m is None else np.ascontiguousarray(height_m[y0:y1, x0:x1]),
+            )
+            with torch.inference_mode():
+                raw = model(torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last))
+            found = decode_outputs(spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params)
+            zoomed.append(shifted(found, heap.box, color.width, color.height))
+        return replace_heaps(instances, heaps, zoomed)
+
     def segment(self, observation: Observation) -> DetectionArray:
         """Instances of the observation, highest score first, ids 1..N."""
         from grasplog.pipeline.learned.inference import decode_outputs
@@ -293,6 +376,8 @@ class LearnedSegmenter:
         instances = decode_outputs(
             self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
         )
+        if self._heap is not None:
+            instances = self._heap_pass(observation, instances, height_m)
         has_depth = None
         if self.config.min_depth_support > 0 and observation.depth is not None:
             from grasplog.pipeline.frame_cache import color_depth_m
@@ -336,6 +421,28 @@ class LearnedSegmenter:
             detections=tuple(detections),
             frame_id=color.frame_id,
         )
+
+
+def _load_network(weights: str) -> tuple[Path, SegmenterNet, ModelSpec, str, str]:
+    """(path, network in eval mode with conv + batch norm fused and channels-last, spec,
+    sha256, model name) of ``segment.weights``-style weights."""
+    import torch
+
+    from grasplog.pipeline.learned.model import build_model, fuse_for_inference
+    from grasplog.pipeline.learned.weights import load_checkpoint
+
+    path, expected, name = _resolve_weights(weights)
+    checkpoint = load_checkpoint(path, expected_sha256=expected)
+    model = build_model(checkpoint.spec)
+    try:
+        model.load_state_dict(checkpoint.state_dict)
+    except RuntimeError as err:
+        msg = f"the weights in {path} do not fit the network they describe ({err}); retrain them"
+        raise ModelError(msg) from err
+    model.eval()
+    fuse_for_inference(model)  # conv + batch norm folded: one memory pass less per layer
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    return path, model, checkpoint.spec, checkpoint.sha256, name
 
 
 def _depth_support(

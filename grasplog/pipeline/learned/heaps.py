@@ -1,0 +1,174 @@
+"""The heap pass of the learned segmenter: heaps of small tools segmented again, zoomed.
+
+At the network's input scale (0.8 of a 640-wide frame, output 0.4) a screw is one output
+pixel wide and a nut's ring two: a heap of same-colour tools decodes as one or two
+instances whatever the network learns (``benchmarks/segmenter_ceiling.py``). The heap
+pass finds the foreground regions of the first pass whose instances are mostly small
+tools (:data:`HEAP_KINDS`, by area), crops each (a box of at most ``max_side_px`` frame
+pixels, so the cost is bounded), runs a network trained on zoomed heaps on the crop
+resized ``scale`` times and puts its instances in place of the first pass's.
+
+This module holds the geometry (which regions, which crop, what replaces what); the
+stage runs the network.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.pipeline.learned.inference import RawInstance
+
+__all__ = ["HEAP_KINDS", "Heap", "find_heaps", "replace_heaps", "shifted"]
+
+#: Object kinds of the synthetic cell's ``tools`` heaps: a region whose first-pass
+#: instances are mostly these (by area) is segmented again, zoomed.
+HEAP_KINDS: tuple[str, ...] = ("screw", "nut", "washer", "hex_key", "wrench")
+
+#: First-pass instances whose boxes come within this many frame pixels of each other
+#: form one region (a heap's instances need not touch: the first pass leaves gaps).
+_JOIN_PX = 8
+
+#: The crop reaches this far (frame pixels) beyond the region.
+_MARGIN_PX = 12
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Heap:
+    """One region to segment again.
+
+    Attributes:
+        box: (x0, y0, x1, y1) crop in frame pixels, its sides multiples of the pass's
+            quantum (the zoomed crop is a multiple of 32 network pixels).
+        members: Indices of the first-pass instances it replaces.
+        region: H×W mask of the region (the members' masks, joined).
+    """
+
+    box: tuple[int, int, int, int]
+    members: tuple[int, ...]
+    region: npt.NDArray[np.bool_]
+
+
+def _snap(lo: int, hi: int, quantum: int, limit: int) -> tuple[int, int] | None:
+    """[lo, hi) grown to a multiple of ``quantum`` about its centre, inside [0, limit)."""
+    size = -(-(hi - lo) // quantum) * quantum
+    if size > limit:
+        return None
+    start = min(max(0, (lo + hi - size) // 2), limit - size)
+    return start, start + size
+
+
+def _groups(boxes: Sequence[tuple[int, int, int, int]]) -> list[list[int]]:
+    """Indices of ``boxes`` in groups whose boxes, grown by ``_JOIN_PX``, overlap
+    (transitively), each group in index order, groups by their first index."""
+    parent = list(range(len(boxes)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, a in enumerate(boxes):
+        for j in range(i + 1, len(boxes)):
+            b = boxes[j]
+            if (
+                a[0] - _JOIN_PX < b[2] + _JOIN_PX
+                and b[0] - _JOIN_PX < a[2] + _JOIN_PX
+                and a[1] - _JOIN_PX < b[3] + _JOIN_PX
+                and b[1] - _JOIN_PX < a[3] + _JOIN_PX
+            ):
+                ri, rj = root(i), root(j)
+                if ri != rj:
+                    parent[max(ri, rj)] = min(ri, rj)
+    out: dict[int, list[int]] = {}
+    for i in range(len(boxes)):
+        out.setdefault(root(i), []).append(i)
+    return list(out.values())
+
+
+def find_heaps(
+    instances: Sequence[RawInstance],
+    kinds: Sequence[str],
+    *,
+    width: int,
+    height: int,
+    max_side_px: int,
+    quantum_px: int,
+) -> list[Heap]:
+    """The regions of ``instances`` (first pass) to segment again: groups of instances
+    whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area (``kinds``: the
+    network's kind names), whose crop fits in ``max_side_px`` on both sides."""
+    if not instances:
+        return []
+    groups = _groups([inst.bbox_px for inst in instances])
+    heaps: list[Heap] = []
+    for group in groups:
+        area = np.array([instances[i].mask.sum() for i in group], np.float64)
+        tools = np.array([kinds[instances[i].kind_index] in HEAP_KINDS for i in group])
+        if area[tools].sum() < 0.5 * area.sum():
+            continue
+        x0 = min(instances[i].bbox_px[0] for i in group) - _MARGIN_PX
+        y0 = min(instances[i].bbox_px[1] for i in group) - _MARGIN_PX
+        x1 = max(instances[i].bbox_px[2] for i in group) + _MARGIN_PX
+        y1 = max(instances[i].bbox_px[3] for i in group) + _MARGIN_PX
+        if max(x1 - x0, y1 - y0) > max_side_px + 2 * _MARGIN_PX:
+            continue
+        xs_ = _snap(max(0, x0), min(width, x1), quantum_px, width)
+        ys_ = _snap(max(0, y0), min(height, y1), quantum_px, height)
+        if xs_ is None or ys_ is None:
+            continue
+        region = np.zeros((height, width), bool)
+        for i in group:
+            region |= instances[i].mask
+        heaps.append(Heap(box=(xs_[0], ys_[0], xs_[1], ys_[1]), members=tuple(group), region=region))
+    return heaps
+
+
+def shifted(
+    instances: Sequence[RawInstance], box: tuple[int, int, int, int], width: int, height: int
+) -> list[RawInstance]:
+    """Instances decoded on the crop ``box`` as instances of the whole frame."""
+    x0, y0, x1, y1 = box
+    out = []
+    for inst in instances:
+        mask = np.zeros((height, width), bool)
+        mask[y0:y1, x0:x1] = inst.mask
+        bx = inst.bbox_px
+        out.append(
+            RawInstance(
+                mask=mask,
+                bbox_px=(bx[0] + x0, bx[1] + y0, bx[2] + x0, bx[3] + y0),
+                score=inst.score,
+                subcategory_index=inst.subcategory_index,
+                subcategory_prob=inst.subcategory_prob,
+                kind_index=inst.kind_index,
+                kind_prob=inst.kind_prob,
+                subcategory_probs=inst.subcategory_probs,
+            )
+        )
+    return out
+
+
+def replace_heaps(
+    instances: Sequence[RawInstance], heaps: Sequence[Heap], zoomed: Sequence[Sequence[RawInstance]]
+) -> list[RawInstance]:
+    """The first pass's instances with each heap's members replaced by the heap pass's
+    instances (``zoomed[k]``, frame coordinates) that lie mostly inside the heap's region
+    grown by the crop margin (a neighbour the crop cut is left to the first pass);
+    highest score first."""
+    replaced = {i for heap in heaps for i in heap.members}
+    out = [inst for i, inst in enumerate(instances) if i not in replaced]
+    kernel = np.ones((2 * _MARGIN_PX + 1, 2 * _MARGIN_PX + 1), np.uint8)
+    for heap, found in zip(heaps, zoomed, strict=True):
+        near = cv2.dilate(heap.region.astype(np.uint8), kernel) > 0
+        for inst in found:
+            area = int(inst.mask.sum())
+            if area and int((inst.mask & near).sum()) >= 0.5 * area:
+                out.append(inst)
+    out.sort(key=lambda inst: -inst.score)
+    return out

@@ -1,0 +1,164 @@
+"""The learned segmenter's heap pass: which regions are zoomed, what replaces what, and
+the stage that runs it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from grasplog.errors import ConfigError
+from grasplog.pipeline.learned.heaps import HEAP_KINDS, find_heaps, replace_heaps, shifted
+from grasplog.pipeline.learned.inference import RawInstance
+from grasplog.pipeline.learned.model import DEFAULT_KINDS, ModelSpec, build_model
+from grasplog.pipeline.learned.weights import save_checkpoint, sha256_file
+from grasplog.pipeline.registry import StageContext
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
+
+W, H = 320, 240
+KINDS = DEFAULT_KINDS
+
+
+def _inst(box: tuple[int, int, int, int], kind: str, score: float = 0.5) -> RawInstance:
+    x0, y0, x1, y1 = box
+    mask = np.zeros((H, W), bool)
+    mask[y0:y1, x0:x1] = True
+    return RawInstance(
+        mask=mask,
+        bbox_px=box,
+        score=score,
+        subcategory_index=0,
+        subcategory_prob=0.9,
+        kind_index=KINDS.index(kind),
+        kind_prob=0.9,
+    )
+
+
+def test_nearby_tools_form_one_heap_and_other_objects_none() -> None:
+    tools = [_inst((100, 100, 130, 110), "screw"), _inst((134, 104, 150, 120), "nut")]  # 4 px apart
+    bottle = _inst((10, 10, 90, 40), "bottle")
+    heaps = find_heaps([*tools, bottle], KINDS, width=W, height=H, max_side_px=128, quantum_px=16)
+    assert len(heaps) == 1
+    heap = heaps[0]
+    assert heap.members == (0, 1)
+    x0, y0, x1, y1 = heap.box
+    assert (x1 - x0) % 16 == 0
+    assert (y1 - y0) % 16 == 0
+    assert x0 <= 92  # the crop has a margin...
+    assert x1 >= 158
+    assert x1 <= W  # ... and stays inside the frame
+    assert x0 >= 0
+    assert y0 >= 0
+    assert y1 <= H
+    assert heap.region.sum() == sum(int(t.mask.sum()) for t in tools)
+    assert {"screw", "nut", "washer", "hex_key", "wrench"} == set(HEAP_KINDS)
+
+
+def test_a_region_mostly_of_other_kinds_or_too_large_is_left_alone() -> None:
+    # a big mug touching a small nut: mostly not tools by area
+    mixed = [_inst((100, 100, 160, 160), "mug"), _inst((162, 120, 172, 130), "nut")]
+    assert find_heaps(mixed, KINDS, width=W, height=H, max_side_px=128, quantum_px=16) == []
+    wide = [_inst((10, 100, 200, 110), "wrench")]
+    assert find_heaps(wide, KINDS, width=W, height=H, max_side_px=128, quantum_px=16) == []
+    assert len(find_heaps(wide, KINDS, width=W, height=H, max_side_px=200, quantum_px=16)) == 1
+    # at the frame's edge the crop stays inside the frame
+    edge = [_inst((300, 0, 320, 12), "washer")]
+    (heap,) = find_heaps(edge, KINDS, width=W, height=H, max_side_px=128, quantum_px=16)
+    assert heap.box[2] == W
+    assert heap.box[1] == 0
+
+
+def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_dropped() -> None:
+    first = [_inst((100, 100, 140, 110), "wrench", 0.4), _inst((10, 10, 90, 40), "bottle", 0.9)]
+    (heap,) = find_heaps(first, KINDS, width=W, height=H, max_side_px=128, quantum_px=16)
+    x0, y0, x1, y1 = heap.box
+    crop_w, crop_h = x1 - x0, y1 - y0
+
+    def crop_inst(box: tuple[int, int, int, int], score: float) -> RawInstance:
+        mask = np.zeros((crop_h, crop_w), bool)
+        mask[box[1] : box[3], box[0] : box[2]] = True
+        return RawInstance(mask, box, score, 0, 0.9, KINDS.index("screw"), 0.9)
+
+    inside = [
+        crop_inst((100 - x0, 100 - y0, 118 - x0, 110 - y0), 0.6),
+        crop_inst((120 - x0, 100 - y0, 140 - x0, 110 - y0), 0.3),
+    ]
+    outside = crop_inst((0, 0, 4, 4), 0.95)  # a corner of the crop, far from the heap
+    zoomed = shifted([*inside, outside], heap.box, W, H)
+    assert zoomed[0].bbox_px == (100, 100, 118, 110)
+    assert zoomed[0].mask[100:110, 100:118].all()
+    assert int(zoomed[0].mask.sum()) == 180
+    out = replace_heaps(first, [heap], [zoomed])
+    assert [i.score for i in out] == [0.9, 0.6, 0.3]  # the bottle, the two heap instances
+    assert all(i is not first[0] for i in out)
+
+
+def _weights(tmp_path: Path, name: str, spec: ModelSpec, seed: int) -> Path:
+    torch.manual_seed(seed)
+    path = tmp_path / f"{name}.pt"
+    save_checkpoint(path, spec=spec, state_dict=build_model(spec).state_dict(), meta={"note": "test"})
+    return path
+
+
+SMALL = ModelSpec(input_width=64, widths=(4, 8, 8, 8, 8), decoder_channels=8, head_channels=8)
+
+
+def _observation() -> Observation:
+    rng = np.random.default_rng(4)
+    intr = CameraIntrinsics(width=W, height=H, fx=250.0, fy=250.0, cx=159.5, cy=119.5)
+    return Observation(
+        color=ColorImage(stamp_ns=5, pixels=rng.integers(0, 256, (H, W, 3), dtype=np.uint8)),
+        depth=DepthImage(stamp_ns=5, raw=rng.integers(500, 700, (H, W)).astype(np.uint16)),
+        calibration=CameraCalibration(color=intr, depth=intr),
+    )
+
+
+def test_the_stage_names_both_networks_and_runs_deterministically(tmp_path: Path) -> None:
+    first = _weights(tmp_path, "first", SMALL, 0)
+    heap = _weights(tmp_path, "heap", replace(SMALL, embed_channels=4), 1)
+    config = LearnedSegmentConfig(
+        weights=str(first),
+        heap_weights=str(heap),
+        score_threshold=0.0,
+        min_area_px=1,
+        min_height_mm=0.0,
+        min_depth_support=0.0,
+    )
+    seg = LearnedSegmenter(config, StageContext(threads=1))
+    assert seg.model_info() == (
+        ("segment.learned/first", sha256_file(first)),
+        ("segment.learned.heap/heap", sha256_file(heap)),
+    )
+    obs = _observation()
+    a, b = seg.segment(obs), seg.segment(obs)
+    assert len(a) == len(b)
+    for da, db in zip(a, b, strict=True):
+        assert np.array_equal(da.mask, db.mask)
+        assert da.score == db.score
+
+
+def test_heap_weights_must_fit_the_first_pass(tmp_path: Path) -> None:
+    first = _weights(tmp_path, "first", SMALL, 0)
+    no_embed = _weights(tmp_path, "plain", SMALL, 1)
+    with pytest.raises(ConfigError, match="no embedding branch"):
+        LearnedSegmenter(
+            LearnedSegmentConfig(weights=str(first), heap_weights=str(no_embed)), StageContext(threads=1)
+        )
+    # without the embedding steps the same weights are accepted
+    LearnedSegmenter(
+        LearnedSegmentConfig(
+            weights=str(first), heap_weights=str(no_embed), heap_embed_split=0.0, heap_embed_merge=0.0
+        ),
+        StageContext(threads=1),
+    )
+    other = _weights(tmp_path, "other", replace(SMALL, kinds=("a", "b"), embed_channels=2), 2)
+    with pytest.raises(ConfigError, match="other classes"):
+        LearnedSegmenter(
+            LearnedSegmentConfig(weights=str(first), heap_weights=str(other)), StageContext(threads=1)
+        )
+    with pytest.raises(ConfigError, match="heap_scale"):
+        LearnedSegmentConfig(heap_scale=8.0).validate()
