@@ -11,7 +11,10 @@ processes hold the core. The load average is printed beside them.
 
 Usage::
 
-    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v10] [--set segment.K=V]
+    .venv/bin/python benchmarks/segmenter_speed.py [--frames 30] [--weights segmenter-v10] [--set segment.K=V] [--preset tools]
+
+``--preset`` renders the frames of another scene preset (``tools``: every frame a heap of
+small tools, the frames the heap pass, ``segment.heap_weights``, runs on).
 
 The last line printed is one JSON object.
 """
@@ -50,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
     )
+    parser.add_argument("--preset", default="bench-v1", help="scene preset of the frames (default bench-v1)")
     args = parser.parse_args(argv)
 
     import torch
@@ -74,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "segment"
     )
     classical = get_stage("segment", "classical").factory(classical_cfg.params, config.context)
-    scenes = [render_scene(scene_spec("bench-v1", seed=(1 << 41) + i)) for i in range(args.frames)]
+    scenes = [render_scene(scene_spec(args.preset, seed=(1 << 41) + i)) for i in range(args.frames)]
     params = sum(p.numel() for p in learned.network.parameters())
     print(
         f"model {learned.model_info()[0][0]}: {params} parameters, input width {learned.spec.input_width} px"
@@ -141,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "baseline": round(base_med, 2),
         "ratio": round(med / base_med, 3),
         "target": TARGET_MS,
+        "preset": args.preset,
     }
     print(json.dumps(result, sort_keys=True))
     return 0
