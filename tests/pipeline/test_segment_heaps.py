@@ -70,6 +70,11 @@ def test_a_region_mostly_of_other_kinds_or_too_large_is_left_alone() -> None:
     (heap,) = find_heaps(edge, KINDS, width=W, height=H, max_side_px=128, quantum_px=16)
     assert heap.box[2] == W
     assert heap.box[1] == 0
+    # a lone washer is no heap when the region must cover more pixels
+    assert find_heaps(edge, KINDS, width=W, height=H, max_side_px=128, quantum_px=16, min_area_px=241) == []
+    assert (
+        len(find_heaps(edge, KINDS, width=W, height=H, max_side_px=128, quantum_px=16, min_area_px=240)) == 1
+    )
 
 
 def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_dropped() -> None:
@@ -162,3 +167,31 @@ def test_heap_weights_must_fit_the_first_pass(tmp_path: Path) -> None:
         )
     with pytest.raises(ConfigError, match="heap_scale"):
         LearnedSegmentConfig(heap_scale=8.0).validate()
+
+
+def _matched(config: LearnedSegmentConfig, seeds: range) -> tuple[int, int]:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.replay.metrics import mask_iou_matrix, match_frame
+
+    seg = LearnedSegmenter(config, StageContext(threads=1))
+    found = total = 0
+    for seed in seeds:
+        scene = make_scene(seed=seed, preset="tools")
+        dets = seg.segment(scene.observation)
+        iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
+        match = match_frame(iou, [d.score for d in dets], threshold=0.5)
+        found += sum(1 for v in match.truth_iou if v > 0)
+        total += len(scene.truth)
+    return found, total
+
+
+def test_the_shipped_heap_weights_find_more_tools_of_a_heap() -> None:
+    """heap-v1 on three heaps of same-colour tools: the first pass (segmenter-v10) matches
+    6 of their 27 tools one to one at mask IoU >= 0.5, with the heap pass 16."""
+    from grasplog.datasets.training import EVAL_SEED_BASE
+
+    seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3)
+    first, total = _matched(LearnedSegmentConfig(), seeds)
+    heap, _ = _matched(LearnedSegmentConfig(heap_weights="heap-v1"), seeds)
+    assert total == 27
+    assert heap >= first + 8

@@ -99,6 +99,7 @@ def find_heaps(
     height: int,
     max_side_px: int,
     quantum_px: int,
+    min_area_px: int = 0,
 ) -> list[Heap]:
     """The regions of ``instances`` (first pass) to segment again: groups of instances
     whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area (``kinds``: the
@@ -110,7 +111,7 @@ def find_heaps(
     for group in groups:
         area = np.array([instances[i].mask.sum() for i in group], np.float64)
         tools = np.array([kinds[instances[i].kind_index] in HEAP_KINDS for i in group])
-        if area[tools].sum() < 0.5 * area.sum():
+        if area[tools].sum() < 0.5 * area.sum() or area.sum() < min_area_px:
             continue
         x0 = min(instances[i].bbox_px[0] for i in group) - _MARGIN_PX
         y0 = min(instances[i].bbox_px[1] for i in group) - _MARGIN_PX

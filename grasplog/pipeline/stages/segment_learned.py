@@ -92,6 +92,8 @@ class LearnedSegmentConfig:
     """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
     heap_max_px: int = 256
     """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared)."""
+    heap_min_px: int = 0
+    """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap)."""
     heap_embed_split: float = 1.5
     """With heap_weights: segment.embed_split of the heap pass."""
     heap_embed_merge: float = 1.0
@@ -338,6 +340,7 @@ class LearnedSegmenter:
             height=color.height,
             max_side_px=self.config.heap_max_px,
             quantum_px=quantum,
+            min_area_px=self.config.heap_min_px,
         )
         if not heaps:
             return instances
