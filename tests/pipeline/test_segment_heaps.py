@@ -100,6 +100,9 @@ def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_d
     out = replace_heaps(first, [heap], [zoomed])
     assert [i.score for i in out] == [0.9, 0.6, 0.3]  # the bottle, the two heap instances
     assert all(i is not first[0] for i in out)
+    # a heap pass that finds no more instances than the first pass leaves the region to it
+    kept = replace_heaps(first, [heap], [zoomed[:1] + zoomed[2:]])
+    assert kept == sorted(first, key=lambda i: -i.score)
 
 
 def _weights(tmp_path: Path, name: str, spec: ModelSpec, seed: int) -> Path:

@@ -160,16 +160,23 @@ def replace_heaps(
 ) -> list[RawInstance]:
     """The first pass's instances with each heap's members replaced by the heap pass's
     instances (``zoomed[k]``, frame coordinates) that lie mostly inside the heap's region
-    grown by the crop margin (a neighbour the crop cut is left to the first pass);
+    grown by the crop margin (a neighbour the crop cut is left to the first pass), when
+    the heap pass finds more instances there than the first pass (it is there to split
+    heaps; a lone tool keeps the first pass's instance and its calibrated score);
     highest score first."""
-    replaced = {i for heap in heaps for i in heap.members}
-    out = [inst for i, inst in enumerate(instances) if i not in replaced]
+    out: list[RawInstance] = []
+    replaced: set[int] = set()
     kernel = np.ones((2 * _MARGIN_PX + 1, 2 * _MARGIN_PX + 1), np.uint8)
     for heap, found in zip(heaps, zoomed, strict=True):
         near = cv2.dilate(heap.region.astype(np.uint8), kernel) > 0
-        for inst in found:
-            area = int(inst.mask.sum())
-            if area and int((inst.mask & near).sum()) >= 0.5 * area:
-                out.append(inst)
+        inside = [
+            inst
+            for inst in found
+            if (area := int(inst.mask.sum())) and int((inst.mask & near).sum()) >= 0.5 * area
+        ]
+        if len(inside) > len(heap.members):
+            out.extend(inside)
+            replaced.update(heap.members)
+    out.extend(inst for i, inst in enumerate(instances) if i not in replaced)
     out.sort(key=lambda inst: -inst.score)
     return out

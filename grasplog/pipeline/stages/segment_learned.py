@@ -87,13 +87,13 @@ class LearnedSegmentConfig:
     embed_merge: float = 0.0
     """With core and weights with an embedding branch (0 = off): two instances of one foreground region whose mean embeddings lie within this distance merge (the pieces of a covered tool either side of the one on top)."""
     heap_weights: str = ""
-    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there (grasplog.pipeline.learned.heaps)."""
+    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there when it finds more of them (grasplog.pipeline.learned.heaps; heap-v1: validation tools 0.10 -> 0.30, isolated 0.988 -> 0.957; off by default: it costs ~60 ms more on a frame with a heap)."""
     heap_scale: float = 2.0
     """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
     heap_max_px: int = 256
     """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared)."""
-    heap_min_px: int = 0
-    """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap)."""
+    heap_min_px: int = 1500
+    """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap; 1500, chosen on validation scenes: isolated 0.955 -> 0.957, tools unchanged, and fewer crops to run)."""
     heap_embed_split: float = 1.5
     """With heap_weights: segment.embed_split of the heap pass."""
     heap_embed_merge: float = 1.0
