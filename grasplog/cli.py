@@ -167,6 +167,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.fine_channels < 0:
         msg = f"--fine-channels must be >= 0 (0 = no fine branch), got {args.fine_channels}; try 8"
         raise InputError(msg)
+    if not 1 <= args.embed_layers <= 4:
+        msg = f"--embed-layers must be in 1..4, got {args.embed_layers}; try 2"
+        raise InputError(msg)
+    if args.embed_layers != 1 and args.embed_channels == 0:
+        msg = "--embed-layers shapes the embedding branch: add --embed-channels N (try 8)"
+        raise InputError(msg)
     if args.embed_channels < 0:
         msg = f"--embed-channels must be >= 0 (0 = no embedding branch), got {args.embed_channels}; try 8"
         raise InputError(msg)
@@ -184,6 +190,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         fine_channels=args.fine_channels,
         fine_core=args.fine_core,
         embed_channels=args.embed_channels,
+        embed_layers=args.embed_layers,
     )
     if args.init is not None:
         if (args.input_width, args.depth_feature) != (512, "plane"):
@@ -197,7 +204,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
             if args.fine_channels:
                 spec = dataclasses.replace(spec, fine_channels=args.fine_channels, fine_core=args.fine_core)
             if args.embed_channels:
-                spec = dataclasses.replace(spec, embed_channels=args.embed_channels)
+                spec = dataclasses.replace(
+                    spec, embed_channels=args.embed_channels, embed_layers=args.embed_layers
+                )
     options = TrainOptions(
         spec=spec,
         init=args.init,
@@ -547,6 +556,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         help="channels of a pixel-embedding branch trained with the discriminative loss (0 = none; try 8), decoded by segment.embed_split; with --init, adds one to weights without it",
+    )
+    p.add_argument(
+        "--embed-layers",
+        type=int,
+        default=1,
+        help="with --embed-channels: separable 3x3 layers of the embedding branch, the k-th dilated 2^k (default 1); with --init, a branch of another shape than the init's starts afresh",
     )
     p.add_argument(
         "--instance-weights",

@@ -604,8 +604,15 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         torch.manual_seed(options.seed)
         model = build_model(spec)
     if init is not None:
-        # a grown network (a fine or embedding branch added) keeps its fresh layers
-        missing, unexpected = model.load_state_dict(init.state_dict, strict=False)
+        # a grown network (a fine or embedding branch added) keeps its fresh layers; an
+        # embedding branch of another shape than the init's starts afresh
+        state = init.state_dict
+        if init.spec.has_embed and (init.spec.embed_channels, init.spec.embed_layers) != (
+            spec.embed_channels,
+            spec.embed_layers,
+        ):
+            state = {k: v for k, v in state.items() if not k.startswith("embed_head.")}
+        missing, unexpected = model.load_state_dict(state, strict=False)
         if unexpected or any(not key.startswith(("fine_", "embed_head.")) for key in missing):
             msg = f"--init {options.init}: its weights do not fit the network (missing {missing}, unexpected {unexpected})"
             raise InputError(msg)
@@ -872,18 +879,22 @@ def _load_init(options: TrainOptions) -> Checkpoint:
 
 
 def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
-    """Whether ``spec`` is ``base`` with a fine branch and/or an embedding branch added
-    (trained from ``base``'s weights)."""
+    """Whether ``spec`` is ``base`` with a fine branch added and/or an embedding branch
+    added or reshaped (trained from ``base``'s weights; a reshaped branch starts afresh)."""
     fine = not base.has_fine and spec.has_fine
-    embed = not base.has_embed and spec.has_embed
+    embed = spec.has_embed and (base.embed_channels, base.embed_layers) != (
+        spec.embed_channels,
+        spec.embed_layers,
+    )
     if not (fine or embed):
         return False
-    grown = spec
+    grown, start = spec, base
     if fine:
         grown = dataclasses.replace(grown, fine_channels=0, fine_core=False)
     if embed:
-        grown = dataclasses.replace(grown, embed_channels=0)
-    return grown == base
+        grown = dataclasses.replace(grown, embed_channels=0, embed_layers=1)
+        start = dataclasses.replace(start, embed_channels=0, embed_layers=1)
+    return grown == start
 
 
 def _half(n: int) -> int:

@@ -108,8 +108,10 @@ class ModelSpec:
             input resolution: tools one or two output pixels wide are three or four
             input pixels wide, wide enough for a valley where two of them touch.
         embed_channels: Channels of the pixel-embedding branch at the output resolution
-            (0 = none): a depthwise-separable 3×3 layer of its own and a 1×1 projection,
-            trained with the discriminative loss.
+            (0 = none): ``embed_layers`` depthwise-separable 3×3 layers of its own (the
+            k-th dilated 2^k) and a 1×1 projection, trained with the discriminative loss.
+        embed_layers: Separable layers of the embedding branch (1 for segmenter-v13 and
+            heap-v1).
         depth_feature: ``plane``: the depth channel is the height above the fitted table
             plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
             ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
@@ -129,6 +131,7 @@ class ModelSpec:
     fine_channels: int = 0
     fine_core: bool = False
     embed_channels: int = 0
+    embed_layers: int = 1
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -139,6 +142,9 @@ class ModelSpec:
             raise ModelError(msg)
         if self.embed_channels < 0:
             msg = f"model embed_channels must be >= 0, got {self.embed_channels}"
+            raise ModelError(msg)
+        if not 1 <= self.embed_layers <= 4:
+            msg = f"model embed_layers must be in 1..4, got {self.embed_layers}"
             raise ModelError(msg)
         if self.fine_core and not (self.fine_channels > 0 and self.head == "core"):
             msg = f"model fine_core needs a fine branch (fine_channels > 0) and the core head, got fine_channels {self.fine_channels}, head {self.head!r}"
@@ -179,14 +185,15 @@ class ModelSpec:
         return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + self.embed_channels + fine
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists). ``fine_core`` and ``embed_channels``
-        are left out when off, so that weights without them keep the bytes of files made
-        before they existed."""
+        """Plain JSON-able dict (tuples become lists). ``fine_core``, ``embed_channels`` and
+        ``embed_layers`` are left out at their defaults, so that weights without them keep
+        the bytes of files made before they existed."""
         return {
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in dataclasses.fields(self)
             if not (f.name == "fine_core" and not self.fine_core)
             and not (f.name == "embed_channels" and not self.has_embed)
+            and not (f.name == "embed_layers" and self.embed_layers == 1)
         }
 
     @classmethod
@@ -203,6 +210,7 @@ class ModelSpec:
         values.setdefault("fine_channels", 0)  # ... and before the fine branch
         values.setdefault("fine_core", False)  # ... and before its core channel
         values.setdefault("embed_channels", 0)  # ... and before the embedding branch
+        values.setdefault("embed_layers", 1)  # ... and before it could be deeper
         try:
             return cls(**values)
         except TypeError as err:
@@ -210,10 +218,10 @@ class ModelSpec:
             raise ModelError(msg) from err
 
 
-def _separable(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
-    """Depthwise 3×3 + pointwise 1×1, each with batch norm and ReLU."""
+def _separable(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
+    """Depthwise 3×3 (dilated ``dilation``) + pointwise 1×1, each with batch norm and ReLU."""
     return nn.Sequential(
-        nn.Conv2d(c_in, c_in, 3, stride, 1, groups=c_in, bias=False),
+        nn.Conv2d(c_in, c_in, 3, stride, dilation, dilation=dilation, groups=c_in, bias=False),
         nn.BatchNorm2d(c_in),
         nn.ReLU(inplace=True),
         nn.Conv2d(c_in, c_out, 1, bias=False),
@@ -258,7 +266,8 @@ class SegmenterNet(nn.Module):
         n_fine = 4 * spec.fine_outputs
         self.head = nn.Conv2d(h, spec.out_channels - n_fine - spec.embed_channels, 1)
         if spec.has_embed:
-            self.embed_head = nn.Sequential(_separable(h, h), nn.Conv2d(h, spec.embed_channels, 1))
+            layers = [_separable(h, h, dilation=2**k) for k in range(spec.embed_layers)]
+            self.embed_head = nn.Sequential(*layers, nn.Conv2d(h, spec.embed_channels, 1))
         if spec.has_fine:
             f = spec.fine_channels
             self.fine_reduce = nn.Conv2d(h, f, 1)
