@@ -427,3 +427,19 @@ def test_fine_tuning_can_grow_an_embedding_branch(tmp_path: Path) -> None:
                 init=str(base.output),
             )
         )
+
+
+def test_fine_tuning_can_reshape_the_embedding_branch(tmp_path: Path) -> None:
+    base = train_segmenter(_options(tmp_path / "base.pt", epochs=1, spec=replace(SPEC, embed_channels=3)))
+    deep_spec = replace(SPEC, embed_channels=3, embed_layers=2)
+    deep = train_segmenter(
+        _options(tmp_path / "deep.pt", epochs=1, spec=deep_spec, init=str(base.output), learning_rate=1e-12)
+    )
+    cb, cd = load_checkpoint(base.output), load_checkpoint(deep.output)
+    assert cd.spec == deep_spec
+    # the shared layers start from the init; the reshaped branch afresh (its first layer
+    # has the init's shape, but not its weights)
+    torch.testing.assert_close(
+        cd.state_dict["stem.0.weight"], cb.state_dict["stem.0.weight"], rtol=0, atol=1e-6
+    )
+    assert not torch.allclose(cd.state_dict["embed_head.0.0.weight"], cb.state_dict["embed_head.0.0.weight"])

@@ -169,3 +169,16 @@ def test_embedding_decoding_needs_weights_with_the_branch() -> None:
         )
     with pytest.raises(ConfigError, match=r"embed_split and segment\.embed_merge must be >= 0"):
         apply_overrides(segmenter="learned", assignments=["segment.embed_split=-1"])
+
+
+def test_a_deeper_embedding_branch_dilates_its_layers() -> None:
+    deep = replace(SMALL, embed_layers=3)
+    net = build_model(deep)
+    convs = [m for m in net.embed_head.modules() if isinstance(m, torch.nn.Conv2d) and m.groups > 1]
+    assert [c.dilation for c in convs] == [(1, 1), (2, 2), (4, 4)]
+    out = net.eval()(torch.randn(1, 5, 64, 96))
+    assert split_outputs(deep, out)["embed"].shape == (1, 4, 32, 48)
+    assert "embed_layers" not in SMALL.to_dict()  # one layer: the bytes of v13 and heap-v1
+    assert ModelSpec.from_dict(deep.to_dict()) == deep
+    with pytest.raises(ModelError, match=r"embed_layers must be in 1\.\.4"):
+        replace(SMALL, embed_layers=0)
