@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -105,10 +106,16 @@ def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_d
     assert kept == sorted(first, key=lambda i: -i.score)
 
 
-def _weights(tmp_path: Path, name: str, spec: ModelSpec, seed: int) -> Path:
+def _weights(tmp_path: Path, name: str, spec: ModelSpec, seed: int, *, everything: bool = False) -> Path:
+    """Freshly initialised weights; ``everything``: foreground and core everywhere (the
+    frame decodes as objects whatever it shows)."""
     torch.manual_seed(seed)
     path = tmp_path / f"{name}.pt"
-    save_checkpoint(path, spec=spec, state_dict=build_model(spec).state_dict(), meta={"note": "test"})
+    state = build_model(spec).state_dict()
+    if everything:
+        state["head.bias"][0] = 6.0  # foreground
+        state["head.bias"][4] = 6.0  # core
+    save_checkpoint(path, spec=spec, state_dict=state, meta={"note": "test"})
     return path
 
 
@@ -125,12 +132,29 @@ def _observation() -> Observation:
     )
 
 
-def test_the_stage_names_both_networks_and_runs_deterministically(tmp_path: Path) -> None:
-    first = _weights(tmp_path, "first", SMALL, 0)
-    heap = _weights(tmp_path, "heap", replace(SMALL, embed_channels=4), 1)
+def test_the_stage_names_both_networks_and_runs_deterministically(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # networks that know tools only: whatever they find is a heap to zoom
+    tools_only = replace(SMALL, kinds=HEAP_KINDS)
+    first = _weights(tmp_path, "first", tools_only, 0, everything=True)
+    heap = _weights(tmp_path, "heap", replace(tools_only, embed_channels=4), 1, everything=True)
+    from grasplog.pipeline.learned import heaps as heaps_module
+
+    found: list[int] = []
+    real_find = heaps_module.find_heaps
+
+    def counting_find(*args: Any, **kwargs: Any) -> list[Any]:
+        result = real_find(*args, **kwargs)
+        found.append(len(result))
+        return result
+
+    monkeypatch.setattr(heaps_module, "find_heaps", counting_find)
     config = LearnedSegmentConfig(
         weights=str(first),
         heap_weights=str(heap),
+        heap_min_px=0,
+        heap_max_px=400,
         score_threshold=0.0,
         min_area_px=1,
         min_height_mm=0.0,
@@ -147,6 +171,11 @@ def test_the_stage_names_both_networks_and_runs_deterministically(tmp_path: Path
     for da, db in zip(a, b, strict=True):
         assert np.array_equal(da.mask, db.mask)
         assert da.score == db.score
+    assert found
+    assert all(n > 0 for n in found)  # the heap pass ran on every frame
+    # a scale whose crops do not zoom to multiples of 32 by themselves still runs
+    odd = LearnedSegmenter(replace(config, heap_scale=2.4), StageContext(threads=1))
+    assert all(d.mask.shape == (H, W) for d in odd.segment(obs))
 
 
 def test_heap_weights_must_fit_the_first_pass(tmp_path: Path) -> None:

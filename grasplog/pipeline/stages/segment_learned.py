@@ -323,6 +323,7 @@ class LearnedSegmenter:
     ) -> list[RawInstance]:
         """``instances`` with each heap of small tools segmented again by the heap weights
         on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`)."""
+        import cv2
         import torch
 
         from grasplog.pipeline.learned.heaps import find_heaps, replace_heaps, shifted
@@ -357,13 +358,20 @@ class LearnedSegmenter:
         zoomed = []
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
-            crop_spec = replace(spec, input_width=round((x1 - x0) * scale / 32) * 32)
-            x = prepare_input(
-                crop_spec,
-                np.ascontiguousarray(rgb[y0:y1, x0:x1]),
-                None if depth_m is None else np.ascontiguousarray(depth_m[y0:y1, x0:x1]),
-                height_m=None if height_m is None else np.ascontiguousarray(height_m[y0:y1, x0:x1]),
-            )
+            # the zoomed crop, both sides multiples of 32 (the network's stride)
+            size = (max(32, round((x1 - x0) * scale / 32) * 32), max(32, round((y1 - y0) * scale / 32) * 32))
+            zoom_rgb = np.asarray(cv2.resize(rgb[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA), np.uint8)
+            zoom_depth = None
+            if depth_m is not None:
+                zoom_depth = np.asarray(
+                    cv2.resize(depth_m[y0:y1, x0:x1], size, interpolation=cv2.INTER_NEAREST), np.float32
+                )
+            zoom_height = None
+            if height_m is not None:
+                zoom_height = np.asarray(
+                    cv2.resize(height_m[y0:y1, x0:x1], size, interpolation=cv2.INTER_NEAREST), np.float32
+                )
+            x = prepare_input(replace(spec, input_width=size[0]), zoom_rgb, zoom_depth, height_m=zoom_height)
             with torch.inference_mode():
                 raw = model(torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last))
             found = decode_outputs(spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params)
