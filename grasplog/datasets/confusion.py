@@ -120,13 +120,17 @@ def fit_fusion_table(
         msg = f"no detection of {weights} matched an object on {scenes} validation scenes; check the weights with benchmarks/segmenter_accuracy.py"
         raise InputError(msg)
     counts = count_pairs(triples)
-    (model_name, model_sha256) = segmenter.model_info()[0]
+    models = tuple(segmenter.model_info())
+    (model_name, model_sha256) = models[0]
+    # with a heap pass, its weights make part of the masks and probabilities too
+    heap = next(((n, sha) for n, sha in models[1:] if n.startswith("segment.learned.heap/")), None)
     sha256 = save_shape_confusion(
         output,
         counts,
         {
             "segmenter": model_name,
             "segmenter_sha256": model_sha256,
+            **({"heap": heap[0], "heap_sha256": heap[1]} if heap is not None else {}),
             "scenes": scenes,
             "seeds": f"bench-v1, the first {scenes} from {VALIDATION_SEED_BASE} with a held-out table finish",
             "match": "COCO greedy matching by score at mask IoU >= 0.5",

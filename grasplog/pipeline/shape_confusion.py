@@ -138,8 +138,10 @@ def _shipped_path(name: str) -> Path | None:
     return Path(str(candidate)) if candidate.is_file() else None
 
 
-def shipped_table_for(segmenter_sha256: str) -> str | None:
-    """The name of the shipped table fitted on the segmenter weights with this sha256, or None."""
+def shipped_table_for(segmenter_sha256: str, heap_sha256: str | None = None) -> str | None:
+    """The name of the shipped table fitted on the segmenter weights with this sha256 (and,
+    with ``heap_sha256``, the heap pass's weights; without it, a table fitted without a
+    heap pass), or None."""
     folder = resources.files("grasplog.models")
     names = sorted(
         entry.name[: -len(".json")]
@@ -147,7 +149,11 @@ def shipped_table_for(segmenter_sha256: str) -> str | None:
         if entry.name.startswith("shape-confusion-") and entry.name.endswith(".json")
     )
     for name in names:
-        if load_shape_confusion(name).provenance.get("segmenter_sha256") == segmenter_sha256:
+        provenance = load_shape_confusion(name).provenance
+        if (provenance.get("segmenter_sha256"), provenance.get("heap_sha256")) == (
+            segmenter_sha256,
+            heap_sha256,
+        ):
             return name
     return None
 

@@ -127,3 +127,32 @@ def test_a_mask_within_a_few_pixels_of_another_is_crowded() -> None:
     # a and b are 2 px apart; c and d are 5 px apart
     assert detection_contexts(masks, boxes) == ["crowded", "crowded", "alone", "alone"]
     assert detection_contexts([c[0]], [c[1]]) == ["alone"]
+
+
+def test_auto_picks_the_table_fitted_with_the_same_heap_pass() -> None:
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.learned.weights import shipped
+    from grasplog.pipeline.registry import get_stage
+
+    def tables(*assignments: str) -> tuple[tuple[str, str], ...]:
+        config = apply_overrides(segmenter="learned", assignments=["pipeline.threads=1", *assignments])
+        seg = get_stage("segment", "learned").factory(config.stage("segment").params, config.context)
+        classify = get_stage("classify", "fused").factory(config.stage("classify").params, config.context)
+        classify.bind_segmenter(tuple(seg.model_info()))
+        return tuple(classify.model_info())
+
+    assert tables()[0][0] == "classify.fused/shape-confusion-v10"
+    heap = 'segment.heap_weights="heap-v1"'
+    assert tables(heap)[0][0] == "classify.fused/shape-confusion-heap-v1"
+    assert (
+        tables(heap, 'classify.confusion="shape-confusion-v10"')[0][0] == "classify.fused/shape-confusion-v10"
+    )
+    table = load_shape_confusion("shape-confusion-heap-v1")
+    assert table.provenance["heap_sha256"] == shipped("heap-v1").sha256
+    assert table.provenance["segmenter_sha256"] == shipped("segmenter-v10").sha256
+    # a lookup without a heap pass never returns a table fitted with one, and back
+    assert shipped_table_for(shipped("segmenter-v10").sha256) == "shape-confusion-v10"
+    assert (
+        shipped_table_for(shipped("segmenter-v10").sha256, shipped("heap-v1").sha256)
+        == "shape-confusion-heap-v1"
+    )

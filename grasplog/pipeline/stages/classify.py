@@ -350,12 +350,20 @@ class FusedClassifier:
     def bind_segmenter(self, models: tuple[tuple[str, str], ...]) -> None:
         """Fit the table to the segmenter (its ``model_info``) whose masks come in.
 
-        With ``confusion = "auto"`` the shipped table fitted on those weights replaces
+        With ``confusion = "auto"`` the shipped table fitted on those weights (and on the
+        same heap pass, when the segmenter has one and such a table is shipped) replaces
         the default one; a table named in the config (or none shipped for the weights)
         fitted on other weights is refused, with the command that fits one.
         """
         fitted = self.fitted_for_sha256
         shas = tuple(sha for _, sha in models)
+        heap = next((sha for name, sha in models if name.startswith("segment.learned.heap/")), None)
+        if self._auto and heap is not None and shas:
+            # a table fitted with the same heap pass, when one is shipped
+            name = shipped_table_for(shas[0], heap)
+            if name is not None:
+                self._use(load_shape_confusion(name))
+                return
         if fitted is None or fitted in shas:
             return
         weights = ", ".join(name for name, _ in models) or "a segmenter without weights"
