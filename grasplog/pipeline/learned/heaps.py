@@ -2,11 +2,13 @@
 
 At the network's input scale (0.8 of a 640-wide frame, output 0.4) a screw is one output
 pixel wide and a nut's ring two: a heap of same-colour tools decodes as one or two
-instances whatever the network learns (``benchmarks/segmenter_ceiling.py``). The heap
-pass finds the foreground regions of the first pass whose instances are mostly small
-tools (:data:`HEAP_KINDS`, by area), crops each (a box of at most ``max_side_px`` frame
-pixels, so the cost is bounded), runs a network trained on zoomed heaps on the crop
-resized ``scale`` times and puts its instances in place of the first pass's.
+instances (the core seeds' ceiling on tools is 0.17, ``benchmarks/segmenter_ceiling.py``;
+v10 scores 0.075, and a network with embeddings at that scale 0.08). The heap
+pass groups the first pass's instances whose boxes meet into regions, keeps those made
+mostly of small tools (:data:`HEAP_KINDS`, by area), crops each (a box of at most
+``max_side_px`` frame pixels, so the cost is bounded), runs a network trained on zoomed
+heaps on the crop resized ``scale`` times and puts its instances in place of the first
+pass's where it finds more of them.
 
 This module holds the geometry (which regions, which crop, what replaces what); the
 stage runs the network.
@@ -102,8 +104,10 @@ def find_heaps(
     min_area_px: int = 0,
 ) -> list[Heap]:
     """The regions of ``instances`` (first pass) to segment again: groups of instances
-    whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area (``kinds``: the
-    network's kind names), whose crop fits in ``max_side_px`` on both sides."""
+    whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area
+    (``kinds``: the network's kind names), covering at least ``min_area_px`` frame pixels
+    together, whose box is at most ``max_side_px`` on either side; each crop is the box
+    with a margin, its sides multiples of ``quantum_px``."""
     if not instances:
         return []
     groups = _groups([inst.bbox_px for inst in instances])
