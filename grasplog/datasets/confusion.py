@@ -76,6 +76,7 @@ def fit_fusion_table(
         save_shape_confusion,
     )
     from grasplog.pipeline.stages.classify import FusedClassifier, FusedClassifyConfig, shape_params
+    from grasplog.pipeline.stages.segment_learned import heap_model
     from grasplog.progress import progress
     from grasplog.replay.metrics import mask_iou_matrix, match_frame
     from grasplog.types import SUBCATEGORIES
@@ -122,8 +123,7 @@ def fit_fusion_table(
     counts = count_pairs(triples)
     models = tuple(segmenter.model_info())
     (model_name, model_sha256) = models[0]
-    # with a heap pass, its weights make part of the masks and probabilities too
-    heap = next(((n, sha) for n, sha in models[1:] if n.startswith("segment.learned.heap/")), None)
+    heap = heap_model(models)  # with a heap pass, its weights make masks and probabilities too
     sha256 = save_shape_confusion(
         output,
         counts,

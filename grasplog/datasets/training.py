@@ -558,11 +558,7 @@ def _network_input(spec: ModelSpec, sample: TrainingSample) -> npt.NDArray[np.fl
     from grasplog.pipeline.learned.inference import prepare_input
 
     depth_m = sample.depth_mm.astype(np.float32) * np.float32(0.001)
-    w = sample.ids.shape[1]
-    # prepare_input resizes to spec.input_width; a crop is already at scale, so give a spec
-    # whose width is the crop's.
-    from dataclasses import replace
-
+    h, w = sample.ids.shape
     height_m = None
     if sample.height_mm is not None:
         height_m = np.where(
@@ -570,7 +566,8 @@ def _network_input(spec: ModelSpec, sample: TrainingSample) -> npt.NDArray[np.fl
             np.float32(np.nan),
             sample.height_mm.astype(np.float32) * np.float32(0.001),
         ).astype(np.float32)
-    return prepare_input(replace(spec, input_width=w), sample.rgb, depth_m, height_m=height_m)
+    # a crop is already at scale: the input has its size
+    return prepare_input(spec, sample.rgb, depth_m, height_m=height_m, size=(w, h))
 
 
 # --------------------------------------------------------------------------- training
@@ -607,10 +604,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         # a grown network (a fine or embedding branch added) keeps its fresh layers; an
         # embedding branch of another shape than the init's starts afresh
         state = init.state_dict
-        if init.spec.has_embed and (init.spec.embed_channels, init.spec.embed_layers) != (
-            spec.embed_channels,
-            spec.embed_layers,
-        ):
+        if init.spec.has_embed and _embed_reshaped(init.spec, spec):
             state = {k: v for k, v in state.items() if not k.startswith("embed_head.")}
         missing, unexpected = model.load_state_dict(state, strict=False)
         if unexpected or any(not key.startswith(("fine_", "embed_head.")) for key in missing):
@@ -882,10 +876,7 @@ def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
     """Whether ``spec`` is ``base`` with a fine branch added and/or an embedding branch
     added or reshaped (trained from ``base``'s weights; a reshaped branch starts afresh)."""
     fine = not base.has_fine and spec.has_fine
-    embed = spec.has_embed and (base.embed_channels, base.embed_layers) != (
-        spec.embed_channels,
-        spec.embed_layers,
-    )
+    embed = spec.has_embed and _embed_reshaped(base, spec)
     if not (fine or embed):
         return False
     grown, start = spec, base
@@ -895,6 +886,11 @@ def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
         grown = dataclasses.replace(grown, embed_channels=0, embed_layers=1)
         start = dataclasses.replace(start, embed_channels=0, embed_layers=1)
     return grown == start
+
+
+def _embed_reshaped(base: ModelSpec, spec: ModelSpec) -> bool:
+    """Whether ``spec``'s embedding branch differs in shape from ``base``'s (or is new)."""
+    return (base.embed_channels, base.embed_layers) != (spec.embed_channels, spec.embed_layers)
 
 
 def _half(n: int) -> int:

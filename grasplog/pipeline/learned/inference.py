@@ -156,6 +156,7 @@ def prepare_input(
     depth_m: npt.NDArray[np.float32] | None,
     *,
     height_m: npt.NDArray[np.float32] | None = None,
+    size: tuple[int, int] | None = None,
 ) -> npt.NDArray[np.float32]:
     """The 5×h×w float32 network input of one frame.
 
@@ -165,9 +166,12 @@ def prepare_input(
         depth_m: H×W depth on the colour grid (m, 0 = missing), or None.
         height_m: H×W height above the table plane (m, NaN = missing), used when
             ``spec.depth_feature == "plane"``; None falls back to the median feature.
+        size: (width, height) of the input, both multiples of 32, instead of
+            ``spec.input_width`` wide with the frame's aspect (a training crop already at
+            scale, a zoomed crop of the heap pass).
     """
     height, width = rgb.shape[:2]
-    in_w, in_h = input_size(spec, width, height)
+    in_w, in_h = input_size(spec, width, height) if size is None else size
     small = cv2.resize(rgb, (in_w, in_h), interpolation=cv2.INTER_AREA)
     out = np.empty((5, in_h, in_w), dtype=np.float32)
     np.multiply(np.moveaxis(small, 2, 0), np.float32(1.0 / 255.0), out=out[:3], casting="unsafe")

@@ -355,12 +355,14 @@ class FusedClassifier:
         the default one; a table named in the config (or none shipped for the weights)
         fitted on other weights is refused, with the command that fits one.
         """
+        from grasplog.pipeline.stages.segment_learned import heap_model
+
         fitted = self.fitted_for_sha256
         shas = tuple(sha for _, sha in models)
-        heap = next((sha for name, sha in models if name.startswith("segment.learned.heap/")), None)
-        if self._auto and heap is not None and shas:
+        heap = heap_model(models)
+        if self._auto and heap is not None:
             # a table fitted with the same heap pass, when one is shipped
-            name = shipped_table_for(shas[0], heap)
+            name = shipped_table_for(shas[0], heap[1])
             if name is not None:
                 self._use(load_shape_confusion(name))
                 return

@@ -35,7 +35,15 @@ if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams, RawInstance
     from grasplog.pipeline.learned.model import ModelSpec, SegmenterNet
 
-__all__ = ["DECODING_KEYS", "LearnedSegmentConfig", "LearnedSegmenter", "configure_torch", "decoding_for"]
+__all__ = [
+    "DECODING_KEYS",
+    "HEAP_MODEL_PREFIX",
+    "LearnedSegmentConfig",
+    "LearnedSegmenter",
+    "configure_torch",
+    "decoding_for",
+    "heap_model",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,6 +154,27 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
 
 
+#: ``model_info`` names the heap pass's weights ``segment.learned.heap/<name>``.
+HEAP_MODEL_PREFIX = "segment.learned.heap/"
+
+
+def heap_model(models: tuple[tuple[str, str], ...]) -> tuple[str, str] | None:
+    """The (name, sha256) of the heap pass's weights in a segmenter's ``model_info``, or
+    None (no heap pass)."""
+    return next(((name, sha) for name, sha in models if name.startswith(HEAP_MODEL_PREFIX)), None)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _HeapPass:
+    """The heap pass's network, its spec and decoding, and its weights' sha256 and name."""
+
+    model: SegmenterNet
+    spec: ModelSpec
+    params: DecodeParams
+    sha256: str
+    name: str
+
+
 def configure_torch(context: StageContext) -> None:
     """Pin torch's threads and determinism to the pipeline's run settings."""
     import torch
@@ -249,7 +278,7 @@ class LearnedSegmenter:
             raise ModelError(msg)
         # head position of each of SUBCATEGORIES, to report the probabilities in that order
         self._sub_order = tuple(self.spec.subcategories.index(sub) for sub in SUBCATEGORIES)
-        self._heap: tuple[SegmenterNet, ModelSpec, DecodeParams, str, str] | None = None
+        self._heap: _HeapPass | None = None
         if config.heap_weights:
             heap_path, heap_model, heap_spec, heap_sha, heap_name = _load_network(config.heap_weights)
             if (heap_spec.subcategories, heap_spec.kinds) != (self.spec.subcategories, self.spec.kinds):
@@ -269,7 +298,7 @@ class LearnedSegmenter:
                 embed_split=config.heap_embed_split,
                 embed_merge=config.heap_embed_merge,
             )
-            self._heap = (heap_model, heap_spec, heap_params, heap_sha, heap_name)
+            self._heap = _HeapPass(heap_model, heap_spec, heap_params, heap_sha, heap_name)
 
     @property
     def network(self) -> SegmenterNet:
@@ -285,7 +314,7 @@ class LearnedSegmenter:
         """(model name, sha256) of the weights in use (the heap pass's second, when on)."""
         info: tuple[tuple[str, str], ...] = ((f"segment.learned/{self._model_name}", self._sha256),)
         if self._heap is not None:
-            info += ((f"segment.learned.heap/{self._heap[4]}", self._heap[3]),)
+            info += ((f"{HEAP_MODEL_PREFIX}{self._heap.name}", self._heap.sha256),)
         return info
 
     def forward_raw(self, observation: Observation) -> Any:
@@ -323,14 +352,13 @@ class LearnedSegmenter:
     ) -> list[RawInstance]:
         """``instances`` with each heap of small tools segmented again by the heap weights
         on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`)."""
-        import cv2
         import torch
 
         from grasplog.pipeline.learned.heaps import find_heaps, replace_heaps, shifted
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
 
-        assert self._heap is not None
-        model, spec, params, _, _ = self._heap
+        heap_pass = self._heap
+        assert heap_pass is not None
         color = observation.color
         scale = self.config.heap_scale
         quantum = max(1, round(32 / scale))  # crop sides that zoom to multiples of 32
@@ -350,7 +378,7 @@ class LearnedSegmenter:
             from grasplog.pipeline.frame_cache import color_depth_m
 
             depth_m = color_depth_m(observation)
-            if height_m is None and spec.depth_feature == "plane":
+            if height_m is None and heap_pass.spec.depth_feature == "plane":
                 from grasplog.pipeline.table import table_heights_m
 
                 height_m = table_heights_m(observation, seed=self._seed)
@@ -358,23 +386,22 @@ class LearnedSegmenter:
         zoomed = []
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
-            # the zoomed crop, both sides multiples of 32 (the network's stride)
-            size = (max(32, round((x1 - x0) * scale / 32) * 32), max(32, round((y1 - y0) * scale / 32) * 32))
-            zoom_rgb = np.asarray(cv2.resize(rgb[y0:y1, x0:x1], size, interpolation=cv2.INTER_AREA), np.uint8)
-            zoom_depth = None
-            if depth_m is not None:
-                zoom_depth = np.asarray(
-                    cv2.resize(depth_m[y0:y1, x0:x1], size, interpolation=cv2.INTER_NEAREST), np.float32
-                )
-            zoom_height = None
-            if height_m is not None:
-                zoom_height = np.asarray(
-                    cv2.resize(height_m[y0:y1, x0:x1], size, interpolation=cv2.INTER_NEAREST), np.float32
-                )
-            x = prepare_input(replace(spec, input_width=size[0]), zoom_rgb, zoom_depth, height_m=zoom_height)
+            x = prepare_input(
+                heap_pass.spec,
+                rgb[y0:y1, x0:x1],
+                None if depth_m is None else depth_m[y0:y1, x0:x1],
+                height_m=None if height_m is None else height_m[y0:y1, x0:x1],
+                # zoomed, both sides multiples of 32 (the network's stride)
+                size=(
+                    max(32, round((x1 - x0) * scale / 32) * 32),
+                    max(32, round((y1 - y0) * scale / 32) * 32),
+                ),
+            )
             with torch.inference_mode():
-                raw = model(torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last))
-            found = decode_outputs(spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params)
+                raw = heap_pass.model(torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last))
+            found = decode_outputs(
+                heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
+            )
             zoomed.append(shifted(found, heap.box, color.width, color.height))
         return replace_heaps(instances, heaps, zoomed)
 
