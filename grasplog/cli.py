@@ -173,6 +173,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.embed_layers != 1 and args.embed_channels == 0:
         msg = "--embed-layers shapes the embedding branch: add --embed-channels N (try 8)"
         raise InputError(msg)
+    if args.embed_coords < 0:
+        msg = f"--embed-coords must be >= 0 (0 = off), got {args.embed_coords}; try 16"
+        raise InputError(msg)
+    if args.embed_coords and args.embed_channels == 0 and args.init is None:
+        msg = "--embed-coords adds coordinates to the embedding branch: add --embed-channels N (try 8)"
+        raise InputError(msg)
     if args.embed_channels < 0:
         msg = f"--embed-channels must be >= 0 (0 = no embedding branch), got {args.embed_channels}; try 8"
         raise InputError(msg)
@@ -191,6 +197,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         fine_core=args.fine_core,
         embed_channels=args.embed_channels,
         embed_layers=args.embed_layers,
+        embed_coord_px=args.embed_coords if args.embed_channels else 0.0,
     )
     if args.init is not None:
         if (args.input_width, args.depth_feature) != (512, "plane"):
@@ -199,7 +206,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         # --fine-channels (and --fine-core) grow the init network by a fine branch,
         # --embed-channels by an embedding branch
         spec = None
-        if args.fine_channels or args.embed_channels:
+        if args.fine_channels or args.embed_channels or args.embed_coords:
             spec = init_checkpoint(args.init).spec
             if args.fine_channels:
                 spec = dataclasses.replace(spec, fine_channels=args.fine_channels, fine_core=args.fine_core)
@@ -207,6 +214,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 spec = dataclasses.replace(
                     spec, embed_channels=args.embed_channels, embed_layers=args.embed_layers
                 )
+            if args.embed_coords:
+                if not spec.has_embed:
+                    msg = f"--embed-coords adds coordinates to an embedding branch, and {args.init} has none: add --embed-channels N (try 8)"
+                    raise InputError(msg)
+                spec = dataclasses.replace(spec, embed_coord_px=args.embed_coords)
     options = TrainOptions(
         spec=spec,
         init=args.init,
@@ -562,6 +574,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="with --embed-channels: separable 3x3 layers of the embedding branch, the k-th dilated 2^k (default 1); with --init, a branch of another shape than the init's starts afresh",
+    )
+    p.add_argument(
+        "--embed-coords",
+        type=float,
+        default=0.0,
+        metavar="PX",
+        help="add each output pixel's (x, y) divided by PX to the first two embedding channels (a semi-convolutional embedding; 0 = off, try 16): same-looking objects differ by place; with --init, keeps the init's embedding weights",
     )
     p.add_argument(
         "--instance-weights",

@@ -874,17 +874,19 @@ def _load_init(options: TrainOptions) -> Checkpoint:
 
 def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
     """Whether ``spec`` is ``base`` with a fine branch added and/or an embedding branch
-    added or reshaped (trained from ``base``'s weights; a reshaped branch starts afresh)."""
+    added, reshaped or given other coordinate channels (trained from ``base``'s weights;
+    a reshaped branch starts afresh, new coordinate channels keep the branch's weights)."""
     fine = not base.has_fine and spec.has_fine
     embed = spec.has_embed and _embed_reshaped(base, spec)
-    if not (fine or embed):
+    coords = spec.has_embed and base.embed_coord_px != spec.embed_coord_px
+    if not (fine or embed or coords):
         return False
     grown, start = spec, base
     if fine:
         grown = dataclasses.replace(grown, fine_channels=0, fine_core=False)
-    if embed:
-        grown = dataclasses.replace(grown, embed_channels=0, embed_layers=1)
-        start = dataclasses.replace(start, embed_channels=0, embed_layers=1)
+    if embed or coords:
+        grown = dataclasses.replace(grown, embed_channels=0, embed_layers=1, embed_coord_px=0.0)
+        start = dataclasses.replace(start, embed_channels=0, embed_layers=1, embed_coord_px=0.0)
     return grown == start
 
 

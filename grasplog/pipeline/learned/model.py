@@ -112,6 +112,12 @@ class ModelSpec:
             k-th dilated 2^k) and a 1×1 projection, trained with the discriminative loss.
         embed_layers: Separable layers of the embedding branch (1 for segmenter-v13 and
             heap-v1).
+        embed_coord_px: With an embedding branch, > 0 adds the output pixel's (x, y),
+            divided by this, to the first two embedding channels (a semi-convolutional
+            embedding, Novotny et al. 2018): two objects that look the same, such as two
+            wrenches of one heap, then differ by where they are, and the network only has
+            to learn each pixel's way to a common point of its object. 0 = off
+            (segmenter-v13, heap-v1).
         depth_feature: ``plane``: the depth channel is the height above the fitted table
             plane (the classical segmenter's RANSAC fit), the same for any camera tilt;
             ``median``: the median depth minus the depth (segmenter-v2/-v3), which is
@@ -132,6 +138,7 @@ class ModelSpec:
     fine_core: bool = False
     embed_channels: int = 0
     embed_layers: int = 1
+    embed_coord_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -145,6 +152,9 @@ class ModelSpec:
             raise ModelError(msg)
         if not 1 <= self.embed_layers <= 4:
             msg = f"model embed_layers must be in 1..4, got {self.embed_layers}"
+            raise ModelError(msg)
+        if not (self.embed_coord_px == 0.0 or (self.embed_coord_px > 0.0 and self.embed_channels >= 2)):
+            msg = f"model embed_coord_px must be 0 (off) or > 0 with embed_channels >= 2, got {self.embed_coord_px} with embed_channels {self.embed_channels}"
             raise ModelError(msg)
         if self.fine_core and not (self.fine_channels > 0 and self.head == "core"):
             msg = f"model fine_core needs a fine branch (fine_channels > 0) and the core head, got fine_channels {self.fine_channels}, head {self.head!r}"
@@ -185,15 +195,16 @@ class ModelSpec:
         return 4 + int(self.has_core) + len(self.subcategories) + len(self.kinds) + self.embed_channels + fine
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists). ``fine_core``, ``embed_channels`` and
-        ``embed_layers`` are left out at their defaults, so that weights without them keep
-        the bytes of files made before they existed."""
+        """Plain JSON-able dict (tuples become lists). ``fine_core``, ``embed_channels``,
+        ``embed_layers`` and ``embed_coord_px`` are left out at their defaults, so that
+        weights without them keep the bytes of files made before they existed."""
         return {
             f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
             for f in dataclasses.fields(self)
             if not (f.name == "fine_core" and not self.fine_core)
             and not (f.name == "embed_channels" and not self.has_embed)
             and not (f.name == "embed_layers" and self.embed_layers == 1)
+            and not (f.name == "embed_coord_px" and self.embed_coord_px == 0.0)
         }
 
     @classmethod
@@ -211,6 +222,7 @@ class ModelSpec:
         values.setdefault("fine_core", False)  # ... and before its core channel
         values.setdefault("embed_channels", 0)  # ... and before the embedding branch
         values.setdefault("embed_layers", 1)  # ... and before it could be deeper
+        values.setdefault("embed_coord_px", 0.0)  # ... and before its coordinate channels
         try:
             return cls(**values)
         except TypeError as err:
@@ -232,6 +244,16 @@ def _separable(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.
 
 def _up_add(x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
     return F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False) + skip
+
+
+def _coordinates(like: torch.Tensor, px_per_unit: float) -> torch.Tensor:
+    """1×C×h×w: the pixel's x and y (pixel centres, divided by ``px_per_unit``) in the
+    first two channels of ``like``'s shape, zero in the others."""
+    _, c, h, w = like.shape
+    ys = (torch.arange(h, dtype=like.dtype) + 0.5) / px_per_unit
+    xs = (torch.arange(w, dtype=like.dtype) + 0.5) / px_per_unit
+    grid = torch.stack([xs[None, :].expand(h, w), ys[:, None].expand(h, w)])
+    return F.pad(grid, (0, 0, 0, 0, 0, c - 2))[None]
 
 
 class SegmenterNet(nn.Module):
@@ -304,7 +326,10 @@ class SegmenterNet(nn.Module):
         p = self.dec0(_up_add(self.reduce(p), self.lat0(x0)))
         out: torch.Tensor = self.head(p)
         if self.spec.has_embed:
-            out = torch.cat([out, self.embed_head(p)], dim=1)
+            embed = self.embed_head(p)
+            if self.spec.embed_coord_px > 0.0:
+                embed = embed + _coordinates(embed, self.spec.embed_coord_px)
+            out = torch.cat([out, embed], dim=1)
         if self.spec.has_fine:
             fine = self.fine_head(self.fine_dec(_up_add(self.fine_reduce(p), self.fine_lat(x))))
             out = torch.cat([out, F.pixel_unshuffle(fine, 2)], dim=1)
