@@ -78,6 +78,25 @@ def test_a_region_mostly_of_other_kinds_or_too_large_is_left_alone() -> None:
     )
 
 
+def test_a_lone_instance_needs_the_lone_minimum_and_a_group_only_the_region_minimum() -> None:
+    lone = [_inst((100, 100, 150, 120), "wrench")]  # 1000 px
+    pair = [_inst((100, 100, 130, 120), "wrench"), _inst((132, 100, 152, 120), "nut")]  # 600 + 400 px
+    kw: dict[str, Any] = {"width": W, "height": H, "max_side_px": 128, "quantum_px": 16, "min_area_px": 500}
+    assert len(find_heaps(lone, KINDS, **kw, lone_min_area_px=1000)) == 1
+    assert find_heaps(lone, KINDS, **kw, lone_min_area_px=1001) == []
+    (heap,) = find_heaps(pair, KINDS, **kw, lone_min_area_px=5000)  # a group of two: 1000 >= 500
+    assert heap.members == (0, 1)
+    # the lone minimum never lowers the region minimum
+    assert find_heaps(lone, KINDS, **{**kw, "min_area_px": 1001}, lone_min_area_px=10) == []
+
+
+def test_heap_area_minimums_must_not_be_negative() -> None:
+    with pytest.raises(ConfigError, match="heap_lone_min_px"):
+        LearnedSegmentConfig(heap_lone_min_px=-1).validate()
+    with pytest.raises(ConfigError, match="heap_min_px"):
+        LearnedSegmentConfig(heap_min_px=-5).validate()
+
+
 def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_dropped() -> None:
     first = [_inst((100, 100, 140, 110), "wrench", 0.4), _inst((10, 10, 90, 40), "bottle", 0.9)]
     (heap,) = find_heaps(first, KINDS, width=W, height=H, max_side_px=128, quantum_px=16)

@@ -102,12 +102,14 @@ def find_heaps(
     max_side_px: int,
     quantum_px: int,
     min_area_px: int = 0,
+    lone_min_area_px: int = 0,
 ) -> list[Heap]:
     """The regions of ``instances`` (first pass) to segment again: groups of instances
     whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area
     (``kinds``: the network's kind names), covering at least ``min_area_px`` frame pixels
-    together, whose box is at most ``max_side_px`` on either side; each crop is the box
-    with a margin, its sides multiples of ``quantum_px``."""
+    together (``lone_min_area_px`` for a group of one instance), whose box is at most
+    ``max_side_px`` on either side; each crop is the box with a margin, its sides
+    multiples of ``quantum_px``."""
     if not instances:
         return []
     groups = _groups([inst.bbox_px for inst in instances])
@@ -115,7 +117,8 @@ def find_heaps(
     for group in groups:
         area = np.array([instances[i].mask.sum() for i in group], np.float64)
         tools = np.array([kinds[instances[i].kind_index] in HEAP_KINDS for i in group])
-        if area[tools].sum() < 0.5 * area.sum() or area.sum() < min_area_px:
+        least = max(min_area_px, lone_min_area_px) if len(group) == 1 else min_area_px
+        if area[tools].sum() < 0.5 * area.sum() or area.sum() < least:
             continue
         x0 = min(instances[i].bbox_px[0] for i in group) - _MARGIN_PX
         y0 = min(instances[i].bbox_px[1] for i in group) - _MARGIN_PX

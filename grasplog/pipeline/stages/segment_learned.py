@@ -102,6 +102,8 @@ class LearnedSegmentConfig:
     """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared)."""
     heap_min_px: int = 1500
     """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap; 1500, chosen on validation scenes: isolated 0.955 -> 0.957, tools unchanged, and fewer crops to run)."""
+    heap_lone_min_px: int = 5000
+    """With heap_weights: a region of one first-pass instance is left to the first pass when it covers fewer colour-frame pixels than this (a lone wrench, or a knife the first pass calls one, is 2600-4300 px and no heap; a heap the first pass sees as one blob is larger). 0 = only heap_min_px applies. 5000, chosen on validation scenes with heap-v1: isolated 0.937 -> 0.975 (3000: 0.933, 4000: 0.958, 6000: 0.975), tools unchanged at 0.332 (6000: 0.326)."""
     heap_embed_split: float = 1.5
     """With heap_weights: segment.embed_split of the heap pass."""
     heap_embed_merge: float = 1.0
@@ -136,6 +138,9 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.heap_max_px < 16:
             msg = f"segment.heap_max_px must be >= 16 frame pixels, got {self.heap_max_px}; try 256"
+            raise ConfigError(msg)
+        if self.heap_min_px < 0 or self.heap_lone_min_px < 0:
+            msg = f"segment.heap_min_px and segment.heap_lone_min_px must be >= 0 frame pixels (0 = no minimum), got {self.heap_min_px} and {self.heap_lone_min_px}"
             raise ConfigError(msg)
         if self.heap_embed_split < 0 or self.heap_embed_merge < 0:
             msg = f"segment.heap_embed_split and segment.heap_embed_merge must be >= 0 (0 = off), got {self.heap_embed_split} and {self.heap_embed_merge}"
@@ -370,6 +375,7 @@ class LearnedSegmenter:
             max_side_px=self.config.heap_max_px,
             quantum_px=quantum,
             min_area_px=self.config.heap_min_px,
+            lone_min_area_px=self.config.heap_lone_min_px,
         )
         if not heaps:
             return instances
