@@ -237,6 +237,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         scale_range=_scale_range(args.scale_range),
         contact_core=args.contact_core,
         center_weight=args.center_weight,
+        embed_weight=args.embed_weight,
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -609,6 +610,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="W",
         help="weight of the centre heatmap and offset losses (default 1; the centre representation's terms)",
+    )
+    p.add_argument(
+        "--embed-weight",
+        type=float,
+        default=1.0,
+        metavar="W",
+        help="weight of the embedding loss (default 1; networks with an embedding branch)",
     )
     p.add_argument(
         "--vary-camera",

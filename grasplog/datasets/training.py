@@ -337,6 +337,8 @@ class TrainOptions:
             default; the centre representation decodes same-colour tools far better than
             the core one when its predictions are right, see
             ``benchmarks/segmenter_ceiling.py``).
+        embed_weight: Weight of the embedding loss term (networks with an embedding
+            branch; 1 = the default).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -369,6 +371,7 @@ class TrainOptions:
     scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE
     contact_core: bool = False
     center_weight: float = 1.0
+    embed_weight: float = 1.0
 
     @property
     def partial_path(self) -> Path:
@@ -393,6 +396,9 @@ class TrainOptions:
             raise InputError(msg)
         if not 0.0 < self.center_weight <= 100.0:
             msg = f"--center-weight expects a weight in (0, 100], got {self.center_weight}; for example 4"
+            raise InputError(msg)
+        if not 0.0 < self.embed_weight <= 100.0:
+            msg = f"--embed-weight expects a weight in (0, 100], got {self.embed_weight}; for example 4"
             raise InputError(msg)
         if self.vary_camera and self.scene_factory is not None:
             msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
@@ -713,6 +719,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                     balanced=options.instance_weights,
                     balance_classes=options.class_weights,
                     center_weight=options.center_weight,
+                    embed_weight=options.embed_weight,
                 )
                 if not math.isfinite(parts.total):
                     msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
@@ -922,6 +929,7 @@ def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str
         **({"scale_range": list(options.scale_range)} if options.scale_range != DEFAULT_SCALE_RANGE else {}),
         **({"contact_core": True} if options.contact_core else {}),
         **({"center_weight": options.center_weight} if options.center_weight != 1.0 else {}),
+        **({"embed_weight": options.embed_weight} if options.embed_weight != 1.0 else {}),
         **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }

@@ -424,6 +424,7 @@ def segmenter_loss(
     balanced: bool = False,
     balance_classes: bool = True,
     center_weight: float = 1.0,
+    embed_weight: float = 1.0,
 ) -> tuple[torch.Tensor, LossParts]:
     """The training loss of network output ``raw`` against stacked targets.
 
@@ -433,7 +434,8 @@ def segmenter_loss(
     the class terms unweighted under ``balanced`` (segmenter-v5's weighted class loss
     traded big objects' classes for the small tools'). ``center_weight`` multiplies the
     centre heatmap and offset terms (the centre representation's, which core heads only
-    learn on the side).
+    learn on the side); ``embed_weight`` the embedding term (networks with an embedding
+    branch; ``LossParts.embed`` stays unweighted).
     """
     out = split_outputs(spec, raw)
     pixel_w = batch["weight"] if balanced else None
@@ -495,7 +497,7 @@ def segmenter_loss(
             msg = "a network with an embedding branch needs the instance ids in its targets (encode_targets with its spec)"
             raise ValueError(msg)
         embed_loss = discriminative_loss(out["embed"], batch["instance"])
-        total = total + embed_loss
+        total = total + (embed_loss if embed_weight == 1.0 else embed_weight * embed_loss)
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),
