@@ -170,6 +170,38 @@ def test_train_segmenter_grows_init_weights_by_a_fine_core(tmp_path: Path) -> No
     assert load_checkpoint(grown).meta["options"]["init"] == str(base)
 
 
+def test_train_segmenter_embedding_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from grasplog.pipeline.learned.weights import load_checkpoint
+
+    base, tuned = tmp_path / "base.pt", tmp_path / "tuned.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1"]
+    assert (
+        main([*args, "--input-width", "64", "--embed-channels", "3", "--embed-weight", "4", "-o", str(base)])
+        == 0
+    )
+    assert load_checkpoint(base).meta["options"]["embed_weight"] == 4.0
+    assert load_checkpoint(base).spec.embed_coord_px == 0.0
+    assert main([*args, "--init", str(base), "--embed-coords", "16", "-o", str(tuned)]) == 0
+    assert load_checkpoint(tuned).spec.embed_coord_px == 16.0
+    capsys.readouterr()
+    assert main([*args, "--input-width", "64", "--embed-coords", "16", "-o", str(tuned)]) == 2
+    assert "add --embed-channels" in capsys.readouterr().err
+    assert (
+        main(
+            [*args, "--input-width", "64", "--embed-channels", "3", "--embed-coords", "-1", "-o", str(tuned)]
+        )
+        == 2
+    )
+    assert "--embed-coords must be >= 0" in capsys.readouterr().err
+    assert main([*args, "--input-width", "64", "--embed-weight", "0", "-o", str(tuned)]) == 2
+    assert "--embed-weight expects a weight in (0, 100]" in capsys.readouterr().err
+    plain = tmp_path / "plain.pt"
+    assert main([*args, "--input-width", "64", "-o", str(plain)]) == 0
+    capsys.readouterr()
+    assert main([*args, "--init", str(plain), "--embed-coords", "16", "-o", str(tuned)]) == 2
+    assert "has none: add --embed-channels" in capsys.readouterr().err
+
+
 def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "seg.pt"
     args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1", "--input-width", "64"]

@@ -429,6 +429,20 @@ def test_fine_tuning_can_grow_an_embedding_branch(tmp_path: Path) -> None:
         )
 
 
+def test_fine_tuning_can_switch_on_coordinate_channels_and_keeps_the_branch(tmp_path: Path) -> None:
+    base = train_segmenter(_options(tmp_path / "base.pt", epochs=1, spec=replace(SPEC, embed_channels=3)))
+    coords_spec = replace(SPEC, embed_channels=3, embed_coord_px=16.0)
+    tuned = train_segmenter(
+        _options(tmp_path / "c.pt", epochs=1, spec=coords_spec, init=str(base.output), learning_rate=1e-12)
+    )
+    cb, ct = load_checkpoint(base.output), load_checkpoint(tuned.output)
+    assert ct.spec == coords_spec
+    # the branch keeps the init's weights (the learning rate moves them by ~1e-12)
+    torch.testing.assert_close(
+        ct.state_dict["embed_head.0.0.weight"], cb.state_dict["embed_head.0.0.weight"], rtol=0, atol=1e-6
+    )
+
+
 def test_fine_tuning_can_reshape_the_embedding_branch(tmp_path: Path) -> None:
     base = train_segmenter(_options(tmp_path / "base.pt", epochs=1, spec=replace(SPEC, embed_channels=3)))
     deep_spec = replace(SPEC, embed_channels=3, embed_layers=2)

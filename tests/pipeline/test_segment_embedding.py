@@ -182,3 +182,39 @@ def test_a_deeper_embedding_branch_dilates_its_layers() -> None:
     assert ModelSpec.from_dict(deep.to_dict()) == deep
     with pytest.raises(ModelError, match=r"embed_layers must be in 1\.\.4"):
         replace(SMALL, embed_layers=0)
+
+
+def test_coordinate_channels_add_the_pixel_position_to_two_embedding_channels() -> None:
+    torch.manual_seed(3)
+    net = build_model(SMALL).eval()
+    coords = replace(SMALL, embed_coord_px=16.0)
+    with_coords = build_model(coords).eval()
+    with_coords.load_state_dict(net.state_dict())  # the same weights: only the sum differs
+    x = torch.randn(1, 5, 64, 96)
+    with torch.no_grad():
+        plain = split_outputs(SMALL, net(x))["embed"][0]
+        shifted = split_outputs(coords, with_coords(x))["embed"][0]
+    diff = (shifted - plain).numpy()
+    h, w = diff.shape[1:]
+    np.testing.assert_allclose(diff[0], np.broadcast_to((np.arange(w) + 0.5) / 16.0, (h, w)), atol=1e-5)
+    np.testing.assert_allclose(
+        diff[1], np.broadcast_to(((np.arange(h) + 0.5) / 16.0)[:, None], (h, w)), atol=1e-5
+    )
+    np.testing.assert_allclose(diff[2:], 0.0, atol=1e-6)
+    assert "embed_coord_px" not in SMALL.to_dict()  # off: the bytes of v13 and heap-v1
+    assert ModelSpec.from_dict(coords.to_dict()) == coords
+    with pytest.raises(ModelError, match="embed_coord_px must be 0"):
+        replace(SMALL, embed_coord_px=-1.0)
+    with pytest.raises(ModelError, match="embed_channels >= 2"):
+        replace(SMALL, embed_channels=0, embed_coord_px=8.0)
+
+
+def test_the_embedding_weight_scales_only_the_embedding_term() -> None:
+    ids = _crossing_bars()[:32, :48]
+    batch = stack_targets([encode_targets(SMALL, ids, CLASSES)])
+    torch.manual_seed(0)
+    raw = build_model(SMALL)(torch.randn(1, 5, 64, 96))
+    one, parts = segmenter_loss(SMALL, raw, batch)
+    four, parts4 = segmenter_loss(SMALL, raw, batch, embed_weight=4.0)
+    assert parts4.embed == parts.embed  # logged unweighted
+    assert float(four - one) == pytest.approx(3.0 * parts.embed, rel=1e-5)
