@@ -157,4 +157,6 @@ def test_auto_picks_the_table_fitted_with_the_same_heap_pass() -> None:
         == "shape-confusion-heap-v1"
     )
     assert tables('segment.heap_weights="heap-v2"')[0][0] == "classify.fused/shape-confusion-heap-v2"
-    assert load_shape_confusion("shape-confusion-heap-v2").provenance["heap_sha256"] == shipped("heap-v2").sha256
+    assert (
+        load_shape_confusion("shape-confusion-heap-v2").provenance["heap_sha256"] == shipped("heap-v2").sha256
+    )
