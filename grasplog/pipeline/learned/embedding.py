@@ -37,20 +37,22 @@ def _clusters(
     cluster = np.full(n, -1, np.int64)
     t2 = np.float32(threshold * threshold)
     k = 0
+    free = np.arange(n)  # rows not yet in a cluster, ascending: distances only for them
     for seed in order.tolist():
         if cluster[seed] >= 0:
             continue
-        free = cluster < 0
+        xf = x[free]
         centre = x[seed]
         for _ in range(_CENTRE_STEPS):
-            near = free & (np.sum((x - centre) ** 2, axis=1) < t2)
+            near = np.sum((xf - centre) ** 2, axis=1) < t2
             if not near.any():
                 break
-            centre = x[near].mean(axis=0)
-        near = free & (np.sum((x - centre) ** 2, axis=1) < t2)
-        near[seed] = True
-        cluster[near] = k
+            centre = xf[near].mean(axis=0)
+        near = np.sum((xf - centre) ** 2, axis=1) < t2
+        cluster[free[near]] = k
+        cluster[seed] = k
         k += 1
+        free = free[cluster[free] < 0]
     return cluster
 
 
