@@ -197,7 +197,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         fine_core=args.fine_core,
         embed_channels=args.embed_channels,
         embed_layers=args.embed_layers,
-        embed_coord_px=args.embed_coords if args.embed_channels else 0.0,
+        embed_coord_px=args.embed_coords if args.embed_channels else 0.0,  # with --init: set below
     )
     if args.init is not None:
         if (args.input_width, args.depth_feature) != (512, "plane"):

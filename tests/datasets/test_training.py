@@ -24,7 +24,7 @@ from grasplog.datasets.training import (
 )
 from grasplog.errors import InputError
 from grasplog.pipeline.learned.model import ModelSpec
-from grasplog.pipeline.learned.weights import load_checkpoint, sha256_file
+from grasplog.pipeline.learned.weights import Checkpoint, load_checkpoint, sha256_file
 
 SPEC = ModelSpec(input_width=96, widths=(8, 12, 16, 24, 32), decoder_channels=16, head_channels=12)
 
@@ -429,13 +429,19 @@ def test_fine_tuning_can_grow_an_embedding_branch(tmp_path: Path) -> None:
         )
 
 
-def test_fine_tuning_can_switch_on_coordinate_channels_and_keeps_the_branch(tmp_path: Path) -> None:
+def _tuned_from_an_embedding_base(tmp_path: Path, spec: ModelSpec) -> tuple[Checkpoint, Checkpoint]:
+    """(base, tuned): a one-epoch network with a 3-channel embedding branch, and ``spec``
+    fine-tuned from it at a learning rate (1e-12) that leaves the weights where they start."""
     base = train_segmenter(_options(tmp_path / "base.pt", epochs=1, spec=replace(SPEC, embed_channels=3)))
-    coords_spec = replace(SPEC, embed_channels=3, embed_coord_px=16.0)
     tuned = train_segmenter(
-        _options(tmp_path / "c.pt", epochs=1, spec=coords_spec, init=str(base.output), learning_rate=1e-12)
+        _options(tmp_path / "tuned.pt", epochs=1, spec=spec, init=str(base.output), learning_rate=1e-12)
     )
-    cb, ct = load_checkpoint(base.output), load_checkpoint(tuned.output)
+    return load_checkpoint(base.output), load_checkpoint(tuned.output)
+
+
+def test_fine_tuning_can_switch_on_coordinate_channels_and_keeps_the_branch(tmp_path: Path) -> None:
+    coords_spec = replace(SPEC, embed_channels=3, embed_coord_px=16.0)
+    cb, ct = _tuned_from_an_embedding_base(tmp_path, coords_spec)
     assert ct.spec == coords_spec
     # the branch keeps the init's weights (the learning rate moves them by ~1e-12)
     torch.testing.assert_close(
@@ -444,12 +450,8 @@ def test_fine_tuning_can_switch_on_coordinate_channels_and_keeps_the_branch(tmp_
 
 
 def test_fine_tuning_can_reshape_the_embedding_branch(tmp_path: Path) -> None:
-    base = train_segmenter(_options(tmp_path / "base.pt", epochs=1, spec=replace(SPEC, embed_channels=3)))
     deep_spec = replace(SPEC, embed_channels=3, embed_layers=2)
-    deep = train_segmenter(
-        _options(tmp_path / "deep.pt", epochs=1, spec=deep_spec, init=str(base.output), learning_rate=1e-12)
-    )
-    cb, cd = load_checkpoint(base.output), load_checkpoint(deep.output)
+    cb, cd = _tuned_from_an_embedding_base(tmp_path, deep_spec)
     assert cd.spec == deep_spec
     # the shared layers start from the init; the reshaped branch afresh (its first layer
     # has the init's shape, but not its weights)

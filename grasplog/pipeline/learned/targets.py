@@ -497,7 +497,7 @@ def segmenter_loss(
             msg = "a network with an embedding branch needs the instance ids in its targets (encode_targets with its spec)"
             raise ValueError(msg)
         embed_loss = discriminative_loss(out["embed"], batch["instance"])
-        total = total + (embed_loss if embed_weight == 1.0 else embed_weight * embed_loss)
+        total = total + embed_weight * embed_loss  # x 1.0 is exact: weight-1 runs keep their bytes
     parts = LossParts(
         total=float(total.detach()),
         fg=float(fg_loss.detach()),
