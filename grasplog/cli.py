@@ -238,6 +238,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         contact_core=args.contact_core,
         center_weight=args.center_weight,
         embed_weight=args.embed_weight,
+        embed_push_px=args.embed_push_px,
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -617,6 +618,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="W",
         help="weight of the embedding loss (default 1; networks with an embedding branch)",
+    )
+    p.add_argument(
+        "--embed-push-px",
+        type=int,
+        default=0,
+        metavar="R",
+        help="push apart only the objects whose masks come within R output pixels of each other (a local push; default 0: every pair)",
     )
     p.add_argument(
         "--vary-camera",

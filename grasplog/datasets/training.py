@@ -339,6 +339,9 @@ class TrainOptions:
             ``benchmarks/segmenter_ceiling.py``).
         embed_weight: Weight of the embedding loss term (networks with an embedding
             branch; 1 = the default).
+        embed_push_px: Push radius of the embedding loss (output pixels): only objects
+            whose masks come this near each other are pushed apart (0 = every pair, the
+            default; :func:`grasplog.pipeline.learned.targets.discriminative_loss`).
         resume: Continue an interrupted run from ``output``'s ``.partial.pt`` (the same
             options, machine thread count and torch build); without one, start afresh.
         init: Start from these weights (a shipped name or a weights file) instead of a
@@ -372,6 +375,7 @@ class TrainOptions:
     contact_core: bool = False
     center_weight: float = 1.0
     embed_weight: float = 1.0
+    embed_push_px: int = 0
 
     @property
     def partial_path(self) -> Path:
@@ -399,6 +403,9 @@ class TrainOptions:
             raise InputError(msg)
         if not 0.0 < self.embed_weight <= 100.0:
             msg = f"--embed-weight expects a weight in (0, 100], got {self.embed_weight}; for example 4"
+            raise InputError(msg)
+        if not 0 <= self.embed_push_px <= 64:
+            msg = f"--embed-push-px expects a radius in 0..64 output pixels (0 = push every pair), got {self.embed_push_px}; for example 12"
             raise InputError(msg)
         if self.vary_camera and self.scene_factory is not None:
             msg = "vary_camera draws the synthetic cell's camera pose; it cannot apply to a custom scene_factory (vary the pose in the factory instead)"
@@ -720,6 +727,7 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
                     balance_classes=options.class_weights,
                     center_weight=options.center_weight,
                     embed_weight=options.embed_weight,
+                    embed_push_px=options.embed_push_px,
                 )
                 if not math.isfinite(parts.total):
                     msg = f"training diverged at step {step} (loss {parts.total}); lower TrainOptions.learning_rate"
@@ -930,6 +938,7 @@ def _options_dict(options: TrainOptions, *, init_sha256: str | None) -> dict[str
         **({"contact_core": True} if options.contact_core else {}),
         **({"center_weight": options.center_weight} if options.center_weight != 1.0 else {}),
         **({"embed_weight": options.embed_weight} if options.embed_weight != 1.0 else {}),
+        **({"embed_push_px": options.embed_push_px} if options.embed_push_px else {}),
         **({"init": options.init, "init_sha256": init_sha256} if options.init else {}),
         **options.extra_meta,
     }

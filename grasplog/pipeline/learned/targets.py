@@ -384,13 +384,34 @@ def _weighted_ce(logits: torch.Tensor, target: torch.Tensor, pixel_weight: torch
     return (ce * w).sum() / w.sum().clamp(min=1e-6)
 
 
-def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor) -> torch.Tensor:
+def _near_pairs(
+    ids: torch.Tensor, on: torch.Tensor, index: torch.Tensor, n: int, radius_px: int
+) -> torch.Tensor:
+    """n×n bool: objects ``a`` and ``b`` (``index``: the object of each pixel ``on``) whose
+    masks come within ``radius_px`` output pixels of each other (Chebyshev distance)."""
+    h, w = ids.shape
+    onehot = torch.zeros(n, h * w, dtype=torch.float32)
+    onehot[index, torch.nonzero(on)[:, 0]] = 1.0
+    grown = F.max_pool2d(onehot.reshape(n, 1, h, w), 2 * radius_px + 1, stride=1, padding=radius_px)
+    touching: torch.Tensor = (grown.reshape(n, -1) @ onehot.T) > 0
+    return touching
+
+
+def discriminative_loss(
+    embed: torch.Tensor, instance: torch.Tensor, *, push_radius_px: int = 0
+) -> torch.Tensor:
     """De Brabandere et al.'s discriminative loss of embeddings ``embed`` (N×E×h×w) for
     instance ids ``instance`` (N×h×w, 0 = background, not trained), averaged over the
     samples that hold an object: pull (each object's pixels to within
     :data:`EMBED_PULL_MARGIN` of its mean, the mean over its pixels, then over objects),
     push (two objects' means to ``2·EMBED_PUSH_MARGIN`` apart, the mean over pairs) and
-    a small pull of the means to the origin."""
+    a small pull of the means to the origin.
+
+    ``push_radius_px`` > 0 pushes only the pairs whose masks come within that many output
+    pixels of each other (a local push: the decoding only ever tells apart objects that
+    touch, or the pieces of a covered tool from their near neighbours; two tools far
+    apart need not differ, which leaves the small network's embedding to the neighbours
+    it must separate). 0 pushes every pair (segmenter-v13, heap-v1, heap-v2)."""
     total = embed.new_zeros(())
     used = 0
     for e, ids in zip(embed, instance, strict=True):
@@ -409,6 +430,10 @@ def discriminative_loss(embed: torch.Tensor, instance: torch.Tensor) -> torch.Te
         loss = pull + EMBED_REG_WEIGHT * torch.linalg.vector_norm(means, dim=1).mean()
         if n > 1:
             a, b = torch.triu_indices(n, n, offset=1)
+            if push_radius_px > 0:
+                near = _near_pairs(ids, on, index, n, push_radius_px)[a, b]
+                a, b = a[near], b[near]
+        if n > 1 and a.numel() > 0:
             gap = torch.sqrt(((means[a] - means[b]) ** 2).sum(dim=1) + 1e-12)
             loss = loss + (torch.clamp(2.0 * EMBED_PUSH_MARGIN - gap, min=0.0) ** 2).mean()
         total = total + loss
@@ -425,6 +450,7 @@ def segmenter_loss(
     balance_classes: bool = True,
     center_weight: float = 1.0,
     embed_weight: float = 1.0,
+    embed_push_px: int = 0,
 ) -> tuple[torch.Tensor, LossParts]:
     """The training loss of network output ``raw`` against stacked targets.
 
@@ -435,7 +461,8 @@ def segmenter_loss(
     traded big objects' classes for the small tools'). ``center_weight`` multiplies the
     centre heatmap and offset terms (the centre representation's, which core heads only
     learn on the side); ``embed_weight`` the embedding term (networks with an embedding
-    branch; ``LossParts.embed`` stays unweighted).
+    branch; ``LossParts.embed`` stays unweighted); ``embed_push_px`` is its push radius
+    (:func:`discriminative_loss`'s ``push_radius_px``, 0 = every pair).
     """
     out = split_outputs(spec, raw)
     pixel_w = batch["weight"] if balanced else None
@@ -496,7 +523,7 @@ def segmenter_loss(
         if "instance" not in batch:
             msg = "a network with an embedding branch needs the instance ids in its targets (encode_targets with its spec)"
             raise ValueError(msg)
-        embed_loss = discriminative_loss(out["embed"], batch["instance"])
+        embed_loss = discriminative_loss(out["embed"], batch["instance"], push_radius_px=embed_push_px)
         total = total + embed_weight * embed_loss  # x 1.0 is exact: weight-1 runs keep their bytes
     parts = LossParts(
         total=float(total.detach()),
