@@ -190,7 +190,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.fine_core and args.fine_channels == 0:
         msg = "--fine-core predicts the core in the fine branch: add --fine-channels N (try 8)"
         raise InputError(msg)
+    if args.depth_scale is not None and not 0.001 <= args.depth_scale <= 1.0:
+        msg = f"--depth-scale must be in [0.001, 1] m per unit of the depth channel, got {args.depth_scale}; try 0.1 (the default) or 0.02 for heaps of flat tools"
+        raise InputError(msg)
     spec: ModelSpec | None = ModelSpec(
+        depth_scale_m=0.1 if args.depth_scale is None else args.depth_scale,
         input_width=args.input_width,
         depth_feature=args.depth_feature,
         fine_channels=args.fine_channels,
@@ -206,8 +210,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         # --fine-channels (and --fine-core) grow the init network by a fine branch,
         # --embed-channels by an embedding branch
         spec = None
-        if args.fine_channels or args.embed_channels or args.embed_coords:
+        if args.fine_channels or args.embed_channels or args.embed_coords or args.depth_scale is not None:
             spec = init_checkpoint(args.init).spec
+            if args.depth_scale is not None:
+                spec = dataclasses.replace(spec, depth_scale_m=args.depth_scale)
             if args.fine_channels:
                 spec = dataclasses.replace(spec, fine_channels=args.fine_channels, fine_core=args.fine_core)
             if args.embed_channels:
@@ -553,6 +559,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("plane", "median"),
         default="plane",
         help="depth channel: height above the fitted table plane (default) or median depth minus depth (segmenter-v3)",
+    )
+    p.add_argument(
+        "--depth-scale",
+        type=float,
+        default=None,
+        metavar="M",
+        help="metres of height per unit of the depth channel (default 0.1; heaps of flat tools differ by a few mm: try 0.02); with --init, rescales the init's input weights to match",
     )
     p.add_argument(
         "--fine-channels",

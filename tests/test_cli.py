@@ -200,6 +200,37 @@ def test_train_segmenter_embedding_options(tmp_path: Path, capsys: pytest.Captur
     capsys.readouterr()
     assert main([*args, "--init", str(plain), "--embed-coords", "16", "-o", str(tuned)]) == 2
     assert "has none: add --embed-channels" in capsys.readouterr().err
+    pushed = tmp_path / "pushed.pt"
+    assert main([*args, "--init", str(base), "--embed-push-px", "12", "-o", str(pushed)]) == 0
+    assert load_checkpoint(pushed).meta["options"]["embed_push_px"] == 12
+    assert "embed_push_px" not in load_checkpoint(base).meta["options"]  # off: older runs' bytes
+    capsys.readouterr()
+    assert main([*args, "--init", str(base), "--embed-push-px", "-1", "-o", str(pushed)]) == 2
+    assert "--embed-push-px expects a radius in 0..64" in capsys.readouterr().err
+
+
+def test_train_segmenter_rescales_the_depth_channel(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import torch
+
+    from grasplog.pipeline.learned.weights import load_checkpoint
+
+    base, tuned = tmp_path / "base.pt", tmp_path / "tuned.pt"
+    args = ["train", "segmenter", "--scenes", "2", "--epochs", "1", "--threads", "1"]
+    assert main([*args, "--input-width", "64", "-o", str(base)]) == 0
+    assert load_checkpoint(base).spec.depth_scale_m == 0.1
+    tune = ["--init", str(base), "--depth-scale", "0.02", "--learning-rate", "1e-12"]
+    assert main([*args, *tune, "-o", str(tuned)]) == 0
+    b, t = load_checkpoint(base), load_checkpoint(tuned)
+    assert t.spec.depth_scale_m == 0.02
+    # five times the input on the depth channel, a fifth of its weights: the same network
+    w_base, w_tuned = b.state_dict["stem.0.weight"], t.state_dict["stem.0.weight"]
+    torch.testing.assert_close(w_tuned[:, 3], w_base[:, 3] * 0.2, rtol=0, atol=1e-6)
+    torch.testing.assert_close(w_tuned[:, :3], w_base[:, :3], rtol=0, atol=1e-6)
+    capsys.readouterr()
+    assert main([*args, "--depth-scale", "0", "-o", str(tuned)]) == 2
+    assert "--depth-scale must be in [0.001, 1]" in capsys.readouterr().err
 
 
 def test_train_segmenter_says_what_resume_will_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -619,6 +619,8 @@ def train_segmenter(options: TrainOptions) -> TrainReport:
         state = init.state_dict
         if init.spec.has_embed and _embed_reshaped(init.spec, spec):
             state = {k: v for k, v in state.items() if not k.startswith("embed_head.")}
+        if init.spec.depth_scale_m != spec.depth_scale_m:
+            state = _rescale_depth_input(state, spec.depth_scale_m / init.spec.depth_scale_m)
         missing, unexpected = model.load_state_dict(state, strict=False)
         if unexpected or any(not key.startswith(("fine_", "embed_head.")) for key in missing):
             msg = f"--init {options.init}: its weights do not fit the network (missing {missing}, unexpected {unexpected})"
@@ -887,16 +889,37 @@ def _load_init(options: TrainOptions) -> Checkpoint:
     return checkpoint
 
 
+#: The input convolutions of a :class:`SegmenterNet` (channel 3 is the depth feature).
+_INPUT_CONVS = ("stem.0.weight", "fine_lat.0.weight")
+
+
+def _rescale_depth_input(state: dict[str, Any], factor: float) -> dict[str, Any]:
+    """``state`` with the input convolutions' depth-channel weights multiplied by
+    ``factor`` (the new depth scale over the old): the network computes what it did, up
+    to the clipping of the depth channel, while the depth channel's weights learn at the
+    new scale."""
+    out = dict(state)
+    for key in _INPUT_CONVS:
+        if key in out:
+            weight = out[key].clone()
+            weight[:, 3] *= factor
+            out[key] = weight
+    return out
+
+
 def _grows(base: ModelSpec, spec: ModelSpec) -> bool:
     """Whether ``spec`` is ``base`` with a fine branch added and/or an embedding branch
-    added, reshaped or given other coordinate channels (trained from ``base``'s weights;
-    a reshaped branch starts afresh, new coordinate channels keep the branch's weights)."""
+    added, reshaped or given other coordinate channels, and/or another depth scale
+    (trained from ``base``'s weights; a reshaped branch starts afresh, new coordinate
+    channels keep the branch's weights, a new depth scale rescales the input
+    convolutions' depth weights)."""
     fine = not base.has_fine and spec.has_fine
     embed = spec.has_embed and _embed_reshaped(base, spec)
     coords = spec.has_embed and base.embed_coord_px != spec.embed_coord_px
-    if not (fine or embed or coords):
+    depth = base.depth_scale_m != spec.depth_scale_m
+    if not (fine or embed or coords or depth):
         return False
-    grown, start = spec, base
+    grown, start = spec, dataclasses.replace(base, depth_scale_m=spec.depth_scale_m)
     if fine:
         grown = dataclasses.replace(grown, fine_channels=0, fine_core=False)
     if embed or coords:

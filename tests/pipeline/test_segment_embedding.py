@@ -218,3 +218,47 @@ def test_the_embedding_weight_scales_only_the_embedding_term() -> None:
     four, parts4 = segmenter_loss(SMALL, raw, batch, embed_weight=4.0)
     assert parts4.embed == parts.embed  # logged unweighted
     assert float(four - one) == pytest.approx(3.0 * parts.embed, rel=1e-5)
+
+
+def test_a_local_push_leaves_far_apart_objects_alone() -> None:
+    instance = torch.zeros(1, 20, 40, dtype=torch.int64)
+    instance[0, 2:8, 2:8] = 1
+    instance[0, 2:8, 10:16] = 2  # 2 px from object 1
+    instance[0, 12:18, 32:38] = 3  # 17 px from object 2 (Chebyshev), 25 px from object 1
+    embed = torch.zeros(1, 4, 20, 40)  # one embedding for all: every pushed pair costs (2·δd)²
+    full = (2 * EMBED_PUSH_MARGIN) ** 2
+    assert float(discriminative_loss(embed, instance)) == pytest.approx(full, rel=1e-4)
+    # within 4 px only objects 1 and 2 are pushed; the mean is over the pairs pushed
+    assert float(discriminative_loss(embed, instance, push_radius_px=4)) == pytest.approx(full, rel=1e-4)
+    apart = embed.clone()
+    apart[0, 0, instance[0] >= 2] = 2 * EMBED_PUSH_MARGIN  # 1 apart from 2 and 3, 2 and 3 alike
+    assert float(discriminative_loss(apart, instance, push_radius_px=4)) < 0.01
+    # within 20 px the pairs (1, 2) and (2, 3); every pair: (1, 3) too, apart
+    assert float(discriminative_loss(apart, instance, push_radius_px=20)) == pytest.approx(full / 2, rel=1e-3)
+    assert float(discriminative_loss(apart, instance)) == pytest.approx(full / 3, rel=1e-3)
+    _, parts = segmenter_loss(
+        SMALL, torch.zeros(1, SMALL.out_channels, 20, 40), {**_zero_batch(instance)}, embed_push_px=4
+    )
+    assert parts.embed == pytest.approx(full, rel=1e-4)
+
+
+def _zero_batch(instance: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Targets of an empty scene with ``instance`` as the instance ids (the embedding term only)."""
+    n, h, w = instance.shape
+    targets = encode_targets(SMALL, np.zeros((h, w), np.uint8), {})
+    batch = stack_targets([targets] * n)
+    batch["instance"] = instance
+    return batch
+
+
+def test_a_merge_gap_keeps_far_apart_instances_of_one_region_apart() -> None:
+    ids = _crossing_bars()
+    embed = split_outputs(SMALL, ideal_output(SMALL, encode_targets(SMALL, ids, CLASSES)))["embed"][0].numpy()
+    labels = ids.astype(np.int32).copy()
+    labels[(ids == 1) & (np.arange(80)[None, :] > 32)] = 4  # bar 1 in two pieces, 4 px apart
+    labels[(ids == 1) & (np.arange(80)[None, :] > 60)] = 5  # and a third, 28 px from the first
+    regions = (ids > 0).astype(np.int32)
+    pairs = merge_by_embedding(labels, embed, regions, threshold=1.5)
+    assert list(zip(*(p.tolist() for p in pairs), strict=True)) == [(1, 4), (1, 5), (4, 5)]
+    near = merge_by_embedding(labels, embed, regions, threshold=1.5, max_gap_px=6)
+    assert list(zip(*(p.tolist() for p in near), strict=True)) == [(1, 4), (4, 5)]

@@ -197,6 +197,31 @@ def test_the_stage_names_both_networks_and_runs_deterministically(
     assert all(d.mask.shape == (H, W) for d in odd.segment(obs))
 
 
+def test_the_heap_pass_decodes_with_its_own_keys_or_the_first_pass_s(tmp_path: Path) -> None:
+    first = _weights(tmp_path, "first", SMALL, 0)
+    heap = _weights(tmp_path, "heap", replace(SMALL, embed_channels=4), 1)
+    base = LearnedSegmentConfig(
+        weights=str(first), heap_weights=str(heap), core_threshold=0.3, min_seed_px=3, vote_merge_px=15.0
+    )
+    own = LearnedSegmenter(base, StageContext(threads=1))._heap
+    assert own is not None
+    assert (own.params.core_threshold, own.params.min_seed_px, own.params.vote_merge_px) == (0.5, 4, 0.0)
+    assert own.params.embed_merge_gap_px == 0.0
+    # -1 (what a session recorded before the keys existed replays with): the first pass's
+    legacy = replace(base, heap_core_threshold=-1.0, heap_min_seed_px=-1, heap_vote_merge_px=-1.0)
+    old = LearnedSegmenter(legacy, StageContext(threads=1))._heap
+    assert old is not None
+    assert (old.params.core_threshold, old.params.min_seed_px, old.params.vote_merge_px) == (0.3, 3, 15.0)
+    for bad, key in (
+        ({"heap_core_threshold": 1.0}, "heap_core_threshold"),
+        ({"heap_min_seed_px": 0}, "heap_min_seed_px"),
+        ({"heap_vote_merge_px": -2.0}, "heap_vote_merge_px"),
+        ({"heap_embed_merge_gap_px": -1.0}, "heap_embed_merge_gap_px"),
+    ):
+        with pytest.raises(ConfigError, match=key):
+            replace(base, **bad).validate()  # type: ignore[arg-type]
+
+
 def test_heap_weights_must_fit_the_first_pass(tmp_path: Path) -> None:
     first = _weights(tmp_path, "first", SMALL, 0)
     no_embed = _weights(tmp_path, "plain", SMALL, 1)

@@ -19,6 +19,7 @@ Everything is numpy on the label grid, deterministic, in label order.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -115,9 +116,13 @@ def merge_by_embedding(
     regions: npt.NDArray[np.int32],
     *,
     threshold: float,
+    max_gap_px: int = 0,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Label pairs (lo < hi) of one foreground region (``regions``: h×w region ids) whose
-    mean embeddings lie within ``threshold`` of each other."""
+    mean embeddings lie within ``threshold`` of each other and, with ``max_gap_px`` > 0,
+    whose pixels come within that many label pixels of each other (Chebyshev distance):
+    the pieces of a covered tool lie either side of the tool on top, while two tools far
+    apart in one heap may share an embedding the network never had to tell apart."""
     flat = labels.reshape(-1)
     n = int(flat.max()) if flat.size else 0
     empty = np.zeros(0, np.int64)
@@ -132,4 +137,23 @@ def merge_by_embedding(
     lo, hi = lo + 1, hi + 1
     dist = np.sqrt(((means[lo] - means[hi]) ** 2).sum(axis=1))
     keep = (region[lo] == region[hi]) & (dist < threshold)
-    return lo[keep].astype(np.int64), hi[keep].astype(np.int64)
+    lo, hi = lo[keep].astype(np.int64), hi[keep].astype(np.int64)
+    if max_gap_px > 0 and lo.size:
+        near = np.array(
+            [_within(labels, a, b, max_gap_px) for a, b in zip(lo.tolist(), hi.tolist(), strict=True)], bool
+        )
+        lo, hi = lo[near], hi[near]
+    return lo, hi
+
+
+def _within(labels: npt.NDArray[np.int32], a: int, b: int, gap_px: int) -> bool:
+    """Whether a pixel of label ``b`` lies within ``gap_px`` (Chebyshev) of one of ``a``."""
+    ys, xs = np.nonzero(labels == a)
+    h, w = labels.shape
+    y0, y1 = max(0, int(ys.min()) - gap_px), min(h, int(ys.max()) + gap_px + 1)
+    x0, x1 = max(0, int(xs.min()) - gap_px), min(w, int(xs.max()) + gap_px + 1)
+    window = labels[y0:y1, x0:x1]
+    if not (window == b).any():
+        return False
+    grown = cv2.dilate((window == a).astype(np.uint8), np.ones((2 * gap_px + 1, 2 * gap_px + 1), np.uint8))
+    return bool((grown.astype(bool) & (window == b)).any())

@@ -105,6 +105,8 @@ class DecodeParams:
         embed_merge: With ``core`` and an embedding branch (0 = off), two instances of one
             foreground region whose mean embeddings lie within this distance merge (the
             pieces of a covered tool either side of the tool on top).
+        embed_merge_gap_px: With ``embed_merge``, only instances whose pixels come within
+            this many frame pixels of each other merge (0 = anywhere in the region).
     """
 
     fg_threshold: float = 0.5
@@ -126,6 +128,7 @@ class DecodeParams:
     split_kinds: float = 0.0
     embed_split: float = 0.0
     embed_merge: float = 0.0
+    embed_merge_gap_px: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -297,12 +300,14 @@ def _core_labels(
     kind_map: npt.NDArray[np.int64] | None = None,
     embed: npt.NDArray[np.float32] | None = None,
     embed_min_px: int = 1,
+    embed_gap: int = 0,
 ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float32]]:
     """Instance labels (h×w, 0 = none) grown from core seeds, and each seed's peak core value.
 
     ``vote_merge`` and ``grow_votes`` are in label pixels (see :class:`DecodeParams`);
     ``embed`` (E×h×w) is the embedding ``params.embed_split`` and ``params.embed_merge``
-    group by, ``embed_min_px`` the smallest instance a split makes (label pixels)."""
+    group by, ``embed_min_px`` the smallest instance a split makes and ``embed_gap`` the
+    farthest two instances a merge joins (label pixels, 0 = any)."""
     seeds = ((core > params.core_threshold) & fg_pixels).astype(np.uint8)
     n_cc, cc, area = _seed_components(seeds, kind_map)
     keep = np.zeros(n_cc, np.int32)
@@ -348,7 +353,7 @@ def _core_labels(
         )
     if embed is not None and params.embed_merge > 0:
         lo, hi = merge_by_embedding(
-            labels, embed, np.asarray(regions, np.int32), threshold=params.embed_merge
+            labels, embed, np.asarray(regions, np.int32), threshold=params.embed_merge, max_gap_px=embed_gap
         )
         labels, peak = _merge_pairs(labels, peak, lo, hi)
     return labels, peak[1:]
@@ -597,6 +602,7 @@ def decode_outputs(
             kind_map=kind_map,
             embed=embed,
             embed_min_px=max(1, math.ceil(params.min_area_px * lh * lw / (frame_width * frame_height))),
+            embed_gap=math.ceil(params.embed_merge_gap_px * lw / frame_width),
         )
         return _instances(
             spec,

@@ -108,6 +108,14 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.embed_split of the heap pass."""
     heap_embed_merge: float = 1.0
     """With heap_weights: segment.embed_merge of the heap pass."""
+    heap_embed_merge_gap_px: float = 0.0
+    """With heap_weights and heap_embed_merge: only instances whose pixels come within this many colour-frame pixels of each other merge (0 = anywhere in the heap's region)."""
+    heap_core_threshold: float = field(default=0.5, metadata={ABSENT: -1.0})
+    """With heap_weights: segment.core_threshold of the heap pass (-1 = the first pass's)."""
+    heap_min_seed_px: int = field(default=4, metadata={ABSENT: -1})
+    """With heap_weights: segment.min_seed_px of the heap pass, in its network's output pixels (-1 = the first pass's)."""
+    heap_vote_merge_px: float = field(default=0.0, metadata={ABSENT: -1.0})
+    """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the heap crop is zoomed, so the first pass's 20 px are 2.5 times as many network pixels there, and merge touching small tools)."""
 
     def validate(self) -> None:
         for name in (
@@ -144,6 +152,18 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.heap_embed_split < 0 or self.heap_embed_merge < 0:
             msg = f"segment.heap_embed_split and segment.heap_embed_merge must be >= 0 (0 = off), got {self.heap_embed_split} and {self.heap_embed_merge}"
+            raise ConfigError(msg)
+        if not (self.heap_core_threshold == -1.0 or 0.0 <= self.heap_core_threshold < 1.0):
+            msg = f"segment.heap_core_threshold must be in [0, 1), or -1 for the first pass's, got {self.heap_core_threshold}; try 0.5"
+            raise ConfigError(msg)
+        if not (self.heap_min_seed_px == -1 or self.heap_min_seed_px >= 1):
+            msg = f"segment.heap_min_seed_px must be >= 1 output pixels, or -1 for the first pass's, got {self.heap_min_seed_px}; try 4"
+            raise ConfigError(msg)
+        if not (self.heap_vote_merge_px == -1.0 or self.heap_vote_merge_px >= 0.0):
+            msg = f"segment.heap_vote_merge_px must be >= 0 frame pixels (0 = never), or -1 for the first pass's, got {self.heap_vote_merge_px}; try 0"
+            raise ConfigError(msg)
+        if self.heap_embed_merge_gap_px < 0:
+            msg = f"segment.heap_embed_merge_gap_px must be >= 0 frame pixels (0 = anywhere in the region), got {self.heap_embed_merge_gap_px}; try 16"
             raise ConfigError(msg)
         if self.grow_votes_px < 0:
             msg = f"segment.grow_votes_px must be >= 0 (0 = pixels stay with their nearest seed), got {self.grow_votes_px}"
@@ -302,6 +322,21 @@ class LearnedSegmenter:
                 grouping="core",
                 embed_split=config.heap_embed_split,
                 embed_merge=config.heap_embed_merge,
+                embed_merge_gap_px=config.heap_embed_merge_gap_px,
+                # -1: as the first pass (sessions recorded before these keys existed)
+                core_threshold=(
+                    self._params.core_threshold
+                    if config.heap_core_threshold == -1.0
+                    else config.heap_core_threshold
+                ),
+                min_seed_px=self._params.min_seed_px
+                if config.heap_min_seed_px == -1
+                else config.heap_min_seed_px,
+                vote_merge_px=(
+                    self._params.vote_merge_px
+                    if config.heap_vote_merge_px == -1.0
+                    else config.heap_vote_merge_px
+                ),
             )
             self._heap = _HeapPass(heap_model, heap_spec, heap_params, heap_sha, heap_name)
 
