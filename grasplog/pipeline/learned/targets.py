@@ -392,7 +392,9 @@ def _near_pairs(
     h, w = ids.shape
     onehot = torch.zeros(n, h * w, dtype=torch.float32)
     onehot[index, torch.nonzero(on)[:, 0]] = 1.0
-    grown = F.max_pool2d(onehot.reshape(n, 1, h, w), 2 * radius_px + 1, stride=1, padding=radius_px)
+    k = 2 * radius_px + 1  # a square max, as a row max then a column max (2k, not k², per pixel)
+    rows = F.max_pool2d(onehot.reshape(n, 1, h, w), (1, k), stride=1, padding=(0, radius_px))
+    grown = F.max_pool2d(rows, (k, 1), stride=1, padding=(radius_px, 0))
     touching: torch.Tensor = (grown.reshape(n, -1) @ onehot.T) > 0
     return touching
 
