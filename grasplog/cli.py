@@ -245,6 +245,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         center_weight=args.center_weight,
         embed_weight=args.embed_weight,
         embed_push_px=args.embed_push_px,
+        crop_px=_crop(args.crop),
+        batch_size=args.batch_size,
         presets=_train_presets(args.presets),
         show_progress=True,
         resume=args.resume,
@@ -284,6 +286,20 @@ def _scale_range(text: str | None) -> tuple[float, float]:
         msg = f"--scale-range expects LOW,HIGH (two numbers), got {text!r}; for example 0.75,2.2"
         raise InputError(msg) from None
     return low, high
+
+
+def _crop(text: str | None) -> tuple[int, int]:
+    """The ``--crop W,H`` pair (TrainOptions checks the sizes)."""
+    from grasplog.datasets.training import DEFAULT_CROP_PX
+
+    if text is None:
+        return DEFAULT_CROP_PX
+    try:
+        width, height = (int(p) for p in text.split(","))
+    except ValueError:
+        msg = f"--crop expects W,H (two whole numbers of input pixels), got {text!r}; for example 320,256"
+        raise InputError(msg) from None
+    return width, height
 
 
 def _train_presets(text: str | None) -> tuple[str, ...]:
@@ -631,6 +647,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="W",
         help="weight of the embedding loss (default 1; networks with an embedding branch)",
+    )
+    p.add_argument(
+        "--crop",
+        default=None,
+        metavar="W,H",
+        help="training crop in network input pixels (default 192,160); a zoomed heap needs larger crops to hold whole tools",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=8,
+        help="samples per optimiser step (default 8; halve it with crops of twice the area)",
     )
     p.add_argument(
         "--embed-push-px",

@@ -51,6 +51,7 @@ if TYPE_CHECKING:
     from grasplog.types import CameraMount, Matrix4
 
 __all__ = [
+    "DEFAULT_CROP_PX",
     "EVAL_SEED_BASE",
     "HELD_OUT_BACKGROUNDS",
     "NO_HEIGHT",
@@ -74,6 +75,9 @@ __all__ = [
 ]
 
 #: Scene seeds from here on are reserved for evaluation (never drawn in training).
+#: The training crop (input pixels) unless ``--crop`` says otherwise.
+DEFAULT_CROP_PX: Final = (192, 160)
+
 EVAL_SEED_BASE: Final = 1 << 40
 #: Validation seeds (tuning, fitting the fused classifier) start here: above every seed
 #: the benchmarks evaluate on.
@@ -360,7 +364,7 @@ class TrainOptions:
     class_weights: bool = True
     show_progress: bool = False
     batch_size: int = 8
-    crop_px: tuple[int, int] = (192, 160)
+    crop_px: tuple[int, int] = DEFAULT_CROP_PX
     learning_rate: float = 3e-3
     presets: tuple[str, ...] = TRAIN_PRESETS
     spec: ModelSpec | None = None
@@ -403,6 +407,10 @@ class TrainOptions:
             raise InputError(msg)
         if not 0.0 < self.embed_weight <= 100.0:
             msg = f"--embed-weight expects a weight in (0, 100], got {self.embed_weight}; for example 4"
+            raise InputError(msg)
+        cw, ch = self.crop_px
+        if cw < 32 or ch < 32:
+            msg = f"--crop expects a width and height of at least 32 input pixels, got {cw},{ch}; for example 320,256"
             raise InputError(msg)
         if not 0 <= self.embed_push_px <= 64:
             msg = f"--embed-push-px expects a radius in 0..64 output pixels (0 = push every pair), got {self.embed_push_px}; for example 12"
