@@ -113,7 +113,7 @@ def test_newer_session_is_refused_by_info(tmp_path: Path, capsys: pytest.Capture
     assert "upgrade grasplog" in capsys.readouterr().err
 
 
-def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
+def test_train_segmenter_records_its_recipe(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from grasplog.pipeline.learned.weights import load_checkpoint
 
     out = tmp_path / "seg.pt"
@@ -155,6 +155,16 @@ def test_train_segmenter_records_its_recipe(tmp_path: Path) -> None:
     assert checkpoint.spec.depth_feature == "median"
     assert "instance_weights" not in checkpoint.meta["options"]
     assert "vary_camera" not in checkpoint.meta["options"]
+    assert checkpoint.meta["options"]["crop_px"] == [192, 160]  # the defaults
+    assert checkpoint.meta["options"]["batch_size"] == 8
+    assert main([*args, "--crop", "96,64", "--batch-size", "2", "-o", str(out)]) == 0
+    assert load_checkpoint(out).meta["options"]["crop_px"] == [96, 64]
+    assert load_checkpoint(out).meta["options"]["batch_size"] == 2
+    capsys.readouterr()
+    assert main([*args, "--crop", "96x64", "-o", str(out)]) == 2
+    assert "--crop expects W,H" in capsys.readouterr().err
+    assert main([*args, "--crop", "16,64", "-o", str(out)]) == 2
+    assert "at least 32 input pixels" in capsys.readouterr().err
 
 
 def test_train_segmenter_grows_init_weights_by_a_fine_core(tmp_path: Path) -> None:
