@@ -203,15 +203,15 @@ def test_the_heap_pass_decodes_with_its_own_keys_or_the_first_pass_s(tmp_path: P
     base = LearnedSegmentConfig(
         weights=str(first), heap_weights=str(heap), core_threshold=0.3, min_seed_px=3, vote_merge_px=15.0
     )
-    own = LearnedSegmenter(base, StageContext(threads=1))._heap
+    # by default (-1) the first pass's
+    same = LearnedSegmenter(base, StageContext(threads=1))._heap
+    assert same is not None
+    assert (same.params.core_threshold, same.params.min_seed_px, same.params.vote_merge_px) == (0.3, 3, 15.0)
+    assert same.params.embed_merge_gap_px == 0.0
+    tuned = replace(base, heap_core_threshold=0.5, heap_min_seed_px=4, heap_vote_merge_px=0.0)
+    own = LearnedSegmenter(tuned, StageContext(threads=1))._heap
     assert own is not None
     assert (own.params.core_threshold, own.params.min_seed_px, own.params.vote_merge_px) == (0.5, 4, 0.0)
-    assert own.params.embed_merge_gap_px == 0.0
-    # -1 (what a session recorded before the keys existed replays with): the first pass's
-    legacy = replace(base, heap_core_threshold=-1.0, heap_min_seed_px=-1, heap_vote_merge_px=-1.0)
-    old = LearnedSegmenter(legacy, StageContext(threads=1))._heap
-    assert old is not None
-    assert (old.params.core_threshold, old.params.min_seed_px, old.params.vote_merge_px) == (0.3, 3, 15.0)
     for bad, key in (
         ({"heap_core_threshold": 1.0}, "heap_core_threshold"),
         ({"heap_min_seed_px": 0}, "heap_min_seed_px"),

@@ -110,12 +110,12 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.embed_merge of the heap pass."""
     heap_embed_merge_gap_px: float = 0.0
     """With heap_weights and heap_embed_merge: only instances whose pixels come within this many colour-frame pixels of each other merge (0 = anywhere in the heap's region)."""
-    heap_core_threshold: float = field(default=0.5, metadata={ABSENT: -1.0})
-    """With heap_weights: segment.core_threshold of the heap pass (-1 = the first pass's)."""
-    heap_min_seed_px: int = field(default=4, metadata={ABSENT: -1})
+    heap_core_threshold: float = -1.0
+    """With heap_weights: segment.core_threshold of the heap pass (-1 = the first pass's; 0.5 with heap-v2 scored +0.05 on tools on 50 validation scenes, +0.006 on 100, and -0.055 on the held-out ones: not a default)."""
+    heap_min_seed_px: int = -1
     """With heap_weights: segment.min_seed_px of the heap pass, in its network's output pixels (-1 = the first pass's)."""
-    heap_vote_merge_px: float = field(default=0.0, metadata={ABSENT: -1.0})
-    """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the heap crop is zoomed, so the first pass's 20 px are 2.5 times as many network pixels there, and merge touching small tools)."""
+    heap_vote_merge_px: float = -1.0
+    """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
 
     def validate(self) -> None:
         for name in (
