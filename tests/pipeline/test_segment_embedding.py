@@ -262,3 +262,18 @@ def test_a_merge_gap_keeps_far_apart_instances_of_one_region_apart() -> None:
     assert list(zip(*(p.tolist() for p in pairs), strict=True)) == [(1, 4), (1, 5), (4, 5)]
     near = merge_by_embedding(labels, embed, regions, threshold=1.5, max_gap_px=6)
     assert list(zip(*(p.tolist() for p in near), strict=True)) == [(1, 4), (4, 5)]
+
+
+def test_clustering_stops_when_the_leftovers_cannot_make_a_big_cluster() -> None:
+    from grasplog.pipeline.learned.embedding import _clusters
+
+    x = np.zeros((12, 2), np.float32)
+    x[5:10, 0] = 5.0  # two tight groups of five
+    x[10] = (20.0, 0.0)  # and two strays far from everything
+    x[11] = (0.0, 20.0)
+    order = np.arange(12)
+    one_by_one = _clusters(x, order, 1.0)
+    assert sorted(np.bincount(one_by_one).tolist()) == [1, 1, 5, 5]
+    early = _clusters(x, order, 1.0, min_px=3)
+    assert sorted(np.bincount(early).tolist()) == [2, 5, 5]  # the strays share the last cluster
+    assert (early[:10] == one_by_one[:10]).all()

@@ -30,16 +30,22 @@ _CENTRE_STEPS = 3
 
 
 def _clusters(
-    x: npt.NDArray[np.float32], order: npt.NDArray[np.int64], threshold: float
+    x: npt.NDArray[np.float32], order: npt.NDArray[np.int64], threshold: float, min_px: int = 1
 ) -> npt.NDArray[np.int64]:
     """Cluster index per row of ``x`` (n×E): seeds in ``order``, each cluster the free rows
-    within ``threshold`` of its mean-shifted centre."""
+    within ``threshold`` of its mean-shifted centre. Once fewer than ``min_px`` rows are
+    free, none of them can join a cluster of ``min_px`` or more: they form one last
+    cluster together (the caller sends every cluster under ``min_px`` to the nearest big
+    one, so this changes nothing but the time the noisy leftovers took one by one)."""
     n = x.shape[0]
     cluster = np.full(n, -1, np.int64)
     t2 = np.float32(threshold * threshold)
     k = 0
     free = np.arange(n)  # rows not yet in a cluster, ascending: distances only for them
     for seed in order.tolist():
+        if free.size < min_px:
+            cluster[free] = k
+            break
         if cluster[seed] >= 0:
             continue
         xf = x[free]
@@ -93,7 +99,7 @@ def split_by_embedding(
         if idx.size < 2 * min_px:
             continue
         x = np.ascontiguousarray(e[:, idx].T)
-        cluster = _clusters(x, np.argsort(-core_flat[idx], kind="stable"), threshold)
+        cluster = _clusters(x, np.argsort(-core_flat[idx], kind="stable"), threshold, min_px)
         size = np.bincount(cluster)
         big = np.flatnonzero(size >= min_px)
         if big.size < 2:
