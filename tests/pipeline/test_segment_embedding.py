@@ -217,7 +217,7 @@ def test_the_embedding_weight_scales_only_the_embedding_term() -> None:
     one, parts = segmenter_loss(SMALL, raw, batch)
     four, parts4 = segmenter_loss(SMALL, raw, batch, embed_weight=4.0)
     assert parts4.embed == parts.embed  # logged unweighted
-    assert float(four - one) == pytest.approx(3.0 * parts.embed, rel=1e-5)
+    assert float((four - one).detach()) == pytest.approx(3.0 * parts.embed, rel=1e-5)
 
 
 def test_a_local_push_leaves_far_apart_objects_alone() -> None:
