@@ -435,9 +435,9 @@ def discriminative_loss(
             if push_radius_px > 0:
                 near = _near_pairs(ids, on, index, n, push_radius_px)[a, b]
                 a, b = a[near], b[near]
-        if n > 1 and a.numel() > 0:
-            gap = torch.sqrt(((means[a] - means[b]) ** 2).sum(dim=1) + 1e-12)
-            loss = loss + (torch.clamp(2.0 * EMBED_PUSH_MARGIN - gap, min=0.0) ** 2).mean()
+            if a.numel() > 0:
+                gap = torch.sqrt(((means[a] - means[b]) ** 2).sum(dim=1) + 1e-12)
+                loss = loss + (torch.clamp(2.0 * EMBED_PUSH_MARGIN - gap, min=0.0) ** 2).mean()
         total = total + loss
         used += 1
     return total / max(used, 1)
