@@ -156,7 +156,12 @@ def test_auto_picks_the_table_fitted_with_the_same_heap_pass() -> None:
         shipped_table_for(shipped("segmenter-v10").sha256, shipped("heap-v1").sha256)
         == "shape-confusion-heap-v1"
     )
-    assert tables('segment.heap_weights="heap-v2"')[0][0] == "classify.fused/shape-confusion-heap-v2"
-    assert (
-        load_shape_confusion("shape-confusion-heap-v2").provenance["heap_sha256"] == shipped("heap-v2").sha256
-    )
+    for heap_name in ("heap-v2", "heap-v3"):
+        assert (
+            tables(f'segment.heap_weights="{heap_name}"')[0][0]
+            == f"classify.fused/shape-confusion-{heap_name}"
+        )
+        assert (
+            load_shape_confusion(f"shape-confusion-{heap_name}").provenance["heap_sha256"]
+            == shipped(heap_name).sha256
+        )
