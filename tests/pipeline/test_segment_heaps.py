@@ -261,11 +261,13 @@ def _matched(config: LearnedSegmentConfig, seeds: range) -> tuple[int, int]:
     return found, total
 
 
-@pytest.mark.parametrize(("weights", "more"), [("heap-v1", 8), ("heap-v2", 10), ("heap-v3", 11)])
+@pytest.mark.parametrize(
+    ("weights", "more"), [("heap-v1", 8), ("heap-v2", 10), ("heap-v3", 11), ("heap-v4", 14)]
+)
 def test_the_shipped_heap_weights_find_more_tools_of_a_heap(weights: str, more: int) -> None:
     """The heap pass on three heaps of same-colour tools: the first pass (segmenter-v10)
     matches 6 of their 27 tools one to one at mask IoU >= 0.5, with heap-v1 16, with
-    heap-v2 18, with heap-v3 19."""
+    heap-v2 18, with heap-v3 19, with heap-v4 22."""
     from grasplog.datasets.training import EVAL_SEED_BASE
 
     seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3)
