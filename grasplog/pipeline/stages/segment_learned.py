@@ -95,7 +95,7 @@ class LearnedSegmentConfig:
     embed_merge: float = 0.0
     """With core and weights with an embedding branch (0 = off): two instances of one foreground region whose mean embeddings lie within this distance merge (the pieces of a covered tool either side of the one on top)."""
     heap_weights: str = ""
-    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there when it finds more of them (grasplog.pipeline.learned.heaps; heap-v4, the weights to use: held-out tools 0.075 -> 0.391, isolated 0.953 -> 0.951; heap-v3: 0.363 and 0.952; heap-v2: 0.349 and 0.941; heap-v1: 0.218 and 0.931; off by default: it costs ~50 ms more on a frame with a heap)."""
+    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there when it finds more of them (grasplog.pipeline.learned.heaps; heap-v4, the weights to use: held-out tools 0.075 -> 0.391, isolated 0.953 -> 0.951; heap-v3: 0.363 and 0.952; heap-v2: 0.349 and 0.941; heap-v1: 0.218 and 0.931; off by default: it costs ~35 ms more on a frame with a heap, 95 ms in all on this host)."""
     heap_scale: float = 2.0
     """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
     heap_max_px: int = 256
