@@ -194,7 +194,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         msg = f"--depth-scale must be in [0.001, 1] m per unit of the depth channel, got {args.depth_scale}; try 0.1 (the default) or 0.02 for heaps of flat tools"
         raise InputError(msg)
     spec: ModelSpec | None = ModelSpec(
-        depth_scale_m=0.1 if args.depth_scale is None else args.depth_scale,
+        **({} if args.depth_scale is None else {"depth_scale_m": args.depth_scale}),
         input_width=args.input_width,
         depth_feature=args.depth_feature,
         fine_channels=args.fine_channels,

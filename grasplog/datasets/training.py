@@ -74,10 +74,10 @@ __all__ = [
     "varied_camera_scene_factory",
 ]
 
-#: Scene seeds from here on are reserved for evaluation (never drawn in training).
 #: The training crop (input pixels) unless ``--crop`` says otherwise.
 DEFAULT_CROP_PX: Final = (192, 160)
 
+#: Scene seeds from here on are reserved for evaluation (never drawn in training).
 EVAL_SEED_BASE: Final = 1 << 40
 #: Validation seeds (tuning, fitting the fused classifier) start here: above every seed
 #: the benchmarks evaluate on.
