@@ -155,13 +155,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     if args.what == "fusion":
         return _train_fusion(args)
+    if args.what == "quality":
+        return _train_quality(args)
     import dataclasses
 
     from grasplog.datasets.training import TrainOptions, init_checkpoint, train_segmenter
     from grasplog.pipeline.learned.model import ModelSpec
 
     if args.assignments:
-        msg = "--set applies to `grasplog train fusion`; a segmenter's training options are flags (see `grasplog train --help`)"
+        msg = "--set applies to `grasplog train fusion` and `grasplog train quality`; a segmenter's training options are flags (see `grasplog train --help`)"
         raise InputError(msg)
 
     if args.fine_channels < 0:
@@ -319,6 +321,22 @@ def _train_fusion(args: argparse.Namespace) -> int:
         Path(args.output),
         weights=args.weights,
         scenes=1200 if args.scenes is None else args.scenes,
+        threads=StageContext().threads if args.threads is None else args.threads,
+        assignments=tuple(args.assignments),
+        show_progress=True,
+    )
+    print(report.summary())
+    return EXIT_OK
+
+
+def _train_quality(args: argparse.Namespace) -> int:
+    from grasplog.datasets.quality import fit_quality_model
+    from grasplog.pipeline.registry import StageContext
+
+    report = fit_quality_model(
+        Path(args.output),
+        weights=args.weights,
+        scenes=3000 if args.scenes is None else args.scenes,
         threads=StageContext().threads if args.threads is None else args.threads,
         assignments=tuple(args.assignments),
         show_progress=True,
@@ -532,20 +550,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "what",
-        choices=("segmenter", "fusion"),
-        help="segmenter: the learned segmenter's weights; fusion: the shape-confusion table classify.fused weighs a segmenter's classes against",
+        choices=("segmenter", "fusion", "quality"),
+        help="segmenter: the learned segmenter's weights; fusion: the shape-confusion table classify.fused weighs a segmenter's classes against; quality: the mask-quality model that scores the heap pass's instances (needs --set segment.heap_weights=...)",
     )
     p.add_argument("-o", "--output", required=True)
     p.add_argument(
         "--scenes",
         type=int,
         default=None,
-        help="training scenes (segmenter, default 2000) or validation scenes (fusion, default 1200)",
+        help="training scenes (segmenter, default 2000), validation scenes (fusion, default 1200) or fitting scenes (quality, default 3000)",
     )
     p.add_argument(
         "--weights",
         default=None,
-        help="fusion: the segmenter whose masks are classified (shipped name or file; default: the learned stage's default weights)",
+        help="fusion, quality: the segmenter whose masks are classified or scored (shipped name or file; default: the learned stage's default weights)",
     )
     p.add_argument(
         "--set",
@@ -553,7 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="STAGE.PARAM=VALUE",
-        help="fusion: segment/classify parameter overrides the table is fitted with (recorded in it)",
+        help="fusion, quality: segment/classify parameter overrides the table or model is fitted with (recorded in it)",
     )
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
@@ -561,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads",
         type=int,
         default=None,
-        help="torch threads (segmenter: default 2; fusion: default the pipeline's, 1, as the table's masks must be the pipeline's)",
+        help="torch threads (segmenter: default 2; fusion, quality: default the pipeline's, 1, as the masks must be the pipeline's)",
     )
     p.add_argument(
         "--input-width", type=int, default=512, help="network input width in px (multiple of 32; default 512)"

@@ -55,6 +55,7 @@ __all__ = [
     "EVAL_SEED_BASE",
     "HELD_OUT_BACKGROUNDS",
     "NO_HEIGHT",
+    "QUALITY_SEED_BASE",
     "TRAIN_BACKGROUNDS",
     "TRAIN_PRESETS",
     "VALIDATION_SEED_BASE",
@@ -82,6 +83,10 @@ EVAL_SEED_BASE: Final = 1 << 40
 #: Validation seeds (tuning, fitting the fused classifier) start here: above every seed
 #: the benchmarks evaluate on.
 VALIDATION_SEED_BASE: Final = EVAL_SEED_BASE + 1_000_000
+#: Seeds for fitting the heap pass's mask-quality model start here: above the validation
+#: scenes settings are chosen on (and the fused classifier's table is fitted on), so
+#: that validation figures of a rescored heap pass are not in-sample.
+QUALITY_SEED_BASE: Final = VALIDATION_SEED_BASE + 500_000
 
 #: Table finishes of the synthetic cell used in training; ``cloth`` and ``clutter`` are
 #: held out, so that benchmarks can evaluate on backgrounds never seen in training.

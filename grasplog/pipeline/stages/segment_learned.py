@@ -34,10 +34,12 @@ from grasplog.types import (
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import DecodeParams, RawInstance
     from grasplog.pipeline.learned.model import ModelSpec, SegmenterNet
+    from grasplog.pipeline.learned.quality import MaskQuality
 
 __all__ = [
     "DECODING_KEYS",
     "HEAP_MODEL_PREFIX",
+    "QUALITY_MODEL_PREFIX",
     "LearnedSegmentConfig",
     "LearnedSegmenter",
     "configure_torch",
@@ -116,6 +118,8 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.min_seed_px of the heap pass, in its network's output pixels (-1 = the first pass's)."""
     heap_vote_merge_px: float = -1.0
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
+    heap_quality: str = field(default="auto", metadata={ABSENT: ""})
+    """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4, validation tools AP50 0.491 -> see MODELS.md."""
 
     def validate(self) -> None:
         for name in (
@@ -181,6 +185,8 @@ class LearnedSegmentConfig:
 
 #: ``model_info`` names the heap pass's weights ``segment.learned.heap/<name>``.
 HEAP_MODEL_PREFIX = "segment.learned.heap/"
+#: ... and its mask-quality model ``segment.learned.heap_quality/<name>``.
+QUALITY_MODEL_PREFIX = "segment.learned.heap_quality/"
 
 
 def heap_model(models: tuple[tuple[str, str], ...]) -> tuple[str, str] | None:
@@ -198,6 +204,29 @@ class _HeapPass:
     params: DecodeParams
     sha256: str
     name: str
+    quality: MaskQuality | None = None
+
+
+def _heap_quality(
+    value: str, segmenter_sha256: str, heap_sha256: str, heap_spec: ModelSpec
+) -> MaskQuality | None:
+    """The mask-quality model ``segment.heap_quality`` names for the heap pass, or None."""
+    from grasplog.pipeline.learned.quality import AUTO_QUALITY, load_mask_quality, shipped_quality_for
+
+    if not value:
+        return None
+    if value == AUTO_QUALITY:
+        name = shipped_quality_for(segmenter_sha256, heap_sha256)
+        return None if name is None else load_mask_quality(name)
+    quality = load_mask_quality(value)
+    fitted = (quality.provenance.get("segmenter_sha256"), quality.provenance.get("heap_sha256"))
+    if fitted != (segmenter_sha256, heap_sha256):
+        msg = f'segment.heap_quality {value!r} was fitted for other segment and heap weights than these; fit one for them with `grasplog train quality`, or set segment.heap_quality to "auto" or ""'
+        raise ConfigError(msg)
+    if quality.kinds != heap_spec.kinds:
+        msg = f"segment.heap_quality {value!r} was fitted for a network with other kinds than the heap weights'; fit one for them with `grasplog train quality`"
+        raise ConfigError(msg)
+    return quality
 
 
 def configure_torch(context: StageContext) -> None:
@@ -338,7 +367,8 @@ class LearnedSegmenter:
                     else config.heap_vote_merge_px
                 ),
             )
-            self._heap = _HeapPass(heap_model, heap_spec, heap_params, heap_sha, heap_name)
+            quality = _heap_quality(config.heap_quality, self._sha256, heap_sha, heap_spec)
+            self._heap = _HeapPass(heap_model, heap_spec, heap_params, heap_sha, heap_name, quality)
 
     @property
     def network(self) -> SegmenterNet:
@@ -355,6 +385,8 @@ class LearnedSegmenter:
         info: tuple[tuple[str, str], ...] = ((f"segment.learned/{self._model_name}", self._sha256),)
         if self._heap is not None:
             info += ((f"{HEAP_MODEL_PREFIX}{self._heap.name}", self._heap.sha256),)
+            if self._heap.quality is not None:
+                info += ((f"{QUALITY_MODEL_PREFIX}{self._heap.quality.name}", self._heap.quality.sha256),)
         return info
 
     def forward_raw(self, observation: Observation) -> Any:
@@ -389,13 +421,19 @@ class LearnedSegmenter:
         observation: Observation,
         instances: list[RawInstance],
         height_m: npt.NDArray[np.float32] | None,
+        collect: list[tuple[RawInstance, npt.NDArray[np.float64]]] | None = None,
     ) -> list[RawInstance]:
         """``instances`` with each heap of small tools segmented again by the heap weights
-        on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`)."""
+        on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`),
+        scored by the heap pass's mask-quality model when it has one. ``collect`` gets
+        the heap pass's instances that replace the first pass's, with their features."""
         import torch
 
         from grasplog.pipeline.learned.heaps import find_heaps, replace_heaps, shifted
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
+        from grasplog.pipeline.learned.quality import instance_features
+
+        features: list[npt.NDArray[np.float64]] = []
 
         heap_pass = self._heap
         assert heap_pass is not None
@@ -443,8 +481,35 @@ class LearnedSegmenter:
             found = decode_outputs(
                 heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
             )
+            if collect is not None:
+                features.extend(instance_features(inst, heap_pass.spec.kinds) for inst in found)
+            if heap_pass.quality is not None:
+                found = heap_pass.quality.rescore(found)
             zoomed.append(shifted(found, heap.box, color.width, color.height))
-        return replace_heaps(instances, heaps, zoomed)
+        out = replace_heaps(instances, heaps, zoomed)
+        if collect is not None:
+            kept = {id(inst.mask) for inst in out}
+            pairs = zip((inst for found in zoomed for inst in found), features, strict=True)
+            collect.extend((inst, f) for inst, f in pairs if id(inst.mask) in kept)
+        return out
+
+    def heap_instances(self, observation: Observation) -> list[tuple[RawInstance, npt.NDArray[np.float64]]]:
+        """The heap pass's instances that replace the first pass's in this observation (frame
+        coordinates, before the score threshold and the depth filters), each with its
+        mask-quality features (:func:`~grasplog.pipeline.learned.quality.instance_features`):
+        what ``grasplog train quality`` fits on. Empty without a heap pass."""
+        from grasplog.pipeline.learned.inference import decode_outputs
+
+        if self._heap is None:
+            return []
+        raw, height_m = self._forward(observation)
+        color = observation.color
+        instances = decode_outputs(
+            self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
+        )
+        collected: list[tuple[RawInstance, npt.NDArray[np.float64]]] = []
+        self._heap_pass(observation, instances, height_m, collect=collected)
+        return collected
 
     def segment(self, observation: Observation) -> DetectionArray:
         """Instances of the observation, highest score first, ids 1..N."""

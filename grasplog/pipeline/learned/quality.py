@@ -1,0 +1,321 @@
+"""The heap pass's mask-quality model: how likely each of its instances is a whole object.
+
+The heap pass scores an instance as the learned segmenter does (mean foreground × peak
+core × class probability), and those scores rank its masks poorly: on 100 validation
+tools scenes with heap-v4, ranking the same masks by their true IoU would raise the
+class-agnostic AP50 from 0.53 to 0.67. Most of the masks it gets wrong are two tools
+merged, or a piece of one, and both show in the mask's shape: a merged pair of screws
+is twice a screw's area for its predicted kind, less convex, with two holes where a nut
+has one.
+
+:class:`MaskQuality` is a logistic model over such features of one instance
+(:data:`BASE_FEATURES`, and per predicted kind its area, squared log area and
+elongation), fitted by ``grasplog train quality`` on the heap pass's own instances on
+scenes the benchmarks never evaluate on; its output, ``P(mask IoU >= 0.5 with an
+object)``, times the instance's class probability becomes its score. A model is a JSON file with its provenance:
+the segmenter and heap weights it was fitted for and the command. No torch here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from grasplog.errors import ModelError
+
+if TYPE_CHECKING:
+    from grasplog.pipeline.learned.inference import RawInstance
+
+__all__ = [
+    "AUTO_QUALITY",
+    "BASE_FEATURES",
+    "FORMAT",
+    "MaskQuality",
+    "feature_names",
+    "fit_logistic",
+    "instance_features",
+    "load_mask_quality",
+    "save_mask_quality",
+    "shipped_quality_for",
+]
+
+FORMAT: Final = "grasplog-mask-quality"
+FORMAT_VERSION: Final = 1
+#: ``segment.heap_quality`` value that picks the shipped model fitted for the weights in use.
+AUTO_QUALITY: Final = "auto"
+#: Shipped models are ``grasplog/models/<PREFIX><name>.json``.
+SHIPPED_PREFIX: Final = "mask-quality-"
+
+#: Features of every instance, whatever its kind (see :func:`instance_features`).
+BASE_FEATURES: Final[tuple[str, ...]] = (
+    "bias",
+    "log_score",
+    "class_prob",
+    "kind_prob",
+    "log_area",
+    "solidity",
+    "extent",
+    "elongation",
+    "fragmented",
+    "largest_part",
+    "holes",
+)
+#: Per predicted kind: its indicator and these, multiplied by it.
+_PER_KIND: Final[tuple[str, ...]] = ("", "*log_area", "*log_area^2", "*elongation")
+#: A hole smaller than this (pixels) is noise in the mask, not a nut's or washer's hole.
+_MIN_HOLE_PX: Final = 4
+#: Holes counted at most (a merged heap of washers has many; more tell no more).
+_MAX_HOLES: Final = 3
+
+
+def feature_names(kinds: Sequence[str]) -> tuple[str, ...]:
+    """Names of the features :func:`instance_features` computes for a network's ``kinds``."""
+    return BASE_FEATURES + tuple(f"kind:{k}{suffix}" for suffix in _PER_KIND for k in kinds)
+
+
+def instance_features(inst: RawInstance, kinds: Sequence[str]) -> npt.NDArray[np.float64]:
+    """The features of one decoded instance (:func:`feature_names` order).
+
+    - ``log_score``, ``class_prob``, ``kind_prob``: what the network said (its score,
+      floored at 1e-4, and its top subcategory and kind probabilities);
+    - ``log_area``: the mask's pixels (frame pixels of the crop the instance was decoded on);
+    - ``solidity``: area over the convex hull's (in pixels); ``extent``: area over the box's;
+    - ``elongation``: half the log ratio of the mask's principal second moments;
+    - ``fragmented``: 1 when the mask is two or more pieces; ``largest_part``: the
+      largest piece's share of the area;
+    - ``holes``: holes of at least 4 pixels, at most 3 (a nut or washer has one);
+    - per kind: 1 for the predicted kind, and log area, its square and elongation for it.
+    """
+    x0, y0, x1, y1 = inst.bbox_px
+    crop = np.ascontiguousarray(inst.mask[y0:y1, x0:x1], dtype=np.uint8)
+    area = int(crop.sum())
+    log_area = math.log(max(area, 1))
+    contours, hierarchy = cv2.findContours(crop, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    outer: list[npt.NDArray[Any]] = []
+    holes = 0
+    if hierarchy is not None:
+        for contour, (_, _, _, parent) in zip(contours, hierarchy[0], strict=True):
+            if parent < 0:
+                outer.append(contour)
+            elif cv2.contourArea(contour) >= _MIN_HOLE_PX:
+                holes += 1
+    # the hull's pixels, not its polygon's area: a bar 4 pixels wide has a hull polygon
+    # through its pixel centres 3 pixels wide
+    hull_px = area
+    if outer:
+        canvas = np.zeros_like(crop)
+        cv2.fillConvexPoly(canvas, cv2.convexHull(np.concatenate(outer)), 1)
+        hull_px = max(int(canvas.sum()), area)
+    solidity = area / max(hull_px, 1)
+    extent = area / max((x1 - x0) * (y1 - y0), 1)
+    ys, xs = np.nonzero(crop)
+    if area > 2:
+        cov = np.cov(np.stack([xs, ys]).astype(np.float64))
+        low, high = np.linalg.eigvalsh(cov)
+        elongation = 0.5 * math.log((max(high, 0.0) + 1e-3) / (max(low, 0.0) + 1e-3))
+    else:
+        elongation = 0.0
+    n_parts, _, stats, _ = cv2.connectedComponentsWithStats(crop, connectivity=8)
+    largest = float(stats[1:, cv2.CC_STAT_AREA].max()) / area if n_parts > 1 and area else 1.0
+    base = np.array(
+        [
+            1.0,
+            math.log(max(inst.score, 1e-4)),
+            inst.subcategory_prob,
+            inst.kind_prob,
+            log_area,
+            solidity,
+            extent,
+            elongation,
+            float(n_parts - 1 > 1),
+            largest,
+            float(min(holes, _MAX_HOLES)),
+        ],
+        np.float64,
+    )
+    one_hot = np.zeros(len(kinds), np.float64)
+    one_hot[inst.kind_index] = 1.0
+    return np.concatenate([base, one_hot, one_hot * log_area, one_hot * log_area**2, one_hot * elongation])
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MaskQuality:
+    """A loaded mask-quality model.
+
+    Attributes:
+        name: The file's stem (a shipped model's name).
+        kinds: The object kinds of the network it was fitted for (its kind head's order).
+        mean, scale: Standardisation of each feature (bias: 0 and 1).
+        weights: Logistic weights on the standardised features.
+        sha256: The file's sha256.
+        provenance: The weights it was fitted for, the scenes and the command.
+    """
+
+    name: str
+    kinds: tuple[str, ...]
+    mean: npt.NDArray[np.float64]
+    scale: npt.NDArray[np.float64]
+    weights: npt.NDArray[np.float64]
+    sha256: str
+    provenance: Mapping[str, Any]
+
+    def probability(self, features: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """``P(mask IoU >= 0.5)`` for each row of ``features`` (n × features)."""
+        z = ((features - self.mean) / self.scale) @ self.weights
+        return np.asarray(1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0))), np.float64)
+
+    def rescore(self, instances: Sequence[RawInstance]) -> list[RawInstance]:
+        """``instances`` scored as this model's probability times their class
+        probability, as the first pass scores seed strength times class confidence (on
+        validation scenes with heap-v4 the product ranks better than the probability
+        alone: tools 0.558 against 0.554, isolated 0.952 against 0.940)."""
+        if not instances:
+            return []
+        features = np.stack([instance_features(inst, self.kinds) for inst in instances])
+        return [
+            replace(inst, score=float(p) * inst.subcategory_prob)
+            for inst, p in zip(instances, self.probability(features).tolist(), strict=True)
+        ]
+
+
+def fit_logistic(
+    features: npt.NDArray[np.float64], targets: npt.NDArray[np.float64], *, l2: float = 1e-3
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(mean, scale, weights) of an L2-regularised logistic regression (Newton steps, no
+    randomness). The first column is the bias (left unstandardised and unpenalised);
+    ``l2`` is per sample, so its strength does not change with the number of rows."""
+    n, d = features.shape
+    if n == 0:
+        msg = "fit_logistic needs at least one row of features"
+        raise ModelError(msg)
+    mean = features.mean(axis=0)
+    scale = features.std(axis=0)
+    scale[scale < 1e-9] = 1.0
+    mean[0], scale[0] = 0.0, 1.0
+    z = (features - mean) / scale
+    penalty = np.full(d, l2 * n)
+    penalty[0] = 0.0
+    w = np.zeros(d)
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-np.clip(z @ w, -40.0, 40.0)))
+        grad = z.T @ (p - targets) + penalty * w
+        hess = (z * (p * (1.0 - p))[:, None]).T @ z + np.diag(penalty) + 1e-9 * np.eye(d)
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if float(np.abs(step).max()) < 1e-10:
+            break
+    return mean, scale, w
+
+
+def save_mask_quality(
+    path: Path,
+    *,
+    kinds: Sequence[str],
+    mean: npt.NDArray[np.float64],
+    scale: npt.NDArray[np.float64],
+    weights: npt.NDArray[np.float64],
+    provenance: Mapping[str, Any],
+) -> str:
+    """Write a model; returns the file's sha256."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "target": "P(mask IoU >= 0.5 with a ground-truth object)",
+        "kinds": list(kinds),
+        "features": list(feature_names(kinds)),
+        "mean": [float(v) for v in mean],
+        "scale": [float(v) for v in scale],
+        "weights": [float(v) for v in weights],
+        "provenance": dict(provenance),
+    }
+    data = (json.dumps(payload, indent=1, sort_keys=True) + "\n").encode("utf-8")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def _shipped_path(name: str) -> Path | None:
+    candidate = resources.files("grasplog.models").joinpath(f"{name}.json")
+    return Path(str(candidate)) if name.startswith(SHIPPED_PREFIX) and candidate.is_file() else None
+
+
+def shipped_quality_for(segmenter_sha256: str, heap_sha256: str) -> str | None:
+    """The name of the shipped model fitted for these segmenter and heap weights, or None."""
+    folder = resources.files("grasplog.models")
+    names = sorted(
+        entry.name[: -len(".json")]
+        for entry in folder.iterdir()
+        if entry.name.startswith(SHIPPED_PREFIX) and entry.name.endswith(".json")
+    )
+    for name in names:
+        provenance = load_mask_quality(name).provenance
+        if (provenance.get("segmenter_sha256"), provenance.get("heap_sha256")) == (
+            segmenter_sha256,
+            heap_sha256,
+        ):
+            return name
+    return None
+
+
+def load_mask_quality(name_or_path: str) -> MaskQuality:
+    """A shipped model by name (``grasplog/models/mask-quality-*.json``) or a model file."""
+    path = _shipped_path(name_or_path) if "/" not in name_or_path else None
+    if path is None:
+        path = Path(name_or_path).expanduser()
+    fix = "fit one with `grasplog train quality --set segment.heap_weights=... -o quality.json`"
+    if not path.is_file():
+        msg = f"segment.heap_quality {name_or_path!r} is neither a shipped model (grasplog/models/{SHIPPED_PREFIX}*.json) nor a file; {fix}"
+        raise ModelError(msg)
+    data = path.read_bytes()
+    try:
+        payload = json.loads(data)
+    except json.JSONDecodeError as err:
+        msg = f"{path} is not a mask-quality model (invalid JSON: {err}); {fix}"
+        raise ModelError(msg) from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        msg = f"{path} is not a mask-quality model (expected format {FORMAT!r}); {fix}"
+        raise ModelError(msg)
+    if payload.get("format_version") != FORMAT_VERSION:
+        msg = f"{path} was written by another grasplog version (format {payload.get('format_version')}, expected {FORMAT_VERSION}); {fix}"
+        raise ModelError(msg)
+    kinds = payload.get("kinds")
+    if not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds) or not kinds:
+        msg = f"{path}: kinds must be a list of the network's kind names; {fix}"
+        raise ModelError(msg)
+    names = feature_names(kinds)
+    if payload.get("features") != list(names):
+        msg = f"{path}: its features are not the {len(names)} this grasplog computes; {fix}"
+        raise ModelError(msg)
+    arrays = []
+    for key in ("mean", "scale", "weights"):
+        values = payload.get(key)
+        if (
+            not isinstance(values, list)
+            or len(values) != len(names)
+            or not all(isinstance(v, int | float) and math.isfinite(v) for v in values)
+        ):
+            msg = f"{path}: {key} must be {len(names)} finite numbers, one per feature; {fix}"
+            raise ModelError(msg)
+        arrays.append(np.asarray(values, np.float64))
+    if np.any(arrays[1] <= 0):
+        msg = f"{path}: scale must be positive; {fix}"
+        raise ModelError(msg)
+    return MaskQuality(
+        name=path.stem,
+        kinds=tuple(kinds),
+        mean=arrays[0],
+        scale=arrays[1],
+        weights=arrays[2],
+        sha256=hashlib.sha256(data).hexdigest(),
+        provenance=payload.get("provenance", {}),
+    )

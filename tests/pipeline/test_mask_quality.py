@@ -1,0 +1,196 @@
+"""The heap pass's mask-quality model: features, the fit, the file, and the stage using it."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grasplog.errors import ConfigError, ModelError
+from grasplog.pipeline.learned.inference import RawInstance
+from grasplog.pipeline.learned.quality import (
+    BASE_FEATURES,
+    feature_names,
+    fit_logistic,
+    instance_features,
+    load_mask_quality,
+    save_mask_quality,
+    shipped_quality_for,
+)
+from grasplog.pipeline.learned.weights import sha256_file, shipped
+from grasplog.pipeline.registry import StageContext
+from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+
+KINDS = ("nut", "screw", "wrench")
+
+
+def _inst(mask: np.ndarray, kind: str = "nut", score: float = 0.5) -> RawInstance:
+    ys, xs = np.nonzero(mask)
+    return RawInstance(
+        mask=mask,
+        bbox_px=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
+        score=score,
+        subcategory_index=0,
+        subcategory_prob=0.8,
+        kind_index=KINDS.index(kind),
+        kind_prob=0.7,
+    )
+
+
+def _feature(values: np.ndarray, name: str, kinds: tuple[str, ...] = KINDS) -> float:
+    return float(values[feature_names(kinds).index(name)])
+
+
+def test_features_tell_a_whole_nut_from_two_merged_and_a_piece() -> None:
+    ring = np.zeros((60, 80), bool)
+    ring[10:30, 10:30] = True
+    ring[16:24, 16:24] = False  # the nut's hole
+    two = ring.copy()
+    two[10:30, 40:60] = ring[10:30, 10:30]  # a second nut beside it, apart
+    bar = np.zeros((60, 80), bool)
+    bar[20:24, 5:65] = True
+    one, pair, long_ = (
+        instance_features(_inst(ring), KINDS),
+        instance_features(_inst(two), KINDS),
+        instance_features(_inst(bar, "screw", 0.2), KINDS),
+    )
+    assert one.shape == (len(feature_names(KINDS)),) == (len(BASE_FEATURES) + 4 * len(KINDS),)
+    assert _feature(one, "holes") == 1.0
+    assert _feature(pair, "holes") == 2.0
+    assert _feature(one, "fragmented") == 0.0
+    assert _feature(pair, "fragmented") == 1.0
+    assert _feature(pair, "largest_part") == pytest.approx(0.5)
+    assert _feature(one, "log_area") == pytest.approx(np.log(20 * 20 - 8 * 8))
+    assert _feature(pair, "solidity") < 0.75 < _feature(one, "solidity")
+    assert _feature(long_, "solidity") == pytest.approx(1.0, abs=0.05)
+    assert _feature(long_, "elongation") > 2.0 > _feature(one, "elongation")
+    assert _feature(long_, "log_score") == pytest.approx(np.log(0.2))
+    # per kind: only the predicted kind's columns are set
+    assert _feature(long_, "kind:screw") == 1.0
+    assert _feature(long_, "kind:nut") == _feature(long_, "kind:nut*log_area") == 0.0
+    assert _feature(long_, "kind:screw*log_area^2") == pytest.approx(_feature(long_, "log_area") ** 2)
+
+
+def test_the_fit_ranks_by_what_separates_the_rows_and_is_repeatable() -> None:
+    rng = np.random.default_rng(3)
+    n = 400
+    good = rng.random(n) < 0.5
+    x = np.column_stack([np.ones(n), rng.normal(size=n) + 2.0 * good, rng.normal(size=n)])
+    mean, scale, w = fit_logistic(x, good.astype(float))
+    again = fit_logistic(x, good.astype(float))
+    assert all(np.array_equal(a, b) for a, b in zip((mean, scale, w), again, strict=True))
+    assert (mean[0], scale[0]) == (0.0, 1.0)  # the bias column is left as it is
+    assert w[1] > 1.0
+    assert abs(w[2]) < 0.3 * w[1]  # the noise column weighs little
+    # with nothing to tell the rows apart, the probability is the share of positives
+    const = np.ones((10, 1))
+    _, _, w0 = fit_logistic(const, np.array([1.0] * 3 + [0.0] * 7))
+    assert 1 / (1 + np.exp(-w0[0])) == pytest.approx(0.3, abs=1e-6)
+    with pytest.raises(ModelError, match="at least one row"):
+        fit_logistic(np.zeros((0, 3)), np.zeros(0))
+
+
+def _model(tmp_path: Path, kinds: tuple[str, ...], provenance: dict[str, object]) -> Path:
+    d = len(feature_names(kinds))
+    w = np.zeros(d)
+    w[feature_names(kinds).index("log_area")] = 2.0  # the larger, the likelier
+    path = tmp_path / "mask-quality-test.json"
+    save_mask_quality(path, kinds=kinds, mean=np.zeros(d), scale=np.ones(d), weights=w, provenance=provenance)
+    return path
+
+
+def test_a_model_file_round_trips_and_rescores(tmp_path: Path) -> None:
+    path = _model(tmp_path, KINDS, {"note": "test"})
+    model = load_mask_quality(str(path))
+    assert model.sha256 == sha256_file(path)
+    assert model.kinds == KINDS
+    small, large = np.zeros((40, 40), bool), np.zeros((40, 40), bool)
+    small[5:7, 5:7] = True
+    large[5:25, 5:25] = True
+    out = model.rescore([_inst(small, score=0.9), _inst(large, score=0.1)])
+    # the model's probability times the class probability (0.8)
+    assert out[1].score == pytest.approx(0.8, abs=1e-3)
+    assert out[1].mask is large  # only the score changes
+    assert out[0].score == pytest.approx(0.8 / (1 + np.exp(-2.0 * np.log(4))))
+    assert model.rescore([]) == []
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        ({"format": "other"}, "not a mask-quality model"),
+        ({"format_version": 99}, "another grasplog version"),
+        ({"features": ["bias"]}, "features are not"),
+        ({"weights": [1.0]}, "weights must be"),
+        ({"scale": None}, "scale must be"),
+    ],
+)
+def test_a_bad_model_file_says_what_is_wrong(tmp_path: Path, edit: dict[str, object], expected: str) -> None:
+    path = _model(tmp_path, KINDS, {})
+    payload = json.loads(path.read_text())
+    payload.update(edit)
+    path.write_text(json.dumps(payload))
+    with pytest.raises(ModelError, match=expected):
+        load_mask_quality(str(path))
+    with pytest.raises(ModelError, match="neither a shipped model"):
+        load_mask_quality(str(tmp_path / "missing.json"))
+
+
+def test_the_shipped_model_goes_with_heap_v4_and_is_named_in_the_session() -> None:
+    first, heap = shipped("segmenter-v10").sha256, shipped("heap-v4").sha256
+    name = shipped_quality_for(first, heap)
+    assert name == "mask-quality-heap-v4"
+    model = load_mask_quality(name)
+    assert model.provenance["heap_sha256"] == heap
+    assert "grasplog train quality" in model.provenance["command"]
+    assert shipped_quality_for(first, shipped("heap-v3").sha256) is None
+    seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights="heap-v4"), StageContext(threads=1))
+    assert seg.model_info()[-1] == (f"segment.learned.heap_quality/{name}", model.sha256)
+    off = LearnedSegmenter(
+        LearnedSegmentConfig(heap_weights="heap-v4", heap_quality=""), StageContext(threads=1)
+    )
+    assert len(off.model_info()) == 2
+    # a model fitted for other weights is refused, with what to do
+    with pytest.raises(ConfigError, match="fitted for other segment and heap weights"):
+        LearnedSegmenter(
+            LearnedSegmentConfig(heap_weights="heap-v3", heap_quality=name), StageContext(threads=1)
+        )
+
+
+def test_the_stage_scores_heap_instances_with_the_model(tmp_path: Path) -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+
+    obs = make_scene(seed=EVAL_SEED_BASE, preset="tools").observation
+    config = LearnedSegmentConfig(heap_weights="heap-v4", heap_quality="", score_threshold=0.0)
+    plain = LearnedSegmenter(config, StageContext(threads=1))
+    rows = plain.heap_instances(obs)
+    assert len(rows) >= 5  # a heap split into several tools
+    assert all(f.shape == (len(feature_names(plain.spec.kinds)),) for _, f in rows)
+    fitted_for = {
+        "segmenter_sha256": shipped("segmenter-v10").sha256,
+        "heap_sha256": shipped("heap-v4").sha256,
+    }
+    model_path = _model(tmp_path, plain.spec.kinds, fitted_for)
+    model = load_mask_quality(str(model_path))
+    scored = LearnedSegmenter(replace(config, heap_quality=str(model_path)), StageContext(threads=1))
+    assert scored.model_info()[-1] == ("segment.learned.heap_quality/mask-quality-test", model.sha256)
+    # the same instances, each scored by the model from the network's features
+    again = scored.heap_instances(obs)
+    assert [inst.bbox_px for inst, _ in again] == [inst.bbox_px for inst, _ in rows]
+    expected = model.probability(np.stack([f for _, f in rows])) * [inst.subcategory_prob for inst, _ in rows]
+    assert [inst.score for inst, _ in again] == pytest.approx(expected.tolist())
+    assert [inst.score for inst, _ in rows] != pytest.approx(expected.tolist())
+    # the detections: the model's scores for the heap pass's, the network's for the rest
+    heap_boxes = {inst.bbox_px for inst, _ in rows}
+    plain_scores = {d.bbox_px: d.score for d in plain.segment(obs)}
+    by_model = {inst.bbox_px: inst.score for inst, _ in again}
+    for det in scored.segment(obs):
+        want = by_model[det.bbox_px] if det.bbox_px in heap_boxes else plain_scores[det.bbox_px]
+        assert det.score == pytest.approx(want)
+    other = _model(tmp_path, KINDS, fitted_for)
+    with pytest.raises(ConfigError, match="other kinds"):
+        LearnedSegmenter(replace(config, heap_quality=str(other)), StageContext(threads=1))
