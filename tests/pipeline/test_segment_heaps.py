@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline.learned.heaps import HEAP_KINDS, find_heaps, replace_heaps, shifted
+from grasplog.pipeline.learned.heaps import HEAP_KINDS, find_heaps, pool_looks, replace_heaps, shifted
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.model import DEFAULT_KINDS, ModelSpec, build_model
 from grasplog.pipeline.learned.weights import save_checkpoint, sha256_file
@@ -125,6 +125,27 @@ def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_d
     assert kept == sorted(first, key=lambda i: -i.score)
 
 
+def test_two_looks_pool_the_best_scoring_and_drop_what_lies_in_them() -> None:
+    pair = _inst((10, 10, 50, 20), "screw", 0.5)  # one look: two screws merged
+    left, right = _inst((10, 10, 29, 20), "screw", 0.7), _inst((31, 10, 50, 20), "screw", 0.6)
+    apart = _inst((100, 100, 110, 110), "nut", 0.2)
+    again = _inst((100, 100, 111, 111), "nut", 0.2)  # the other look's nut, a tie
+    pooled = pool_looks([[(pair, "a"), (apart, "a")], [(left, "b"), (right, "b"), (again, "b")]])
+    # the two screws outscore the pair they lie in; of the two nuts the first look's stays
+    assert [(inst.bbox_px, tag) for inst, tag in pooled] == [
+        (left.bbox_px, "b"),
+        (right.bbox_px, "b"),
+        (apart.bbox_px, "a"),
+    ]
+    # the merged pair scoring higher wins over both halves instead
+    better = replace(pair, score=0.9)
+    assert [inst for inst, _ in pool_looks([[(better, 0)], [(left, 1), (right, 1)]])] == [better]
+    # a small overlap (a tool crossing another) keeps both
+    cross = _inst((26, 0, 34, 30), "hex_key", 0.65)
+    assert len(pool_looks([[(left, 0), (cross, 0)]])) == 2
+    assert pool_looks([]) == []
+
+
 def _weights(tmp_path: Path, name: str, spec: ModelSpec, seed: int, *, everything: bool = False) -> Path:
     """Freshly initialised weights; ``everything``: foreground and core everywhere (the
     frame decodes as objects whatever it shows)."""
@@ -195,6 +216,13 @@ def test_the_stage_names_both_networks_and_runs_deterministically(
     # a scale whose crops do not zoom to multiples of 32 by themselves still runs
     odd = LearnedSegmenter(replace(config, heap_scale=2.4), StageContext(threads=1))
     assert all(d.mask.shape == (H, W) for d in odd.segment(obs))
+    # and so does a second look at another scale, as deterministically
+    two = LearnedSegmenter(replace(config, heap_second_scale=2.4), StageContext(threads=1))
+    first_look, second_look = two.segment(obs), two.segment(obs)
+    assert [d.score for d in first_look] == [d.score for d in second_look]
+    assert all(np.array_equal(a.mask, b.mask) for a, b in zip(first_look, second_look, strict=True))
+    with pytest.raises(ConfigError, match="heap_second_scale"):
+        replace(config, heap_second_scale=0.2).validate()
 
 
 def test_the_heap_pass_decodes_with_its_own_keys_or_the_first_pass_s(tmp_path: Path) -> None:
@@ -262,16 +290,26 @@ def _matched(config: LearnedSegmentConfig, seeds: range) -> tuple[int, int]:
 
 
 @pytest.mark.parametrize(
-    ("weights", "more"), [("heap-v1", 8), ("heap-v2", 10), ("heap-v3", 11), ("heap-v4", 14)]
+    ("weights", "second_scale", "more"),
+    [
+        ("heap-v1", 0.0, 8),
+        ("heap-v2", 0.0, 10),
+        ("heap-v3", 0.0, 11),
+        ("heap-v4", 0.0, 14),
+        ("heap-v4", 2.5, 14),
+    ],
 )
-def test_the_shipped_heap_weights_find_more_tools_of_a_heap(weights: str, more: int) -> None:
+def test_the_shipped_heap_weights_find_more_tools_of_a_heap(
+    weights: str, second_scale: float, more: int
+) -> None:
     """The heap pass on three heaps of same-colour tools: the first pass (segmenter-v10)
     matches 6 of their 27 tools one to one at mask IoU >= 0.5, with heap-v1 16, with
-    heap-v2 18, with heap-v3 19, with heap-v4 22."""
+    heap-v2 18, with heap-v3 19, with heap-v4 22 (scored by mask-quality-heap-v4, as
+    auto picks it, or not), with heap-v4 and a second look at 2.5 21."""
     from grasplog.datasets.training import EVAL_SEED_BASE
 
     seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3)
     first, total = _matched(LearnedSegmentConfig(), seeds)
-    heap, _ = _matched(LearnedSegmentConfig(heap_weights=weights), seeds)
+    heap, _ = _matched(LearnedSegmentConfig(heap_weights=weights, heap_second_scale=second_scale), seeds)
     assert total == 27
     assert heap >= first + more

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -25,7 +26,9 @@ import numpy.typing as npt
 
 from grasplog.pipeline.learned.inference import RawInstance
 
-__all__ = ["HEAP_KINDS", "Heap", "find_heaps", "replace_heaps", "shifted"]
+__all__ = ["HEAP_KINDS", "LOOK_OVERLAP", "Heap", "find_heaps", "pool_looks", "replace_heaps", "shifted"]
+
+T = TypeVar("T")
 
 #: Object kinds of the synthetic cell's ``tools`` heaps: a region whose first-pass
 #: instances are mostly these (by area) is segmented again, zoomed.
@@ -37,6 +40,10 @@ _JOIN_PX = 8
 
 #: The crop reaches this far (frame pixels) beyond the region.
 _MARGIN_PX = 12
+
+#: Pooling two looks at a heap, an instance is dropped when more than this share of it,
+#: or of an instance kept before it, lies in that one (a merged pair holds each tool).
+LOOK_OVERLAP = 0.3
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -135,6 +142,40 @@ def find_heaps(
             region |= instances[i].mask
         heaps.append(Heap(box=(xs_[0], ys_[0], xs_[1], ys_[1]), members=tuple(group), region=region))
     return heaps
+
+
+def pool_looks(
+    looks: Sequence[Sequence[tuple[RawInstance, T]]], *, max_overlap: float = LOOK_OVERLAP
+) -> list[tuple[RawInstance, T]]:
+    """The instances of several looks at one crop (each with what goes with it), highest
+    score first, each dropped when more than ``max_overlap`` of it or of an instance
+    kept before it lies in that one (non-maximum suppression by containment: a look's
+    merged pair of tools and the other look's two tools cannot both stay); ties keep
+    the earlier look's."""
+    order = sorted(
+        ((inst, extra) for look in looks for inst, extra in look), key=lambda pair: -pair[0].score
+    )  # stable: the first look's first
+    kept: list[tuple[RawInstance, T]] = []
+    areas: list[int] = []
+    for inst, extra in order:
+        area = int(inst.mask.sum())
+        if area == 0:
+            continue
+        bx = inst.bbox_px
+        clear = True
+        for (other, _), other_area in zip(kept, areas, strict=True):
+            ob = other.bbox_px
+            if bx[0] >= ob[2] or ob[0] >= bx[2] or bx[1] >= ob[3] or ob[1] >= bx[3]:
+                continue
+            x0, y0, x1, y1 = max(bx[0], ob[0]), max(bx[1], ob[1]), min(bx[2], ob[2]), min(bx[3], ob[3])
+            inter = int(np.count_nonzero(inst.mask[y0:y1, x0:x1] & other.mask[y0:y1, x0:x1]))
+            if inter > max_overlap * min(area, other_area):
+                clear = False
+                break
+        if clear:
+            kept.append((inst, extra))
+            areas.append(area)
+    return kept
 
 
 def shifted(

@@ -174,17 +174,23 @@ class MaskQuality:
         z = ((features - self.mean) / self.scale) @ self.weights
         return np.asarray(1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0))), np.float64)
 
-    def rescore(self, instances: Sequence[RawInstance]) -> list[RawInstance]:
+    def rescore(
+        self,
+        instances: Sequence[RawInstance],
+        features: Sequence[npt.NDArray[np.float64]] | None = None,
+    ) -> list[RawInstance]:
         """``instances`` scored as this model's probability times their class
         probability, as the first pass scores seed strength times class confidence (on
         validation scenes with heap-v4 the product ranks better than the probability
         alone: tools 0.558 against 0.554, isolated 0.952 against 0.940)."""
         if not instances:
             return []
-        features = np.stack([instance_features(inst, self.kinds) for inst in instances])
+        if features is None:
+            features = [instance_features(inst, self.kinds) for inst in instances]
+        p = self.probability(np.stack(features)).tolist()
         return [
-            replace(inst, score=float(p) * inst.subcategory_prob)
-            for inst, p in zip(instances, self.probability(features).tolist(), strict=True)
+            replace(inst, score=float(q) * inst.subcategory_prob)
+            for inst, q in zip(instances, p, strict=True)
         ]
 
 

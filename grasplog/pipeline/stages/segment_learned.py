@@ -118,6 +118,8 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.min_seed_px of the heap pass, in its network's output pixels (-1 = the first pass's)."""
     heap_vote_merge_px: float = -1.0
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
+    heap_second_scale: float = 0.0
+    """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the best look of each tool wins: heap-v4 at 2.0 and 2.5, see MODELS.md. The heap pass then costs about twice as much."""
     heap_quality: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4, validation tools AP50 0.491 -> see MODELS.md."""
 
@@ -165,6 +167,9 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if not (self.heap_vote_merge_px == -1.0 or self.heap_vote_merge_px >= 0.0):
             msg = f"segment.heap_vote_merge_px must be >= 0 frame pixels (0 = never), or -1 for the first pass's, got {self.heap_vote_merge_px}; try 0"
+            raise ConfigError(msg)
+        if not (self.heap_second_scale == 0.0 or 0.5 <= self.heap_second_scale <= 4.0):
+            msg = f"segment.heap_second_scale must be 0 (one look) or in [0.5, 4] network pixels per frame pixel, got {self.heap_second_scale}; try 2.5"
             raise ConfigError(msg)
         if self.heap_embed_merge_gap_px < 0:
             msg = f"segment.heap_embed_merge_gap_px must be >= 0 frame pixels (0 = anywhere in the region), got {self.heap_embed_merge_gap_px}; try 16"
@@ -429,7 +434,7 @@ class LearnedSegmenter:
         the heap pass's instances that replace the first pass's, with their features."""
         import torch
 
-        from grasplog.pipeline.learned.heaps import find_heaps, replace_heaps, shifted
+        from grasplog.pipeline.learned.heaps import find_heaps, pool_looks, replace_heaps, shifted
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
         from grasplog.pipeline.learned.quality import instance_features
 
@@ -463,29 +468,41 @@ class LearnedSegmenter:
                 height_m = table_heights_m(observation, seed=self._seed)
         rgb = color.rgb()
         zoomed = []
+        scales = (scale,) if self.config.heap_second_scale == 0.0 else (scale, self.config.heap_second_scale)
+        scored = heap_pass.quality is not None
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
-            x = prepare_input(
-                heap_pass.spec,
-                rgb[y0:y1, x0:x1],
-                None if depth_m is None else depth_m[y0:y1, x0:x1],
-                height_m=None if height_m is None else height_m[y0:y1, x0:x1],
-                # zoomed, both sides multiples of 32 (the network's stride)
-                size=(
-                    max(32, round((x1 - x0) * scale / 32) * 32),
-                    max(32, round((y1 - y0) * scale / 32) * 32),
-                ),
-            )
-            with torch.inference_mode():
-                raw = heap_pass.model(torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last))
-            found = decode_outputs(
-                heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
-            )
-            if collect is not None:
-                features.extend(instance_features(inst, heap_pass.spec.kinds) for inst in found)
-            if heap_pass.quality is not None:
-                found = heap_pass.quality.rescore(found)
-            zoomed.append(shifted(found, heap.box, color.width, color.height))
+            looks: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
+            for look_scale in scales:
+                x = prepare_input(
+                    heap_pass.spec,
+                    rgb[y0:y1, x0:x1],
+                    None if depth_m is None else depth_m[y0:y1, x0:x1],
+                    height_m=None if height_m is None else height_m[y0:y1, x0:x1],
+                    # zoomed, both sides multiples of 32 (the network's stride)
+                    size=(
+                        max(32, round((x1 - x0) * look_scale / 32) * 32),
+                        max(32, round((y1 - y0) * look_scale / 32) * 32),
+                    ),
+                )
+                with torch.inference_mode():
+                    raw = heap_pass.model(
+                        torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last)
+                    )
+                found = decode_outputs(
+                    heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
+                )
+                rows = (
+                    [instance_features(inst, heap_pass.spec.kinds) for inst in found]
+                    if scored or collect is not None
+                    else [None] * len(found)
+                )
+                if heap_pass.quality is not None:
+                    found = heap_pass.quality.rescore(found, rows)  # type: ignore[arg-type]
+                looks.append(list(zip(found, rows, strict=True)))
+            pooled = looks[0] if len(looks) == 1 else pool_looks(looks)
+            zoomed.append(shifted([inst for inst, _ in pooled], heap.box, color.width, color.height))
+            features.extend(f for _, f in pooled if f is not None)
         out = replace_heaps(instances, heaps, zoomed)
         if collect is not None:
             kept = {id(inst.mask) for inst in out}
