@@ -15,10 +15,14 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from grasplog import __version__
 from grasplog.errors import GrasplogError, InputError
+
+if TYPE_CHECKING:
+    from grasplog.datasets.confusion import FusionFitReport
+    from grasplog.datasets.quality import QualityFitReport
 
 __all__ = ["main"]
 
@@ -153,10 +157,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    if args.what == "fusion":
-        return _train_fusion(args)
-    if args.what == "quality":
-        return _train_quality(args)
+    if args.what in ("fusion", "quality"):
+        return _train_fit(args)
     import dataclasses
 
     from grasplog.datasets.training import TrainOptions, init_checkpoint, train_segmenter
@@ -313,30 +315,23 @@ def _train_presets(text: str | None) -> tuple[str, ...]:
     return tuple(name.strip() for name in text.split(",") if name.strip())
 
 
-def _train_fusion(args: argparse.Namespace) -> int:
-    from grasplog.datasets.confusion import fit_fusion_table
+def _train_fit(args: argparse.Namespace) -> int:
+    """``grasplog train fusion`` and ``grasplog train quality``: fits on a segmenter's output."""
     from grasplog.pipeline.registry import StageContext
 
-    report = fit_fusion_table(
+    fit: Callable[..., FusionFitReport | QualityFitReport]
+    if args.what == "fusion":
+        from grasplog.datasets.confusion import fit_fusion_table
+
+        fit, scenes = fit_fusion_table, 1200
+    else:
+        from grasplog.datasets.quality import fit_quality_model
+
+        fit, scenes = fit_quality_model, 3000
+    report = fit(
         Path(args.output),
         weights=args.weights,
-        scenes=1200 if args.scenes is None else args.scenes,
-        threads=StageContext().threads if args.threads is None else args.threads,
-        assignments=tuple(args.assignments),
-        show_progress=True,
-    )
-    print(report.summary())
-    return EXIT_OK
-
-
-def _train_quality(args: argparse.Namespace) -> int:
-    from grasplog.datasets.quality import fit_quality_model
-    from grasplog.pipeline.registry import StageContext
-
-    report = fit_quality_model(
-        Path(args.output),
-        weights=args.weights,
-        scenes=3000 if args.scenes is None else args.scenes,
+        scenes=scenes if args.scenes is None else args.scenes,
         threads=StageContext().threads if args.threads is None else args.threads,
         assignments=tuple(args.assignments),
         show_progress=True,

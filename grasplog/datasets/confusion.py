@@ -21,7 +21,7 @@ from pathlib import Path
 from grasplog.errors import InputError
 from grasplog.types import Subcategory
 
-__all__ = ["FusionFitReport", "fit_fusion_table"]
+__all__ = ["FusionFitReport", "fit_command", "fit_fusion_table"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +44,28 @@ class FusionFitReport:
             f"subcategory accuracy on them: shape {self.shape_accuracy:.3f}, segmenter {self.model_accuracy:.3f}, "
             f"fused {self.fused_accuracy:.3f} (in-sample) in {self.elapsed_s:.0f} s"
         )
+
+
+def fit_command(
+    what: str, weights: str, *, scenes: int, threads: int, assignments: Sequence[str], output: Path
+) -> str:
+    """The ``grasplog train <what>`` command line that makes a fitted file, as recorded in it."""
+    return shlex.join(
+        [
+            "grasplog",
+            "train",
+            what,
+            "--weights",
+            weights,
+            "--scenes",
+            str(scenes),
+            "--threads",
+            str(threads),
+            *[f"--set={a}" for a in assignments],
+            "-o",
+            str(output),
+        ]
+    )
 
 
 def fit_fusion_table(
@@ -140,21 +162,8 @@ def fit_fusion_table(
             "objects": len(triples),
             "objects_by_context": {c: sum(t[0] == c for t in triples) for c in counts},
             "command": command
-            or shlex.join(
-                [
-                    "grasplog",
-                    "train",
-                    "fusion",
-                    "--weights",
-                    weights,
-                    "--scenes",
-                    str(scenes),
-                    "--threads",
-                    str(threads),
-                    *[f"--set={a}" for a in assignments],
-                    "-o",
-                    str(output),
-                ]
+            or fit_command(
+                "fusion", weights, scenes=scenes, threads=threads, assignments=assignments, output=output
             ),
         },
     )

@@ -13,7 +13,6 @@ same file.
 
 from __future__ import annotations
 
-import shlex
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -77,6 +76,7 @@ def fit_quality_model(
 ) -> QualityFitReport:
     """Fit the mask-quality model of the heap pass that ``assignments`` configure (they
     must name ``segment.heap_weights``) on ``weights``' first pass; write it to ``output``."""
+    from grasplog.datasets.confusion import fit_command
     from grasplog.datasets.presets import scene_spec
     from grasplog.datasets.synthetic import render_scene
     from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
@@ -160,21 +160,8 @@ def fit_quality_model(
             "instances": int(positive.size),
             "whole": int(positive.sum()),
             "command": command
-            or shlex.join(
-                [
-                    "grasplog",
-                    "train",
-                    "quality",
-                    "--weights",
-                    weights,
-                    "--scenes",
-                    str(scenes),
-                    "--threads",
-                    str(threads),
-                    *[f"--set={a}" for a in assignments],
-                    "-o",
-                    str(output),
-                ]
+            or fit_command(
+                "quality", weights, scenes=scenes, threads=threads, assignments=assignments, output=output
             ),
         },
     )

@@ -22,7 +22,6 @@ import hashlib
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, Final
 
@@ -31,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
+from grasplog.models import shipped_fitted_for, shipped_json_path
 from grasplog.types import SUBCATEGORIES, Subcategory
 
 __all__ = [
@@ -133,34 +133,18 @@ def save_shape_confusion(path: Path, counts: Mapping[str, Table], provenance: Ma
     return hashlib.sha256(data).hexdigest()
 
 
-def _shipped_path(name: str) -> Path | None:
-    candidate = resources.files("grasplog.models").joinpath(f"{name}.json")
-    return Path(str(candidate)) if candidate.is_file() else None
-
-
 def shipped_table_for(segmenter_sha256: str, heap_sha256: str | None = None) -> str | None:
     """The name of the shipped table fitted on the segmenter weights with this sha256 (and,
     with ``heap_sha256``, the heap pass's weights; without it, a table fitted without a
     heap pass), or None."""
-    folder = resources.files("grasplog.models")
-    names = sorted(
-        entry.name[: -len(".json")]
-        for entry in folder.iterdir()
-        if entry.name.startswith("shape-confusion-") and entry.name.endswith(".json")
+    return shipped_fitted_for(
+        "shape-confusion-", lambda name: load_shape_confusion(name).provenance, segmenter_sha256, heap_sha256
     )
-    for name in names:
-        provenance = load_shape_confusion(name).provenance
-        if (provenance.get("segmenter_sha256"), provenance.get("heap_sha256")) == (
-            segmenter_sha256,
-            heap_sha256,
-        ):
-            return name
-    return None
 
 
 def load_shape_confusion(name_or_path: str) -> ShapeConfusion:
     """A shipped table by name (``grasplog/models/NAME.json``) or a table file."""
-    path = _shipped_path(name_or_path) if "/" not in name_or_path else None
+    path = shipped_json_path(name_or_path) if "/" not in name_or_path else None
     if path is None:
         path = Path(name_or_path).expanduser()
     if not path.is_file():

@@ -23,7 +23,6 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -32,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
+from grasplog.models import shipped_fitted_for, shipped_json_path
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import RawInstance
@@ -250,32 +250,20 @@ def save_mask_quality(
     return hashlib.sha256(data).hexdigest()
 
 
-def _shipped_path(name: str) -> Path | None:
-    candidate = resources.files("grasplog.models").joinpath(f"{name}.json")
-    return Path(str(candidate)) if name.startswith(SHIPPED_PREFIX) and candidate.is_file() else None
-
-
 def shipped_quality_for(segmenter_sha256: str, heap_sha256: str) -> str | None:
     """The name of the shipped model fitted for these segmenter and heap weights, or None."""
-    folder = resources.files("grasplog.models")
-    names = sorted(
-        entry.name[: -len(".json")]
-        for entry in folder.iterdir()
-        if entry.name.startswith(SHIPPED_PREFIX) and entry.name.endswith(".json")
+    return shipped_fitted_for(
+        SHIPPED_PREFIX, lambda name: load_mask_quality(name).provenance, segmenter_sha256, heap_sha256
     )
-    for name in names:
-        provenance = load_mask_quality(name).provenance
-        if (provenance.get("segmenter_sha256"), provenance.get("heap_sha256")) == (
-            segmenter_sha256,
-            heap_sha256,
-        ):
-            return name
-    return None
 
 
 def load_mask_quality(name_or_path: str) -> MaskQuality:
     """A shipped model by name (``grasplog/models/mask-quality-*.json``) or a model file."""
-    path = _shipped_path(name_or_path) if "/" not in name_or_path else None
+    path = (
+        shipped_json_path(name_or_path)
+        if "/" not in name_or_path and name_or_path.startswith(SHIPPED_PREFIX)
+        else None
+    )
     if path is None:
         path = Path(name_or_path).expanduser()
     fix = "fit one with `grasplog train quality --set segment.heap_weights=... -o quality.json`"
