@@ -13,6 +13,7 @@ same file.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,11 +23,9 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import InputError
+from grasplog.pipeline.learned.quality import FitSettings
 
 __all__ = ["QualityFitReport", "fit_quality_model", "rank_auc"]
-
-#: The regularisation of the shipped fits (per instance; chosen on validation scenes).
-DEFAULT_L2 = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,7 +69,7 @@ def fit_quality_model(
     scenes: int = 3000,
     threads: int = 1,
     assignments: Sequence[str] = (),
-    l2: float = DEFAULT_L2,
+    settings: FitSettings | None = None,
     show_progress: bool = False,
     command: str | None = None,
 ) -> QualityFitReport:
@@ -81,7 +80,7 @@ def fit_quality_model(
     from grasplog.datasets.synthetic import render_scene
     from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
     from grasplog.pipeline.config import apply_overrides
-    from grasplog.pipeline.learned.quality import fit_logistic, save_mask_quality
+    from grasplog.pipeline.learned.quality import fit_mlp, mlp_forward, save_mask_quality
     from grasplog.pipeline.registry import get_stage
     from grasplog.pipeline.stages.segment_learned import LearnedSegmenter, heap_model
     from grasplog.progress import progress
@@ -93,9 +92,6 @@ def fit_quality_model(
         weights = LearnedSegmentConfig().weights
     if scenes < 1:
         msg = f"--scenes must be >= 1, got {scenes}; the shipped model used 3000"
-        raise InputError(msg)
-    if not l2 > 0:
-        msg = f"the regularisation must be > 0, got {l2}; the shipped model used {DEFAULT_L2}"
         raise InputError(msg)
     start = time.perf_counter()
     config = apply_overrides(
@@ -134,7 +130,8 @@ def fit_quality_model(
         msg = f"the heap pass found {positive.size} instances on {scenes} scenes, {int(positive.sum())} of them whole objects; a fit needs both kinds: use more --scenes"
         raise InputError(msg)
     features = np.stack(rows)
-    mean, scale, w = fit_logistic(features, positive.astype(np.float64), l2=l2)
+    settings = FitSettings() if settings is None else settings
+    mean, scale, w1, b1, w2, b2 = fit_mlp(features, positive.astype(np.float64), settings)
     models = tuple(segmenter.model_info())
     (model_name, model_sha256) = models[0]
     heap = heap_model(models)
@@ -145,7 +142,10 @@ def fit_quality_model(
         kinds=kinds,
         mean=mean,
         scale=scale,
-        weights=w,
+        hidden_weights=w1,
+        hidden_bias=b1,
+        output_weights=w2,
+        output_bias=b2,
         provenance={
             "segmenter": model_name,
             "segmenter_sha256": model_sha256,
@@ -156,7 +156,7 @@ def fit_quality_model(
             "target": "the instance's mask overlaps a ground-truth object at IoU >= 0.5",
             "threads": threads,
             "assignments": list(assignments),
-            "l2": l2,
+            "fit": dataclasses.asdict(settings),
             "instances": int(positive.size),
             "whole": int(positive.sum()),
             "command": command
@@ -165,7 +165,7 @@ def fit_quality_model(
             ),
         },
     )
-    z = ((features - mean) / scale) @ w
+    model_logits = mlp_forward((features - mean) / scale, w1, b1, w2, b2)[1]
     return QualityFitReport(
         path=output,
         sha256=sha256,
@@ -173,6 +173,6 @@ def fit_quality_model(
         instances=int(positive.size),
         whole=int(positive.sum()),
         auc_network=rank_auc(np.asarray(network_scores, np.float64), positive),
-        auc_model=rank_auc(z, positive),
+        auc_model=rank_auc(model_logits, positive),
         elapsed_s=time.perf_counter() - start,
     )

@@ -13,10 +13,12 @@ from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.quality import (
     BASE_FEATURES,
+    FitSettings,
     feature_names,
-    fit_logistic,
+    fit_mlp,
     instance_features,
     load_mask_quality,
+    mlp_forward,
     save_mask_quality,
     shipped_quality_for,
 )
@@ -75,30 +77,51 @@ def test_features_tell_a_whole_nut_from_two_merged_and_a_piece() -> None:
 
 
 def test_the_fit_ranks_by_what_separates_the_rows_and_is_repeatable() -> None:
+    from grasplog.datasets.quality import rank_auc
+
     rng = np.random.default_rng(3)
     n = 400
     good = rng.random(n) < 0.5
+    # the second column tells the rows apart, the third is noise
     x = np.column_stack([np.ones(n), rng.normal(size=n) + 2.0 * good, rng.normal(size=n)])
-    mean, scale, w = fit_logistic(x, good.astype(float))
-    again = fit_logistic(x, good.astype(float))
-    assert all(np.array_equal(a, b) for a, b in zip((mean, scale, w), again, strict=True))
+    fitted = fit_mlp(x, good.astype(float), FitSettings(hidden=8, epochs=200))
+    again = fit_mlp(x, good.astype(float), FitSettings(hidden=8, epochs=200))
+    assert all(np.array_equal(a, b) for a, b in zip(fitted, again, strict=True))
+    mean, scale, w1, b1, w2, b2 = fitted
     assert (mean[0], scale[0]) == (0.0, 1.0)  # the bias column is left as it is
-    assert w[1] > 1.0
-    assert abs(w[2]) < 0.3 * w[1]  # the noise column weighs little
+    assert w1.shape == (3, 8)
+    logits = mlp_forward((x - mean) / scale, w1, b1, w2, b2)[1]
+    assert rank_auc(logits, good) > 0.85
+    # another seed starts elsewhere
+    assert not np.array_equal(
+        fit_mlp(x, good.astype(float), FitSettings(hidden=8, epochs=200, seed=1))[2], w1
+    )
     # with nothing to tell the rows apart, the probability is the share of positives
     const = np.ones((10, 1))
-    _, _, w0 = fit_logistic(const, np.array([1.0] * 3 + [0.0] * 7))
-    assert 1 / (1 + np.exp(-w0[0])) == pytest.approx(0.3, abs=1e-6)
+    m0, s0, *net = fit_mlp(const, np.array([1.0] * 3 + [0.0] * 7), FitSettings(hidden=4))
+    p = 1 / (1 + np.exp(-mlp_forward((const - m0) / s0, *net)[1]))
+    assert p == pytest.approx(np.full(10, 0.3), abs=0.02)
     with pytest.raises(ModelError, match="at least one row"):
-        fit_logistic(np.zeros((0, 3)), np.zeros(0))
+        fit_mlp(np.zeros((0, 3)), np.zeros(0))
 
 
 def _model(tmp_path: Path, kinds: tuple[str, ...], provenance: dict[str, object]) -> Path:
+    """A model of one hidden unit whose logit is twice the log area: the larger, the likelier."""
     d = len(feature_names(kinds))
-    w = np.zeros(d)
-    w[feature_names(kinds).index("log_area")] = 2.0  # the larger, the likelier
+    w1 = np.zeros((d, 1))
+    w1[feature_names(kinds).index("log_area"), 0] = 2.0
     path = tmp_path / "mask-quality-test.json"
-    save_mask_quality(path, kinds=kinds, mean=np.zeros(d), scale=np.ones(d), weights=w, provenance=provenance)
+    save_mask_quality(
+        path,
+        kinds=kinds,
+        mean=np.zeros(d),
+        scale=np.ones(d),
+        hidden_weights=w1,
+        hidden_bias=np.zeros(1),
+        output_weights=np.ones(1),
+        output_bias=0.0,
+        provenance=provenance,
+    )
     return path
 
 
@@ -124,7 +147,10 @@ def test_a_model_file_round_trips_and_rescores(tmp_path: Path) -> None:
         ({"format": "other"}, "not a mask-quality model"),
         ({"format_version": 99}, "another grasplog version"),
         ({"features": ["bias"]}, "features are not"),
-        ({"weights": [1.0]}, "weights must be"),
+        ({"output_weights": [1.0, 2.0]}, "output_weights must be 1 finite"),
+        ({"hidden_weights": []}, "hidden_weights must be"),
+        ({"hidden_weights": [[1.0]]}, "each row of hidden_weights must be"),
+        ({"output_bias": None}, "output_bias must be"),
         ({"scale": None}, "scale must be"),
     ],
 )

@@ -8,11 +8,12 @@ merged, or a piece of one, and both show in the mask's shape: a merged pair of s
 is twice a screw's area for its predicted kind, less convex, with two holes where a nut
 has one.
 
-:class:`MaskQuality` is a logistic model over such features of one instance
-(:data:`BASE_FEATURES`, and per predicted kind its area, squared log area and
-elongation), fitted by ``grasplog train quality`` on the heap pass's own instances on
-scenes the benchmarks never evaluate on; its output, ``P(mask IoU >= 0.5 with an
-object)``, times the instance's class probability becomes its score. A model is a JSON file with its provenance:
+:class:`MaskQuality` is a small network (one hidden layer, a logistic output) over such
+features of one instance (:data:`BASE_FEATURES`, and per predicted kind its area,
+squared log area and elongation), fitted by ``grasplog train quality`` on the heap
+pass's own instances on scenes the benchmarks never evaluate on; its output,
+``P(mask IoU >= 0.5 with an object)``, times the instance's class probability becomes
+its score. A model is a JSON file with its provenance:
 the segmenter and heap weights it was fitted for and the command. No torch here.
 """
 
@@ -40,11 +41,13 @@ __all__ = [
     "AUTO_QUALITY",
     "BASE_FEATURES",
     "FORMAT",
+    "FitSettings",
     "MaskQuality",
     "feature_names",
-    "fit_logistic",
+    "fit_mlp",
     "instance_features",
     "load_mask_quality",
+    "mlp_forward",
     "save_mask_quality",
     "shipped_quality_for",
 ]
@@ -150,13 +153,15 @@ def instance_features(inst: RawInstance, kinds: Sequence[str]) -> npt.NDArray[np
 
 @dataclass(frozen=True, slots=True, eq=False)
 class MaskQuality:
-    """A loaded mask-quality model.
+    """A loaded mask-quality model: one hidden layer of rectified units on the
+    standardised features, and a logistic output.
 
     Attributes:
         name: The file's stem (a shipped model's name).
         kinds: The object kinds of the network it was fitted for (its kind head's order).
         mean, scale: Standardisation of each feature (bias: 0 and 1).
-        weights: Logistic weights on the standardised features.
+        hidden_weights, hidden_bias: The hidden layer (features × units, units).
+        output_weights, output_bias: The output unit's weights (units) and bias.
         sha256: The file's sha256.
         provenance: The weights it was fitted for, the scenes and the command.
     """
@@ -165,14 +170,26 @@ class MaskQuality:
     kinds: tuple[str, ...]
     mean: npt.NDArray[np.float64]
     scale: npt.NDArray[np.float64]
-    weights: npt.NDArray[np.float64]
+    hidden_weights: npt.NDArray[np.float64]
+    hidden_bias: npt.NDArray[np.float64]
+    output_weights: npt.NDArray[np.float64]
+    output_bias: float
     sha256: str
     provenance: Mapping[str, Any]
 
+    def logit(self, features: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """The output unit's logit for each row of ``features`` (n × features)."""
+        return mlp_forward(
+            (features - self.mean) / self.scale,
+            self.hidden_weights,
+            self.hidden_bias,
+            self.output_weights,
+            self.output_bias,
+        )[1]
+
     def probability(self, features: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """``P(mask IoU >= 0.5)`` for each row of ``features`` (n × features)."""
-        z = ((features - self.mean) / self.scale) @ self.weights
-        return np.asarray(1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0))), np.float64)
+        return _sigmoid(self.logit(features))
 
     def rescore(
         self,
@@ -181,8 +198,9 @@ class MaskQuality:
     ) -> list[RawInstance]:
         """``instances`` scored as this model's probability times their class
         probability, as the first pass scores seed strength times class confidence (on
-        validation scenes with heap-v4 the product ranks better than the probability
-        alone: tools 0.558 against 0.554, isolated 0.952 against 0.940)."""
+        validation scenes with heap-v4 and the first, logistic, model the product ranked
+        better than the probability alone: tools 0.558 against 0.554, isolated 0.952
+        against 0.940)."""
         if not instances:
             return []
         if features is None:
@@ -194,33 +212,93 @@ class MaskQuality:
         ]
 
 
-def fit_logistic(
-    features: npt.NDArray[np.float64], targets: npt.NDArray[np.float64], *, l2: float = 1e-3
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """(mean, scale, weights) of an L2-regularised logistic regression (Newton steps, no
-    randomness). The first column is the bias (left unstandardised and unpenalised);
-    ``l2`` is per sample, so its strength does not change with the number of rows."""
+def _sigmoid(z: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    return np.asarray(1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0))), np.float64)
+
+
+def mlp_forward(
+    z: npt.NDArray[np.float64],
+    w1: npt.NDArray[np.float64],
+    b1: npt.NDArray[np.float64],
+    w2: npt.NDArray[np.float64],
+    b2: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(hidden activations, logits) of standardised rows ``z``. ``einsum`` without
+    optimisation sums in a fixed order on one thread, whatever BLAS would do."""
+    hidden = np.maximum(np.einsum("nd,dh->nh", z, w1) + b1, 0.0)
+    return hidden, np.einsum("nh,h->n", hidden, w2) + b2
+
+
+@dataclass(frozen=True, slots=True)
+class FitSettings:
+    """How :func:`fit_mlp` trains (full-batch AdamW on the binary cross-entropy)."""
+
+    hidden: int = 32
+    epochs: int = 400
+    learning_rate: float = 3e-3
+    weight_decay: float = 1e-2
+    seed: int = 0
+
+
+def fit_mlp(
+    features: npt.NDArray[np.float64], targets: npt.NDArray[np.float64], settings: FitSettings = FitSettings()
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    float,
+]:
+    """(mean, scale, hidden weights, hidden bias, output weights, output bias) of the
+    model fitted to ``targets`` (0..1 per row). The first column is the bias feature
+    (left unstandardised). The initial weights come from ``settings.seed``'s own
+    generator and every sum runs in a fixed order: the same rows give the same model.
+    On the heap pass's instances of validation scenes it ranks them better than a logistic
+    regression on the same features (AUC 0.947 against 0.927, MODELS.md)."""
     n, d = features.shape
     if n == 0:
-        msg = "fit_logistic needs at least one row of features"
+        msg = "fit_mlp needs at least one row of features"
         raise ModelError(msg)
     mean = features.mean(axis=0)
     scale = features.std(axis=0)
     scale[scale < 1e-9] = 1.0
     mean[0], scale[0] = 0.0, 1.0
     z = (features - mean) / scale
-    penalty = np.full(d, l2 * n)
-    penalty[0] = 0.0
-    w = np.zeros(d)
-    for _ in range(100):
-        p = 1.0 / (1.0 + np.exp(-np.clip(z @ w, -40.0, 40.0)))
-        grad = z.T @ (p - targets) + penalty * w
-        hess = (z * (p * (1.0 - p))[:, None]).T @ z + np.diag(penalty) + 1e-9 * np.eye(d)
-        step = np.linalg.solve(hess, grad)
-        w -= step
-        if float(np.abs(step).max()) < 1e-10:
-            break
-    return mean, scale, w
+    rng = np.random.default_rng(settings.seed)
+    h = settings.hidden
+    share = float(np.clip(targets.mean(), 1e-3, 1 - 1e-3))
+    params = [
+        rng.normal(0.0, math.sqrt(2.0 / d), (d, h)),
+        np.zeros(h),
+        rng.normal(0.0, math.sqrt(1.0 / h), h),
+        np.array([math.log(share / (1.0 - share))]),
+    ]
+    decayed = (True, False, True, False)
+    first = [np.zeros_like(p) for p in params]
+    second = [np.zeros_like(p) for p in params]
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    for step in range(1, settings.epochs + 1):
+        w1, b1, w2, b2 = params
+        hidden, logit = mlp_forward(z, w1, b1, w2, float(b2[0]))
+        g_logit = (_sigmoid(logit) - targets) / n
+        g_hidden = np.einsum("n,h->nh", g_logit, w2) * (hidden > 0)
+        grads = [
+            np.einsum("nd,nh->dh", z, g_hidden),
+            g_hidden.sum(axis=0),
+            np.einsum("nh,n->h", hidden, g_logit),
+            np.array([g_logit.sum()]),
+        ]
+        for i, g in enumerate(grads):
+            if decayed[i]:
+                params[i] = params[i] * (1.0 - settings.learning_rate * settings.weight_decay)
+            first[i] = beta1 * first[i] + (1 - beta1) * g
+            second[i] = beta2 * second[i] + (1 - beta2) * g * g
+            m_hat = first[i] / (1 - beta1**step)
+            v_hat = second[i] / (1 - beta2**step)
+            params[i] = params[i] - settings.learning_rate * m_hat / (np.sqrt(v_hat) + eps)
+    w1, b1, w2, b2 = params
+    return mean, scale, w1, b1, w2, float(b2[0])
 
 
 def save_mask_quality(
@@ -229,7 +307,10 @@ def save_mask_quality(
     kinds: Sequence[str],
     mean: npt.NDArray[np.float64],
     scale: npt.NDArray[np.float64],
-    weights: npt.NDArray[np.float64],
+    hidden_weights: npt.NDArray[np.float64],
+    hidden_bias: npt.NDArray[np.float64],
+    output_weights: npt.NDArray[np.float64],
+    output_bias: float,
     provenance: Mapping[str, Any],
 ) -> str:
     """Write a model; returns the file's sha256."""
@@ -241,7 +322,10 @@ def save_mask_quality(
         "features": list(feature_names(kinds)),
         "mean": [float(v) for v in mean],
         "scale": [float(v) for v in scale],
-        "weights": [float(v) for v in weights],
+        "hidden_weights": [[float(v) for v in row] for row in hidden_weights.T],
+        "hidden_bias": [float(v) for v in hidden_bias],
+        "output_weights": [float(v) for v in output_weights],
+        "output_bias": float(output_bias),
         "provenance": dict(provenance),
     }
     data = (json.dumps(payload, indent=1, sort_keys=True) + "\n").encode("utf-8")
@@ -290,26 +374,43 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
     if payload.get("features") != list(names):
         msg = f"{path}: its features are not the {len(names)} this grasplog computes; {fix}"
         raise ModelError(msg)
-    arrays = []
-    for key in ("mean", "scale", "weights"):
-        values = payload.get(key)
+    d = len(names)
+
+    def numbers(values: Any, what: str, count: int) -> npt.NDArray[np.float64]:
         if (
             not isinstance(values, list)
-            or len(values) != len(names)
+            or len(values) != count
             or not all(isinstance(v, int | float) and math.isfinite(v) for v in values)
         ):
-            msg = f"{path}: {key} must be {len(names)} finite numbers, one per feature; {fix}"
+            msg = f"{path}: {what} must be {count} finite numbers; {fix}"
             raise ModelError(msg)
-        arrays.append(np.asarray(values, np.float64))
-    if np.any(arrays[1] <= 0):
+        return np.asarray(values, np.float64)
+
+    mean, scale = numbers(payload.get("mean"), "mean", d), numbers(payload.get("scale"), "scale", d)
+    if np.any(scale <= 0):
         msg = f"{path}: scale must be positive; {fix}"
+        raise ModelError(msg)
+    rows = payload.get("hidden_weights")
+    if not isinstance(rows, list) or not rows:
+        msg = f"{path}: hidden_weights must be one list of {d} numbers per hidden unit; {fix}"
+        raise ModelError(msg)
+    hidden = len(rows)
+    w1 = np.stack([numbers(row, "each row of hidden_weights", d) for row in rows], axis=1)
+    b1 = numbers(payload.get("hidden_bias"), "hidden_bias", hidden)
+    w2 = numbers(payload.get("output_weights"), "output_weights", hidden)
+    b2 = payload.get("output_bias")
+    if not isinstance(b2, int | float) or not math.isfinite(b2):
+        msg = f"{path}: output_bias must be a finite number; {fix}"
         raise ModelError(msg)
     return MaskQuality(
         name=path.stem,
         kinds=tuple(kinds),
-        mean=arrays[0],
-        scale=arrays[1],
-        weights=arrays[2],
+        mean=mean,
+        scale=scale,
+        hidden_weights=w1,
+        hidden_bias=b1,
+        output_weights=w2,
+        output_bias=float(b2),
         sha256=hashlib.sha256(data).hexdigest(),
         provenance=payload.get("provenance", {}),
     )

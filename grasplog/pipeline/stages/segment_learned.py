@@ -119,9 +119,9 @@ class LearnedSegmentConfig:
     heap_vote_merge_px: float = -1.0
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
     heap_second_scale: float = 0.0
-    """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins: heap-v4 at 2.0 and 2.5 scores held-out tools 0.457 against 0.433 with one look, isolated 0.957 against 0.945. The heap pass then costs about twice as much."""
+    """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins: heap-v4 at 2.0 and 2.5 scores held-out tools 0.459 against 0.443 with one look (class-agnostic 0.546 against 0.513), isolated 0.955 against 0.945. The heap pass then costs about twice as much."""
     heap_quality: str = field(default="auto", metadata={ABSENT: ""})
-    """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4 (mask-quality-heap-v4), held-out tools AP50 0.391 -> 0.433, class-agnostic 0.426 -> 0.499."""
+    """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4 (mask-quality-heap-v4), held-out tools AP50 0.391 -> 0.443, class-agnostic 0.426 -> 0.513."""
 
     def validate(self) -> None:
         for name in (
