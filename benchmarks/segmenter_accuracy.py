@@ -37,6 +37,11 @@ Usage::
 
     .venv/bin/python benchmarks/segmenter_accuracy.py --scenes 200
     .venv/bin/python benchmarks/segmenter_accuracy.py --scenes 200 --ablation a.pt b.pt c.pt
+    .venv/bin/python benchmarks/segmenter_accuracy.py --validation --scenario tools --scenes 100 --no-baseline
+
+``--validation`` evaluates on the validation scenes settings are chosen on (seeds from
+``VALIDATION_SEED_BASE``) instead of the held-out ones; ``--scenario S`` keeps only the
+scenes bench-v1 draws as S (``--scenes`` of them), as MODELS.md's validation tables do.
 
 The last line printed is one JSON object.
 """
@@ -60,7 +65,12 @@ import numpy.typing as npt
 
 from grasplog.datasets.presets import BOTTLE_COLORS, scene_spec
 from grasplog.datasets.synthetic import Scene, render_scene
-from grasplog.datasets.training import EVAL_SEED_BASE, HELD_OUT_BACKGROUNDS, held_out_seeds
+from grasplog.datasets.training import (
+    EVAL_SEED_BASE,
+    HELD_OUT_BACKGROUNDS,
+    VALIDATION_SEED_BASE,
+    held_out_seeds,
+)
 from grasplog.errors import ConfigError
 from grasplog.pipeline.config import apply_overrides
 from grasplog.pipeline.registry import get_stage
@@ -89,6 +99,22 @@ def bench_scenario(seed: int) -> str:
 def eval_seeds(n: int, *, first: int = EVAL_SEED_BASE) -> list[int]:
     """The first ``n`` bench-v1 seeds from ``first`` (EVAL_SEED_BASE) with a held-out table finish."""
     return held_out_seeds(n, first=first)
+
+
+def scene_seeds(n: int, *, first: int = EVAL_SEED_BASE, scenario: str | None = None) -> list[int]:
+    """The first ``n`` seeds of :func:`eval_seeds` from ``first``, or with ``scenario`` the
+    first ``n`` of them that bench-v1 draws as that scenario."""
+    if scenario is None:
+        return eval_seeds(n, first=first)
+    if scenario not in SCENARIOS:
+        msg = f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}"
+        raise ValueError(msg)
+    found: list[int] = []
+    batch = 4 * n
+    while len(found) < n:
+        found = [s for s in eval_seeds(batch, first=first) if bench_scenario(s) == scenario][:n]
+        batch *= 2
+    return found
 
 
 @dataclass
@@ -362,6 +388,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
     )
+    parser.add_argument(
+        "--validation",
+        action="store_true",
+        help="the validation scenes settings are chosen on (seeds from VALIDATION_SEED_BASE) instead of the held-out ones",
+    )
+    parser.add_argument(
+        "--scenario",
+        choices=SCENARIOS,
+        default=None,
+        help="only scenes bench-v1 draws as this scenario (--scenes of them), as MODELS.md's validation figures",
+    )
     args = parser.parse_args(argv)
 
     segmenters: dict[str, Segment] = {}
@@ -381,9 +418,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     if not args.no_baseline:
         segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
-    seeds = eval_seeds(args.scenes)
+    seeds = scene_seeds(
+        args.scenes, first=VALIDATION_SEED_BASE if args.validation else EVAL_SEED_BASE, scenario=args.scenario
+    )
+    which = "validation" if args.validation else "held-out"
+    only = f" {args.scenario}" if args.scenario else ""
     print(
-        f"{len(seeds)} bench-v1 scenes, seeds {seeds[0]}..{seeds[-1]}, tables {'/'.join(HELD_OUT_BACKGROUNDS)} (unseen in training)"
+        f"{len(seeds)} {which}{only} bench-v1 scenes, seeds {seeds[0]}..{seeds[-1]}, tables {'/'.join(HELD_OUT_BACKGROUNDS)} (unseen in training)"
     )
     print(f"models: {json.dumps(models)}")
     tallies = evaluate(segmenters, seeds, show_progress=sys.stderr.isatty())
