@@ -3,12 +3,15 @@ MODELS.md and models.json)."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["shipped_fitted_for", "shipped_json_path"]
+from grasplog.errors import ModelError
+
+__all__ = ["read_fitted_json", "shipped_fitted_for", "shipped_json_path"]
 
 
 def shipped_json_path(name: str) -> Path | None:
@@ -36,3 +39,31 @@ def shipped_fitted_for(
         if (fitted.get("segmenter_sha256"), fitted.get("heap_sha256")) == (segmenter_sha256, heap_sha256):
             return name
     return None
+
+
+def read_fitted_json(
+    name_or_path: str, *, prefix: str, key: str, noun: str, kind: str, fmt: str, fix: str
+) -> tuple[Path, bytes, dict[str, Any]]:
+    """(path, bytes, payload) of a fitted JSON file: a shipped one by name (``<prefix>...``,
+    without a ``/``) or a file, checked to be JSON of format ``fmt``. ``key`` (the config
+    key naming it), ``noun`` (what it is) and ``fix`` (how to make one) go in the errors."""
+    path = (
+        shipped_json_path(name_or_path)
+        if "/" not in name_or_path and name_or_path.startswith(prefix)
+        else None
+    )
+    if path is None:
+        path = Path(name_or_path).expanduser()
+    if not path.is_file():
+        msg = f"{key} {name_or_path!r} is neither a shipped {kind} (grasplog/models/{prefix}*.json) nor a file; {fix}"
+        raise ModelError(msg)
+    data = path.read_bytes()
+    try:
+        payload = json.loads(data)
+    except json.JSONDecodeError as err:
+        msg = f"{path} is not a {noun} (invalid JSON: {err}); {fix}"
+        raise ModelError(msg) from err
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        msg = f"{path} is not a {noun} (expected format {fmt!r}); {fix}"
+        raise ModelError(msg)
+    return path, data, payload

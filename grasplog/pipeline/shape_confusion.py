@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
-from grasplog.models import shipped_fitted_for, shipped_json_path
+from grasplog.models import read_fitted_json, shipped_fitted_for
 from grasplog.types import SUBCATEGORIES, Subcategory
 
 __all__ = [
@@ -144,21 +144,15 @@ def shipped_table_for(segmenter_sha256: str, heap_sha256: str | None = None) -> 
 
 def load_shape_confusion(name_or_path: str) -> ShapeConfusion:
     """A shipped table by name (``grasplog/models/NAME.json``) or a table file."""
-    path = shipped_json_path(name_or_path) if "/" not in name_or_path else None
-    if path is None:
-        path = Path(name_or_path).expanduser()
-    if not path.is_file():
-        msg = f"classify.confusion {name_or_path!r} is neither a shipped table (grasplog/models/*.json) nor a file; fit one with `grasplog train fusion -o table.json`"
-        raise ModelError(msg)
-    data = path.read_bytes()
-    try:
-        payload = json.loads(data)
-    except json.JSONDecodeError as err:
-        msg = f"{path} is not a shape-confusion table (invalid JSON: {err}); fit one with `grasplog train fusion`"
-        raise ModelError(msg) from err
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        msg = f"{path} is not a shape-confusion table (expected format {FORMAT!r}); fit one with `grasplog train fusion`"
-        raise ModelError(msg)
+    path, data, payload = read_fitted_json(
+        name_or_path,
+        prefix="",
+        key="classify.confusion",
+        noun="shape-confusion table",
+        kind="table",
+        fmt=FORMAT,
+        fix="fit one with `grasplog train fusion -o table.json`",
+    )
     if payload.get("format_version") != FORMAT_VERSION or payload.get("subcategories") != list(SUBCATEGORIES):
         msg = f"{path} was written for other subcategories or by another grasplog version (format {payload.get('format_version')}, expected {FORMAT_VERSION}); refit it with `grasplog train fusion`"
         raise ModelError(msg)

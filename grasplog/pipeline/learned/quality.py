@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
-from grasplog.models import shipped_fitted_for, shipped_json_path
+from grasplog.models import read_fitted_json, shipped_fitted_for
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import RawInstance
@@ -343,26 +343,16 @@ def shipped_quality_for(segmenter_sha256: str, heap_sha256: str) -> str | None:
 
 def load_mask_quality(name_or_path: str) -> MaskQuality:
     """A shipped model by name (``grasplog/models/mask-quality-*.json``) or a model file."""
-    path = (
-        shipped_json_path(name_or_path)
-        if "/" not in name_or_path and name_or_path.startswith(SHIPPED_PREFIX)
-        else None
-    )
-    if path is None:
-        path = Path(name_or_path).expanduser()
     fix = "fit one with `grasplog train quality --set segment.heap_weights=... -o quality.json`"
-    if not path.is_file():
-        msg = f"segment.heap_quality {name_or_path!r} is neither a shipped model (grasplog/models/{SHIPPED_PREFIX}*.json) nor a file; {fix}"
-        raise ModelError(msg)
-    data = path.read_bytes()
-    try:
-        payload = json.loads(data)
-    except json.JSONDecodeError as err:
-        msg = f"{path} is not a mask-quality model (invalid JSON: {err}); {fix}"
-        raise ModelError(msg) from err
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        msg = f"{path} is not a mask-quality model (expected format {FORMAT!r}); {fix}"
-        raise ModelError(msg)
+    path, data, payload = read_fitted_json(
+        name_or_path,
+        prefix=SHIPPED_PREFIX,
+        key="segment.heap_quality",
+        noun="mask-quality model",
+        kind="model",
+        fmt=FORMAT,
+        fix=fix,
+    )
     if payload.get("format_version") != FORMAT_VERSION:
         msg = f"{path} was written by another grasplog version (format {payload.get('format_version')}, expected {FORMAT_VERSION}); {fix}"
         raise ModelError(msg)
