@@ -492,17 +492,17 @@ class LearnedSegmenter:
                 found = decode_outputs(
                     heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
                 )
-                rows = (
-                    [instance_features(inst, heap_pass.spec.kinds) for inst in found]
-                    if scored or collect is not None
-                    else [None] * len(found)
-                )
+                if not (scored or collect is not None):
+                    looks.append([(inst, None) for inst in found])
+                    continue
+                rows = [instance_features(inst, heap_pass.spec.kinds) for inst in found]
                 if heap_pass.quality is not None:
-                    found = heap_pass.quality.rescore(found, rows)  # type: ignore[arg-type]
+                    found = heap_pass.quality.rescore(found, rows)
                 looks.append(list(zip(found, rows, strict=True)))
             pooled = looks[0] if len(looks) == 1 else pool_looks(looks)
             zoomed.append(shifted([inst for inst, _ in pooled], heap.box, color.width, color.height))
-            features.extend(f for _, f in pooled if f is not None)
+            if collect is not None:
+                features.extend(f for _, f in pooled if f is not None)
         out = replace_heaps(instances, heaps, zoomed)
         if collect is not None:
             kept = {id(inst.mask) for inst in out}
@@ -515,21 +515,17 @@ class LearnedSegmenter:
         coordinates, before the score threshold and the depth filters), each with its
         mask-quality features (:func:`~grasplog.pipeline.learned.quality.instance_features`):
         what ``grasplog train quality`` fits on. Empty without a heap pass."""
-        from grasplog.pipeline.learned.inference import decode_outputs
-
         if self._heap is None:
             return []
-        raw, height_m = self._forward(observation)
-        color = observation.color
-        instances = decode_outputs(
-            self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
-        )
+        instances, height_m = self._first_pass(observation)
         collected: list[tuple[RawInstance, npt.NDArray[np.float64]]] = []
         self._heap_pass(observation, instances, height_m, collect=collected)
         return collected
 
-    def segment(self, observation: Observation) -> DetectionArray:
-        """Instances of the observation, highest score first, ids 1..N."""
+    def _first_pass(
+        self, observation: Observation
+    ) -> tuple[list[RawInstance], npt.NDArray[np.float32] | None]:
+        """(the first pass's instances, heights above the table plane or None)."""
         from grasplog.pipeline.learned.inference import decode_outputs
 
         raw, height_m = self._forward(observation)
@@ -537,6 +533,12 @@ class LearnedSegmenter:
         instances = decode_outputs(
             self.spec, raw, frame_width=color.width, frame_height=color.height, params=self._params
         )
+        return instances, height_m
+
+    def segment(self, observation: Observation) -> DetectionArray:
+        """Instances of the observation, highest score first, ids 1..N."""
+        instances, height_m = self._first_pass(observation)
+        color = observation.color
         if self._heap is not None:
             instances = self._heap_pass(observation, instances, height_m)
         has_depth = None
