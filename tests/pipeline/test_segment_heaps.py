@@ -313,3 +313,34 @@ def test_the_shipped_heap_weights_find_more_tools_of_a_heap(
     heap, _ = _matched(LearnedSegmentConfig(heap_weights=weights, heap_second_scale=second_scale), seeds)
     assert total == 27
     assert heap >= first + more
+
+
+def test_shiny_tools_with_little_valid_depth_are_kept() -> None:
+    """bench-v1 scene 1043 (tools): three of its nuts and screws, found by the heap pass,
+    have valid depth on 10-20 % of their masks (shiny metal loses depth). The old
+    depth-support minimum of 0.2 dropped them; the default (0.05) keeps them, and still
+    drops the real captures' colour-only background (tests/pipeline/test_single.py)."""
+    from grasplog.datasets.presets import scene_spec
+    from grasplog.datasets.synthetic import render_scene
+    from grasplog.pipeline.frame_cache import color_depth_m
+    from grasplog.replay.metrics import mask_iou_matrix, match_frame
+
+    scene = render_scene(scene_spec("bench-v1", seed=1043))
+    has_depth = color_depth_m(scene.observation) > 0
+    found = {}
+    for support in (0.2, LearnedSegmentConfig().min_depth_support):
+        seg = LearnedSegmenter(
+            LearnedSegmentConfig(heap_weights="heap-v4", min_depth_support=support), StageContext(threads=1)
+        )
+        dets = seg.segment(scene.observation)
+        iou = mask_iou_matrix([d.mask for d in dets], [t.mask for t in scene.truth])
+        match = match_frame(iou, [d.score for d in dets], threshold=0.5)
+        found[support] = {j: dets.detections[i] for i, j in enumerate(match.pred_to_truth) if j >= 0}
+    default = LearnedSegmentConfig().min_depth_support
+    assert default < 0.2
+    extra = set(found[default]) - set(found[0.2])
+    assert len(extra) >= 2
+    for j in extra:
+        share = float(has_depth[found[default][j].mask].mean())
+        assert default <= share < 0.2
+        assert scene.truth[j].kind in HEAP_KINDS

@@ -256,7 +256,8 @@ def test_shipped_learned_weights_find_the_real_object(name: str, weights: str, f
 def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     """Beyond the RealSense's range the mug capture has no depth; segmenter-v6 sees
     objects in that colour-only background (7 of them), segmenter-v7 8, and the
-    depth-support filter drops them and keeps the mug."""
+    depth-support filter drops them and keeps the mug, at 0.2 and at the default 0.05
+    (the background's detections have 0-1 % valid depth)."""
     from grasplog.pipeline.camera_file import load_frame
     from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.frame_cache import color_depth_m
@@ -266,8 +267,8 @@ def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     truth = _object_pixels("blue_mug")
     has_depth = color_depth_m(observation) > 0
     found = {}
-    for support in (0.0, 0.2):
-        sets = [f'segment.weights="{weights}"', f"segment.min_depth_support={support}"]
+    for support in (0.0, 0.2, None):  # None: the default (0.05)
+        sets = [f'segment.weights="{weights}"'] + ([] if support is None else [f"segment.min_depth_support={support}"])
         config = apply_overrides(segmenter="learned", assignments=sets)
         stage = config.stage("segment")
         found[support] = list(
@@ -278,9 +279,10 @@ def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
         return float(has_depth[d.mask].mean())
 
     assert any(depth_share(d) < 0.2 and not (d.mask & truth).any() for d in found[0.0])
-    assert all(depth_share(d) >= 0.2 for d in found[0.2])
-    best = max(float((d.mask & truth).sum() / (d.mask | truth).sum()) for d in found[0.2])
-    assert best > 0.8
+    for support in (0.2, None):
+        assert all(depth_share(d) >= 0.2 for d in found[support])
+        best = max(float((d.mask & truth).sum() / (d.mask | truth).sum()) for d in found[support])
+        assert best > 0.8
 
 
 def test_learned_segmenter_drops_patches_of_table() -> None:

@@ -84,8 +84,8 @@ class LearnedSegmentConfig:
     """With core: an instance whose pixels' mean vote for the object centre lands on another instance merges into it when apart from it or at most 1/vote_into_ratio of its size (a piece cut off a box still votes for the box's centre)."""
     vote_into_ratio: float = field(default=20.0, metadata={ABSENT: 4.0})
     """With vote_into: a touching instance merges into the one its votes land on only when that one is at least this many times its area (20: fragments of 5 % or less; at 4 it also merged half-hidden bottles into the one on top, stacked AP50 -0.015 with segmenter-v10)."""
-    min_depth_support: float = 0.2
-    """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped."""
+    min_depth_support: float = field(default=0.05, metadata={ABSENT: 0.2})
+    """Instances with valid depth on less than this share of their mask are dropped (0 = keep all): with no depth a region is colour alone, like the far background of a real camera beyond its range, and cannot be located or grasped. 0.05: the background "objects" of the real captures have 0-1 % valid depth, while a shiny nut or screw in a heap can have as little as 10 % (0.2 until 2026-12-24 dropped them: validation tools with the heap pass 0.568 -> 0.591 at 0.02, the other scenarios unchanged)."""
     min_height_mm: float = 2.0
     """Instances whose 90th-percentile height above the fitted table plane is below this are dropped (0 = keep all): a patch of table texture taken for an object stands nowhere above it. 2 mm keeps the thinnest synthetic objects (rulers, washers: 2.5 mm); validation scenes lose nothing up to 3 mm."""
     split_kinds: float = 0.0
