@@ -268,7 +268,9 @@ def test_learned_segmenter_drops_regions_without_depth(weights: str) -> None:
     has_depth = color_depth_m(observation) > 0
     found = {}
     for support in (0.0, 0.2, None):  # None: the default (0.05)
-        sets = [f'segment.weights="{weights}"'] + ([] if support is None else [f"segment.min_depth_support={support}"])
+        sets = [f'segment.weights="{weights}"'] + (
+            [] if support is None else [f"segment.min_depth_support={support}"]
+        )
         config = apply_overrides(segmenter="learned", assignments=sets)
         stage = config.stage("segment")
         found[support] = list(
