@@ -22,7 +22,7 @@ from grasplog.errors import GrasplogError, InputError
 
 if TYPE_CHECKING:
     from grasplog.datasets.confusion import FusionFitReport
-    from grasplog.datasets.quality import QualityFitReport
+    from grasplog.datasets.quality import ClassesFitReport, QualityFitReport
 
 __all__ = ["main"]
 
@@ -157,7 +157,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    if args.what in ("fusion", "quality"):
+    if args.what in ("fusion", "quality", "classes"):
         return _train_fit(args)
     import dataclasses
 
@@ -165,7 +165,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from grasplog.pipeline.learned.model import ModelSpec
 
     if args.assignments:
-        msg = "--set applies to `grasplog train fusion` and `grasplog train quality`; a segmenter's training options are flags (see `grasplog train --help`)"
+        msg = "--set applies to `grasplog train fusion`, `quality` and `classes`; a segmenter's training options are flags (see `grasplog train --help`)"
         raise InputError(msg)
 
     if args.fine_channels < 0:
@@ -316,18 +316,22 @@ def _train_presets(text: str | None) -> tuple[str, ...]:
 
 
 def _train_fit(args: argparse.Namespace) -> int:
-    """``grasplog train fusion`` and ``grasplog train quality``: fits on a segmenter's output."""
+    """``grasplog train fusion``, ``quality`` and ``classes``: fits on a segmenter's output."""
     from grasplog.pipeline.registry import StageContext
 
-    fit: Callable[..., FusionFitReport | QualityFitReport]
+    fit: Callable[..., FusionFitReport | QualityFitReport | ClassesFitReport]
     if args.what == "fusion":
         from grasplog.datasets.confusion import fit_fusion_table
 
         fit, scenes = fit_fusion_table, 1200
-    else:
+    elif args.what == "quality":
         from grasplog.datasets.quality import fit_quality_model
 
         fit, scenes = fit_quality_model, 3000
+    else:
+        from grasplog.datasets.quality import fit_class_model
+
+        fit, scenes = fit_class_model, 3000
     report = fit(
         Path(args.output),
         weights=args.weights,
@@ -545,20 +549,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "what",
-        choices=("segmenter", "fusion", "quality"),
-        help="segmenter: the learned segmenter's weights; fusion: the shape-confusion table classify.fused weighs a segmenter's classes against; quality: the mask-quality model that scores the heap pass's instances (needs --set segment.heap_weights=...)",
+        choices=("segmenter", "fusion", "quality", "classes"),
+        help="segmenter: the learned segmenter's weights; fusion: the shape-confusion table classify.fused weighs a segmenter's classes against; quality: the mask-quality model that scores the heap pass's instances; classes: the class model that gives them their subcategories (quality and classes need --set segment.heap_weights=...)",
     )
     p.add_argument("-o", "--output", required=True)
     p.add_argument(
         "--scenes",
         type=int,
         default=None,
-        help="training scenes (segmenter, default 2000), validation scenes (fusion, default 1200) or fitting scenes (quality, default 3000)",
+        help="training scenes (segmenter, default 2000), validation scenes (fusion, default 1200) or fitting scenes (quality, classes: default 3000)",
     )
     p.add_argument(
         "--weights",
         default=None,
-        help="fusion, quality: the segmenter whose masks are classified or scored (shipped name or file; default: the learned stage's default weights)",
+        help="fusion, quality, classes: the segmenter whose masks are classified or scored (shipped name or file; default: the learned stage's default weights)",
     )
     p.add_argument(
         "--set",
@@ -566,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="STAGE.PARAM=VALUE",
-        help="fusion, quality: segment/classify parameter overrides the table or model is fitted with (recorded in it)",
+        help="fusion, quality, classes: segment/classify parameter overrides the table or model is fitted with (recorded in it)",
     )
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
@@ -574,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads",
         type=int,
         default=None,
-        help="torch threads (segmenter: default 2; fusion, quality: default the pipeline's, 1, as the masks must be the pipeline's)",
+        help="torch threads (segmenter: default 2; fusion, quality, classes: default the pipeline's, 1, as the masks must be the pipeline's)",
     )
     p.add_argument(
         "--input-width", type=int, default=512, help="network input width in px (multiple of 32; default 512)"

@@ -18,14 +18,18 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import InputError
-from grasplog.pipeline.learned.quality import FitSettings
+from grasplog.pipeline.learned.mlp import FitSettings
 
-__all__ = ["QualityFitReport", "fit_quality_model", "rank_auc"]
+if TYPE_CHECKING:
+    from grasplog.pipeline.learned.inference import RawInstance
+
+__all__ = ["ClassesFitReport", "QualityFitReport", "fit_class_model", "fit_quality_model", "rank_auc"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +66,134 @@ def rank_auc(scores: npt.NDArray[np.float64], positive: npt.NDArray[np.bool_]) -
     return float((below + 0.5 * ties).sum() / (pos.size * neg.size))
 
 
+@dataclass(frozen=True, slots=True)
+class _HeapRows:
+    """The heap pass's instances on the fitting scenes: each one's features, network
+    score and subcategory probabilities, and the ground-truth object its mask overlaps
+    most (its IoU and subcategory index, -1 for none)."""
+
+    features: list[npt.NDArray[np.float64]]
+    instances: list[RawInstance]
+    best_iou: npt.NDArray[np.float64]
+    truth_subcategory: npt.NDArray[np.int64]
+    models: tuple[tuple[str, str], ...]
+    kinds: tuple[str, ...]
+    subcategories: tuple[str, ...]
+
+
+def _heap_rows(
+    *,
+    weights: str | None,
+    scenes: int,
+    threads: int,
+    assignments: Sequence[str],
+    show_progress: bool,
+    desc: str,
+    shipped_scenes: int,
+) -> tuple[str, _HeapRows]:
+    """(the segmenter weights, the rows) of the heap pass that ``assignments`` configure
+    on ``scenes`` bench-v1 scenes from QUALITY_SEED_BASE, run without its fitted models:
+    they learn from the network's own output."""
+    from grasplog.datasets.presets import scene_spec
+    from grasplog.datasets.synthetic import render_scene
+    from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
+    from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.registry import get_stage
+    from grasplog.pipeline.stages.segment_learned import LearnedSegmenter
+    from grasplog.progress import progress
+    from grasplog.replay.metrics import mask_iou_matrix
+    from grasplog.types import SUBCATEGORIES
+
+    if weights is None:
+        from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
+
+        weights = LearnedSegmentConfig().weights
+    if scenes < 1:
+        msg = f"--scenes must be >= 1, got {scenes}; the shipped model used {shipped_scenes}"
+        raise InputError(msg)
+    config = apply_overrides(
+        segmenter="learned",
+        assignments=[
+            f"pipeline.threads={threads}",
+            f'segment.weights="{weights}"',
+            *assignments,
+            'segment.heap_quality=""',
+            'segment.heap_classes=""',
+        ],
+    )
+    seg_cfg = config.stage("segment")
+    if seg_cfg.impl != "learned" or not getattr(seg_cfg.params, "heap_weights", ""):
+        msg = "the heap pass's models learn from its instances; name its weights with --set segment.heap_weights='\"heap-v4\"'"
+        raise InputError(msg)
+    segmenter = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
+    assert isinstance(segmenter, LearnedSegmenter)
+    features: list[npt.NDArray[np.float64]] = []
+    instances: list[RawInstance] = []
+    best_iou: list[float] = []
+    truth_sub: list[int] = []
+    seeds = held_out_seeds(scenes, first=QUALITY_SEED_BASE)
+    for seed in progress(seeds, total=len(seeds), desc=desc, unit="scene", enabled=show_progress):
+        scene = render_scene(scene_spec("bench-v1", seed=seed))
+        found = segmenter.heap_instances(scene.observation)
+        if not found:
+            continue
+        iou = mask_iou_matrix([inst.mask for inst, _ in found], [t.mask for t in scene.truth])
+        for row, (inst, f) in enumerate(found):
+            j = int(np.argmax(iou[row])) if iou.shape[1] else -1
+            features.append(f)
+            instances.append(inst)
+            best_iou.append(float(iou[row, j]) if j >= 0 else 0.0)
+            truth_sub.append(SUBCATEGORIES.index(scene.truth[j].subcategory) if j >= 0 else -1)
+    return weights, _HeapRows(
+        features=features,
+        instances=instances,
+        best_iou=np.asarray(best_iou, np.float64),
+        truth_subcategory=np.asarray(truth_sub, np.int64),
+        models=tuple(segmenter.model_info()),
+        kinds=segmenter.spec.kinds,
+        subcategories=segmenter.spec.subcategories,
+    )
+
+
+def _provenance(
+    rows: _HeapRows,
+    *,
+    what: str,
+    weights: str,
+    scenes: int,
+    threads: int,
+    assignments: Sequence[str],
+    settings: FitSettings,
+    output: Path,
+    command: str | None,
+    target: str,
+    counts: dict[str, int],
+) -> dict[str, object]:
+    """What a fitted file records of where it came from."""
+    from grasplog.datasets.confusion import fit_command
+    from grasplog.datasets.training import QUALITY_SEED_BASE
+    from grasplog.pipeline.stages.segment_learned import heap_model
+
+    (model_name, model_sha256) = rows.models[0]
+    heap = heap_model(rows.models)
+    assert heap is not None
+    return {
+        "segmenter": model_name,
+        "segmenter_sha256": model_sha256,
+        "heap": heap[0],
+        "heap_sha256": heap[1],
+        "scenes": scenes,
+        "seeds": f"bench-v1, the first {scenes} from {QUALITY_SEED_BASE} with a held-out table finish",
+        "target": target,
+        "threads": threads,
+        "assignments": list(assignments),
+        "fit": dataclasses.asdict(settings),
+        **counts,
+        "command": command
+        or fit_command(what, weights, scenes=scenes, threads=threads, assignments=assignments, output=output),
+    }
+
+
 def fit_quality_model(
     output: Path,
     *,
@@ -75,104 +207,157 @@ def fit_quality_model(
 ) -> QualityFitReport:
     """Fit the mask-quality model of the heap pass that ``assignments`` configure (they
     must name ``segment.heap_weights``) on ``weights``' first pass; write it to ``output``."""
-    from grasplog.datasets.confusion import fit_command
-    from grasplog.datasets.presets import scene_spec
-    from grasplog.datasets.synthetic import render_scene
-    from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
-    from grasplog.pipeline.config import apply_overrides
     from grasplog.pipeline.learned.quality import fit_mlp, mlp_forward, save_mask_quality
-    from grasplog.pipeline.registry import get_stage
-    from grasplog.pipeline.stages.segment_learned import LearnedSegmenter, heap_model
-    from grasplog.progress import progress
-    from grasplog.replay.metrics import mask_iou_matrix
 
-    if weights is None:
-        from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
-
-        weights = LearnedSegmentConfig().weights
-    if scenes < 1:
-        msg = f"--scenes must be >= 1, got {scenes}; the shipped model used 3000"
-        raise InputError(msg)
     start = time.perf_counter()
-    config = apply_overrides(
-        segmenter="learned",
-        assignments=[
-            f"pipeline.threads={threads}",
-            f'segment.weights="{weights}"',
-            *assignments,
-            # the model learns from the network's own scores
-            'segment.heap_quality=""',
-        ],
+    weights, rows = _heap_rows(
+        weights=weights,
+        scenes=scenes,
+        threads=threads,
+        assignments=assignments,
+        show_progress=show_progress,
+        desc="fit quality",
+        shipped_scenes=3000,
     )
-    seg_cfg = config.stage("segment")
-    if seg_cfg.impl != "learned" or not getattr(seg_cfg.params, "heap_weights", ""):
-        msg = "the mask-quality model scores the heap pass's instances; name its weights with --set segment.heap_weights='\"heap-v4\"'"
-        raise InputError(msg)
-    segmenter = get_stage("segment", seg_cfg.impl).factory(seg_cfg.params, config.context)
-    assert isinstance(segmenter, LearnedSegmenter)
-    rows: list[npt.NDArray[np.float64]] = []
-    whole: list[bool] = []
-    network_scores: list[float] = []
-    seeds = held_out_seeds(scenes, first=QUALITY_SEED_BASE)
-    for seed in progress(seeds, total=len(seeds), desc="fit quality", unit="scene", enabled=show_progress):
-        scene = render_scene(scene_spec("bench-v1", seed=seed))
-        found = segmenter.heap_instances(scene.observation)
-        if not found:
-            continue
-        iou = mask_iou_matrix([inst.mask for inst, _ in found], [t.mask for t in scene.truth])
-        best = iou.max(axis=1) if iou.shape[1] else np.zeros(len(found))
-        for (inst, features), value in zip(found, best.tolist(), strict=True):
-            rows.append(features)
-            whole.append(value >= 0.5)
-            network_scores.append(inst.score)
-    positive = np.asarray(whole, bool)
+    positive = rows.best_iou >= 0.5
     if positive.size == 0 or positive.all() or not positive.any():
         msg = f"the heap pass found {positive.size} instances on {scenes} scenes, {int(positive.sum())} of them whole objects; a fit needs both kinds: use more --scenes"
         raise InputError(msg)
-    features = np.stack(rows)
+    features = np.stack(rows.features)
     settings = FitSettings() if settings is None else settings
     mean, scale, w1, b1, w2, b2 = fit_mlp(features, positive.astype(np.float64), settings)
-    models = tuple(segmenter.model_info())
-    (model_name, model_sha256) = models[0]
-    heap = heap_model(models)
-    assert heap is not None
-    kinds = segmenter.spec.kinds
     sha256 = save_mask_quality(
         output,
-        kinds=kinds,
+        kinds=rows.kinds,
         mean=mean,
         scale=scale,
         hidden_weights=w1,
         hidden_bias=b1,
         output_weights=w2,
         output_bias=b2,
-        provenance={
-            "segmenter": model_name,
-            "segmenter_sha256": model_sha256,
-            "heap": heap[0],
-            "heap_sha256": heap[1],
-            "scenes": scenes,
-            "seeds": f"bench-v1, the first {scenes} from {QUALITY_SEED_BASE} with a held-out table finish",
-            "target": "the instance's mask overlaps a ground-truth object at IoU >= 0.5",
-            "threads": threads,
-            "assignments": list(assignments),
-            "fit": dataclasses.asdict(settings),
-            "instances": int(positive.size),
-            "whole": int(positive.sum()),
-            "command": command
-            or fit_command(
-                "quality", weights, scenes=scenes, threads=threads, assignments=assignments, output=output
-            ),
-        },
+        provenance=_provenance(
+            rows,
+            what="quality",
+            weights=weights,
+            scenes=scenes,
+            threads=threads,
+            assignments=assignments,
+            settings=settings,
+            output=output,
+            command=command,
+            target="the instance's mask overlaps a ground-truth object at IoU >= 0.5",
+            counts={"instances": int(positive.size), "whole": int(positive.sum())},
+        ),
     )
     model_logits = mlp_forward((features - mean) / scale, w1, b1, w2, b2)[1]
+    network_scores = np.asarray([inst.score for inst in rows.instances], np.float64)
     return QualityFitReport(
         path=output,
         sha256=sha256,
         scenes=scenes,
         instances=int(positive.size),
         whole=int(positive.sum()),
-        auc_network=rank_auc(np.asarray(network_scores, np.float64), positive),
+        auc_network=rank_auc(network_scores, positive),
         auc_model=rank_auc(model_logits, positive),
+        elapsed_s=time.perf_counter() - start,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ClassesFitReport:
+    """What a class-model fit wrote, and how often its top class and the network's are
+    right on the whole instances it was fitted on."""
+
+    path: Path
+    sha256: str
+    scenes: int
+    instances: int
+    accuracy_network: float
+    accuracy_model: float
+    elapsed_s: float
+
+    def summary(self) -> str:
+        """One line for the terminal."""
+        return (
+            f"wrote {self.path} (sha256 {self.sha256[:12]}…): {self.instances} whole heap-pass instances "
+            f"on {self.scenes} scenes; top subcategory right (in-sample): the network's "
+            f"{self.accuracy_network:.3f}, the model's {self.accuracy_model:.3f}, in {self.elapsed_s:.0f} s"
+        )
+
+
+def fit_class_model(
+    output: Path,
+    *,
+    weights: str | None = None,
+    scenes: int = 3000,
+    threads: int = 1,
+    assignments: Sequence[str] = (),
+    settings: FitSettings | None = None,
+    show_progress: bool = False,
+    command: str | None = None,
+) -> ClassesFitReport:
+    """Fit the class model of the heap pass that ``assignments`` configure (they must
+    name ``segment.heap_weights``) on ``weights``' first pass, on its whole instances
+    (mask IoU >= 0.5 with an object, that object's subcategory the target); write it to
+    ``output``."""
+    from grasplog.pipeline.learned.classes import class_features, save_heap_classes
+    from grasplog.pipeline.learned.mlp import fit_softmax_mlp, softmax_forward
+
+    start = time.perf_counter()
+    weights, rows = _heap_rows(
+        weights=weights,
+        scenes=scenes,
+        threads=threads,
+        assignments=assignments,
+        show_progress=show_progress,
+        desc="fit classes",
+        shipped_scenes=3000,
+    )
+    whole = np.flatnonzero(rows.best_iou >= 0.5)
+    if whole.size < 2:
+        msg = f"the heap pass found {whole.size} whole objects on {scenes} scenes; a fit needs more: use more --scenes"
+        raise InputError(msg)
+    instances = [rows.instances[i] for i in whole.tolist()]
+    features = class_features(instances, [rows.features[i] for i in whole.tolist()])
+    labels = rows.truth_subcategory[whole]
+    settings = FitSettings() if settings is None else settings
+    classes = len(rows.subcategories)
+    mean, scale, w1, b1, w2, b2 = fit_softmax_mlp(features, labels, classes, settings)
+    sha256 = save_heap_classes(
+        output,
+        kinds=rows.kinds,
+        subcategories=rows.subcategories,
+        mean=mean,
+        scale=scale,
+        hidden_weights=w1,
+        hidden_bias=b1,
+        output_weights=w2,
+        output_bias=b2,
+        provenance=_provenance(
+            rows,
+            what="classes",
+            weights=weights,
+            scenes=scenes,
+            threads=threads,
+            assignments=assignments,
+            settings=settings,
+            output=output,
+            command=command,
+            target="the subcategory of the ground-truth object the instance's mask overlaps at IoU >= 0.5",
+            counts={
+                "instances": int(whole.size),
+                **{f"instances_{sub}": int((labels == k).sum()) for k, sub in enumerate(rows.subcategories)},
+            },
+        ),
+    )
+    model = softmax_forward((features - mean) / scale, w1, b1, w2, b2)[1].argmax(axis=1)
+    network = np.asarray([inst.subcategory_index for inst in instances], np.int64)
+    return ClassesFitReport(
+        path=output,
+        sha256=sha256,
+        scenes=scenes,
+        instances=int(whole.size),
+        accuracy_network=float((network == labels).mean()),
+        accuracy_model=float((model == labels).mean()),
         elapsed_s=time.perf_counter() - start,
     )

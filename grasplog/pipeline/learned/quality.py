@@ -33,6 +33,7 @@ import numpy.typing as npt
 
 from grasplog.errors import ModelError
 from grasplog.models import read_fitted_json, shipped_fitted_for
+from grasplog.pipeline.learned.mlp import FitSettings, fit_mlp, mlp_forward, sigmoid
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import RawInstance
@@ -189,7 +190,7 @@ class MaskQuality:
 
     def probability(self, features: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """``P(mask IoU >= 0.5)`` for each row of ``features`` (n × features)."""
-        return _sigmoid(self.logit(features))
+        return sigmoid(self.logit(features))
 
     def rescore(
         self,
@@ -210,95 +211,6 @@ class MaskQuality:
             replace(inst, score=float(q) * inst.subcategory_prob)
             for inst, q in zip(instances, p, strict=True)
         ]
-
-
-def _sigmoid(z: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    return np.asarray(1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0))), np.float64)
-
-
-def mlp_forward(
-    z: npt.NDArray[np.float64],
-    w1: npt.NDArray[np.float64],
-    b1: npt.NDArray[np.float64],
-    w2: npt.NDArray[np.float64],
-    b2: float,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """(hidden activations, logits) of standardised rows ``z``. ``einsum`` without
-    optimisation sums in a fixed order on one thread, whatever BLAS would do."""
-    hidden = np.maximum(np.einsum("nd,dh->nh", z, w1) + b1, 0.0)
-    return hidden, np.einsum("nh,h->n", hidden, w2) + b2
-
-
-@dataclass(frozen=True, slots=True)
-class FitSettings:
-    """How :func:`fit_mlp` trains (full-batch AdamW on the binary cross-entropy)."""
-
-    hidden: int = 32
-    epochs: int = 400
-    learning_rate: float = 3e-3
-    weight_decay: float = 1e-2
-    seed: int = 0
-
-
-def fit_mlp(
-    features: npt.NDArray[np.float64], targets: npt.NDArray[np.float64], settings: FitSettings = FitSettings()
-) -> tuple[
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    npt.NDArray[np.float64],
-    float,
-]:
-    """(mean, scale, hidden weights, hidden bias, output weights, output bias) of the
-    model fitted to ``targets`` (0..1 per row). The first column is the bias feature
-    (left unstandardised). The initial weights come from ``settings.seed``'s own
-    generator and every sum runs in a fixed order: the same rows give the same model.
-    On the heap pass's instances of validation scenes it ranks them better than a logistic
-    regression on the same features (AUC 0.947 against 0.927, MODELS.md)."""
-    n, d = features.shape
-    if n == 0:
-        msg = "fit_mlp needs at least one row of features"
-        raise ModelError(msg)
-    mean = features.mean(axis=0)
-    scale = features.std(axis=0)
-    scale[scale < 1e-9] = 1.0
-    mean[0], scale[0] = 0.0, 1.0
-    z = (features - mean) / scale
-    rng = np.random.default_rng(settings.seed)
-    h = settings.hidden
-    share = float(np.clip(targets.mean(), 1e-3, 1 - 1e-3))
-    params = [
-        rng.normal(0.0, math.sqrt(2.0 / d), (d, h)),
-        np.zeros(h),
-        rng.normal(0.0, math.sqrt(1.0 / h), h),
-        np.array([math.log(share / (1.0 - share))]),
-    ]
-    decayed = (True, False, True, False)
-    first = [np.zeros_like(p) for p in params]
-    second = [np.zeros_like(p) for p in params]
-    beta1, beta2, eps = 0.9, 0.999, 1e-8
-    for step in range(1, settings.epochs + 1):
-        w1, b1, w2, b2 = params
-        hidden, logit = mlp_forward(z, w1, b1, w2, float(b2[0]))
-        g_logit = (_sigmoid(logit) - targets) / n
-        g_hidden = np.einsum("n,h->nh", g_logit, w2) * (hidden > 0)
-        grads = [
-            np.einsum("nd,nh->dh", z, g_hidden),
-            g_hidden.sum(axis=0),
-            np.einsum("nh,n->h", hidden, g_logit),
-            np.array([g_logit.sum()]),
-        ]
-        for i, g in enumerate(grads):
-            if decayed[i]:
-                params[i] = params[i] * (1.0 - settings.learning_rate * settings.weight_decay)
-            first[i] = beta1 * first[i] + (1 - beta1) * g
-            second[i] = beta2 * second[i] + (1 - beta2) * g * g
-            m_hat = first[i] / (1 - beta1**step)
-            v_hat = second[i] / (1 - beta2**step)
-            params[i] = params[i] - settings.learning_rate * m_hat / (np.sqrt(v_hat) + eps)
-    w1, b1, w2, b2 = params
-    return mean, scale, w1, b1, w2, float(b2[0])
 
 
 def save_mask_quality(

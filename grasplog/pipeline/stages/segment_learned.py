@@ -13,9 +13,10 @@ thread count is part of the recorded config.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -32,11 +33,13 @@ from grasplog.types import (
 )
 
 if TYPE_CHECKING:
+    from grasplog.pipeline.learned.classes import HeapClasses
     from grasplog.pipeline.learned.inference import DecodeParams, RawInstance
     from grasplog.pipeline.learned.model import ModelSpec, SegmenterNet
     from grasplog.pipeline.learned.quality import MaskQuality
 
 __all__ = [
+    "CLASSES_MODEL_PREFIX",
     "DECODING_KEYS",
     "HEAP_MODEL_PREFIX",
     "QUALITY_MODEL_PREFIX",
@@ -120,6 +123,10 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
     heap_second_scale: float = 0.0
     """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins: heap-v4 at 2.0 and 2.5 scores held-out tools 0.459 against 0.443 with one look (class-agnostic 0.546 against 0.513), isolated 0.955 against 0.945. The heap pass then costs about twice as much."""
+    heap_classes: str = field(default="auto", metadata={ABSENT: ""})
+    """With heap_weights: the class model that gives the heap pass's instances their subcategory probabilities from their masks' shape and the network's probabilities (grasplog.pipeline.learned.classes): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train classes`; "" = the network's own. It tells screws from hex keys, which the network confuses."""
+    heap_decodings: tuple[tuple[float, float, float], ...] = ()
+    """With heap_weights: extra decodings of each look's network output, each (core_threshold, embed_split, embed_merge) of the heap pass (embed 0 = off); their instances are pooled with the look's own as the looks are (heap_second_scale), the best-scoring first. Each decoding cuts the heap differently, and the mask-quality model keeps the better mask of each tool. () = the one decoding."""
     heap_quality: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4 (mask-quality-heap-v4), held-out tools AP50 0.391 -> 0.443, class-agnostic 0.426 -> 0.513."""
 
@@ -171,6 +178,10 @@ class LearnedSegmentConfig:
         if not (self.heap_second_scale == 0.0 or 0.5 <= self.heap_second_scale <= 4.0):
             msg = f"segment.heap_second_scale must be 0 (one look) or in [0.5, 4] network pixels per frame pixel, got {self.heap_second_scale}; try 2.5"
             raise ConfigError(msg)
+        for k, (core, split, merge) in enumerate(self.heap_decodings):
+            if not (0.0 <= core < 1.0 and split >= 0.0 and merge >= 0.0):
+                msg = f"segment.heap_decodings[{k}] must be (core_threshold in [0, 1), embed_split >= 0, embed_merge >= 0), got {(core, split, merge)}; try [[0.4, 1.2, 1.0]]"
+                raise ConfigError(msg)
         if self.heap_embed_merge_gap_px < 0:
             msg = f"segment.heap_embed_merge_gap_px must be >= 0 frame pixels (0 = anywhere in the region), got {self.heap_embed_merge_gap_px}; try 16"
             raise ConfigError(msg)
@@ -192,6 +203,8 @@ class LearnedSegmentConfig:
 HEAP_MODEL_PREFIX = "segment.learned.heap/"
 #: ... and its mask-quality model ``segment.learned.heap_quality/<name>``.
 QUALITY_MODEL_PREFIX = "segment.learned.heap_quality/"
+#: ... and its class model ``segment.learned.heap_classes/<name>``.
+CLASSES_MODEL_PREFIX = "segment.learned.heap_classes/"
 
 
 def heap_model(models: tuple[tuple[str, str], ...]) -> tuple[str, str] | None:
@@ -210,6 +223,8 @@ class _HeapPass:
     sha256: str
     name: str
     quality: MaskQuality | None = None
+    extra_params: tuple[DecodeParams, ...] = ()
+    classes: HeapClasses | None = None
 
 
 def _heap_quality(
@@ -218,20 +233,70 @@ def _heap_quality(
     """The mask-quality model ``segment.heap_quality`` names for the heap pass, or None."""
     from grasplog.pipeline.learned.quality import AUTO_QUALITY, load_mask_quality, shipped_quality_for
 
+    return _heap_fitted(
+        value,
+        "segment.heap_quality",
+        "grasplog train quality",
+        auto=AUTO_QUALITY,
+        shipped_for=shipped_quality_for,
+        load=load_mask_quality,
+        shas=(segmenter_sha256, heap_sha256),
+        heap_spec=heap_spec,
+    )
+
+
+def _heap_classes(
+    value: str, segmenter_sha256: str, heap_sha256: str, heap_spec: ModelSpec
+) -> HeapClasses | None:
+    """The class model ``segment.heap_classes`` names for the heap pass, or None."""
+    from grasplog.pipeline.learned.classes import AUTO_CLASSES, load_heap_classes, shipped_classes_for
+
+    classes = _heap_fitted(
+        value,
+        "segment.heap_classes",
+        "grasplog train classes",
+        auto=AUTO_CLASSES,
+        shipped_for=shipped_classes_for,
+        load=load_heap_classes,
+        shas=(segmenter_sha256, heap_sha256),
+        heap_spec=heap_spec,
+    )
+    if classes is not None and classes.subcategories != heap_spec.subcategories:
+        msg = f"segment.heap_classes {value!r} predicts other subcategories than the heap weights'; fit one for them with `grasplog train classes`"
+        raise ConfigError(msg)
+    return classes
+
+
+_Fitted = TypeVar("_Fitted", "MaskQuality", "HeapClasses")
+
+
+def _heap_fitted(
+    value: str,
+    key: str,
+    command: str,
+    *,
+    auto: str,
+    shipped_for: Callable[[str, str], str | None],
+    load: Callable[[str], _Fitted],
+    shas: tuple[str, str],
+    heap_spec: ModelSpec,
+) -> _Fitted | None:
+    """The model fitted on the heap pass's instances that ``key`` names: none for "", the
+    shipped one fitted for these segment and heap weights (``shas``) for ``auto``, if
+    any, or the named one, refused when fitted for other weights or kinds."""
     if not value:
         return None
-    if value == AUTO_QUALITY:
-        name = shipped_quality_for(segmenter_sha256, heap_sha256)
-        return None if name is None else load_mask_quality(name)
-    quality = load_mask_quality(value)
-    fitted = (quality.provenance.get("segmenter_sha256"), quality.provenance.get("heap_sha256"))
-    if fitted != (segmenter_sha256, heap_sha256):
-        msg = f'segment.heap_quality {value!r} was fitted for other segment and heap weights than these; fit one for them with `grasplog train quality`, or set segment.heap_quality to "auto" or ""'
+    if value == auto:
+        name = shipped_for(*shas)
+        return None if name is None else load(name)
+    fitted = load(value)
+    if (fitted.provenance.get("segmenter_sha256"), fitted.provenance.get("heap_sha256")) != shas:
+        msg = f'{key} {value!r} was fitted for other segment and heap weights than these; fit one for them with `{command}`, or set {key} to "auto" or ""'
         raise ConfigError(msg)
-    if quality.kinds != heap_spec.kinds:
-        msg = f"segment.heap_quality {value!r} was fitted for a network with other kinds than the heap weights'; fit one for them with `grasplog train quality`"
+    if fitted.kinds != heap_spec.kinds:
+        msg = f"{key} {value!r} was fitted for a network with other kinds than the heap weights'; fit one for them with `{command}`"
         raise ConfigError(msg)
-    return quality
+    return fitted
 
 
 def configure_torch(context: StageContext) -> None:
@@ -372,8 +437,21 @@ class LearnedSegmenter:
                     else config.heap_vote_merge_px
                 ),
             )
+            if (
+                any(split > 0 or merge > 0 for _, split, merge in config.heap_decodings)
+                and not heap_spec.has_embed
+            ):
+                msg = f"segment.heap_weights {heap_path} have no embedding branch; set the embed_split and embed_merge of segment.heap_decodings to 0 or use weights trained with --embed-channels"
+                raise ConfigError(msg)
+            extra = tuple(
+                replace(heap_params, core_threshold=core, embed_split=split, embed_merge=merge)
+                for core, split, merge in config.heap_decodings
+            )
             quality = _heap_quality(config.heap_quality, self._sha256, heap_sha, heap_spec)
-            self._heap = _HeapPass(heap_model, heap_spec, heap_params, heap_sha, heap_name, quality)
+            classes = _heap_classes(config.heap_classes, self._sha256, heap_sha, heap_spec)
+            self._heap = _HeapPass(
+                heap_model, heap_spec, heap_params, heap_sha, heap_name, quality, extra, classes
+            )
 
     @property
     def network(self) -> SegmenterNet:
@@ -392,6 +470,8 @@ class LearnedSegmenter:
             info += ((f"{HEAP_MODEL_PREFIX}{self._heap.name}", self._heap.sha256),)
             if self._heap.quality is not None:
                 info += ((f"{QUALITY_MODEL_PREFIX}{self._heap.quality.name}", self._heap.quality.sha256),)
+            if self._heap.classes is not None:
+                info += ((f"{CLASSES_MODEL_PREFIX}{self._heap.classes.name}", self._heap.classes.sha256),)
         return info
 
     def forward_raw(self, observation: Observation) -> Any:
@@ -469,7 +549,7 @@ class LearnedSegmenter:
         rgb = color.rgb()
         zoomed = []
         scales = (scale,) if self.config.heap_second_scale == 0.0 else (scale, self.config.heap_second_scale)
-        scored = heap_pass.quality is not None
+        scored = heap_pass.quality is not None or heap_pass.classes is not None
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
             looks: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
@@ -489,16 +569,19 @@ class LearnedSegmenter:
                     raw = heap_pass.model(
                         torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last)
                     )
-                found = decode_outputs(
-                    heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=heap_pass.params
-                )
-                if not (scored or collect is not None):
-                    looks.append([(inst, None) for inst in found])
-                    continue
-                rows = [instance_features(inst, heap_pass.spec.kinds) for inst in found]
-                if heap_pass.quality is not None:
-                    found = heap_pass.quality.rescore(found, rows)
-                looks.append(list(zip(found, rows, strict=True)))
+                for params in (heap_pass.params, *heap_pass.extra_params):
+                    found = decode_outputs(
+                        heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params
+                    )
+                    if not (scored or collect is not None):
+                        looks.append([(inst, None) for inst in found])
+                        continue
+                    rows = [instance_features(inst, heap_pass.spec.kinds) for inst in found]
+                    if heap_pass.classes is not None:
+                        found = heap_pass.classes.reclassify(found, rows)
+                    if heap_pass.quality is not None:
+                        found = heap_pass.quality.rescore(found, rows)
+                    looks.append(list(zip(found, rows, strict=True)))
             pooled = looks[0] if len(looks) == 1 else pool_looks(looks)
             zoomed.append(shifted([inst for inst, _ in pooled], heap.box, color.width, color.height))
             if collect is not None:
