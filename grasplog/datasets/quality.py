@@ -1,14 +1,16 @@
-"""Fitting the heap pass's mask-quality model (``grasplog train quality``).
+"""Fitting the heap pass's mask-quality model (``grasplog train quality``) and its class
+model (``grasplog train classes``).
 
-The model (:mod:`grasplog.pipeline.learned.quality`) learns which of the heap pass's
-instances are whole objects from the heap pass's own output on scenes nobody else uses:
-bench-v1 seeds from :data:`~grasplog.datasets.training.QUALITY_SEED_BASE` whose table
-finish was never trained on (never a training scene, never a validation scene settings
-are chosen on, never one the benchmarks evaluate on). Each instance that replaces the
-first pass's is a row; its target is 1 when its mask overlaps a ground-truth object at
-IoU >= 0.5. Scenes are rendered deterministically from their seeds, the stages run at
-the given thread count and the fit has no randomness, so the same options give the
-same file.
+Both models (:mod:`grasplog.pipeline.learned.quality`, :mod:`grasplog.pipeline.learned.classes`)
+learn from the heap pass's own output, run without either model, on scenes nobody else
+uses: bench-v1 seeds from :data:`~grasplog.datasets.training.QUALITY_SEED_BASE` whose
+table finish was never trained on (never a training scene, never a validation scene
+settings are chosen on, never one the benchmarks evaluate on). Each instance that
+replaces the first pass's is a row. The quality model's target is 1 when its mask
+overlaps a ground-truth object at IoU >= 0.5; the class model learns from those whole
+instances only, the object's subcategory its target. Scenes are rendered
+deterministically from their seeds, the stages run at the given thread count and the
+fits draw from their own seeded generators, so the same options give the same file.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Fitting the heap pass's mask-quality model (``grasplog train quality``)."""
+"""Fitting the heap pass's mask-quality model (``grasplog train quality``) and its class
+model (``grasplog train classes``)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import numpy as np
 import pytest
 
 from grasplog.cli import main
-from grasplog.datasets.quality import fit_quality_model, rank_auc
+from grasplog.datasets.quality import fit_class_model, fit_quality_model, rank_auc
 from grasplog.datasets.training import QUALITY_SEED_BASE
 from grasplog.errors import InputError
+from grasplog.pipeline.learned.classes import load_heap_classes
 from grasplog.pipeline.learned.quality import load_mask_quality
 from grasplog.pipeline.learned.weights import shipped
 
@@ -63,3 +65,35 @@ def test_train_quality_from_the_command_line(tmp_path: Path, capsys: pytest.Capt
     err = capsys.readouterr().err
     assert "segment.heap_weights" in err
     assert err.count("\n") == 1
+
+
+def test_a_class_fit_is_reproducible_and_learns_the_whole_instances_classes(tmp_path: Path) -> None:
+    path = tmp_path / "c.json"
+    first = fit_class_model(path, scenes=8, assignments=[HEAP])
+    written = path.read_bytes()
+    again = fit_class_model(path, scenes=8, assignments=[HEAP])
+    assert again.sha256 == first.sha256
+    assert path.read_bytes() == written
+    model = load_heap_classes(str(path))
+    provenance = model.provenance
+    assert provenance["heap_sha256"] == shipped("heap-v4").sha256
+    assert provenance["instances"] == first.instances > 0
+    assert sum(v for k, v in provenance.items() if k.startswith("instances_")) == first.instances
+    assert "grasplog train classes --weights segmenter-v10 --scenes 8" in provenance["command"]
+    # in-sample, the model's top class is right at least as often as the network's
+    assert first.accuracy_model >= first.accuracy_network
+    assert first.accuracy_model > 0.9
+
+
+def test_a_class_fit_needs_a_heap_pass_and_whole_instances(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(InputError, match=r"name its weights with --set segment\.heap_weights"):
+        fit_class_model(tmp_path / "c.json", scenes=1)
+    with pytest.raises(InputError, match=r"found 0 whole objects on 2 scenes.*use more --scenes"):
+        fit_class_model(tmp_path / "c.json", scenes=2, assignments=[HEAP, "segment.heap_max_px=16"])
+    assert not (tmp_path / "c.json").exists()
+    out = tmp_path / "c.json"
+    assert main(["train", "classes", "--scenes", "8", "--threads", "1", f"--set={HEAP}", "-o", str(out)]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    assert load_heap_classes(str(out)).provenance["scenes"] == 8

@@ -174,9 +174,10 @@ def test_the_shipped_model_goes_with_heap_v4_and_is_named_in_the_session() -> No
     assert "grasplog train quality" in model.provenance["command"]
     assert shipped_quality_for(first, shipped("heap-v3").sha256) is None
     seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights="heap-v4"), StageContext(threads=1))
-    assert seg.model_info()[-1] == (f"segment.learned.heap_quality/{name}", model.sha256)
+    assert seg.model_info()[2] == (f"segment.learned.heap_quality/{name}", model.sha256)
     off = LearnedSegmenter(
-        LearnedSegmentConfig(heap_weights="heap-v4", heap_quality=""), StageContext(threads=1)
+        LearnedSegmentConfig(heap_weights="heap-v4", heap_quality="", heap_classes=""),
+        StageContext(threads=1),
     )
     assert len(off.model_info()) == 2
     # a model fitted for other weights is refused, with what to do
@@ -191,7 +192,9 @@ def test_the_stage_scores_heap_instances_with_the_model(tmp_path: Path) -> None:
     from grasplog.datasets.training import EVAL_SEED_BASE
 
     obs = make_scene(seed=EVAL_SEED_BASE, preset="tools").observation
-    config = LearnedSegmentConfig(heap_weights="heap-v4", heap_quality="", score_threshold=0.0)
+    config = LearnedSegmentConfig(
+        heap_weights="heap-v4", heap_quality="", heap_classes="", score_threshold=0.0
+    )
     plain = LearnedSegmenter(config, StageContext(threads=1))
     rows = plain.heap_instances(obs)
     assert len(rows) >= 5  # a heap split into several tools

@@ -12,7 +12,14 @@ import pytest
 import torch
 
 from grasplog.errors import ConfigError
-from grasplog.pipeline.learned.heaps import HEAP_KINDS, find_heaps, pool_looks, replace_heaps, shifted
+from grasplog.pipeline.learned.heaps import (
+    HEAP_KINDS,
+    LOOK_OVERLAP,
+    find_heaps,
+    pool_looks,
+    replace_heaps,
+    shifted,
+)
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.model import DEFAULT_KINDS, ModelSpec, build_model
 from grasplog.pipeline.learned.weights import save_checkpoint, sha256_file
@@ -344,3 +351,41 @@ def test_shiny_tools_with_little_valid_depth_are_kept() -> None:
         share = float(has_depth[found[default][j].mask].mean())
         assert default <= share < 0.2
         assert scene.truth[j].kind in HEAP_KINDS
+
+
+def test_extra_decodings_are_pooled_with_the_look_s_own(tmp_path: Path) -> None:
+    """segment.heap_decodings: each extra (core threshold, embed split, embed merge) decodes
+    the same network output again; an extra decoding equal to the heap pass's own adds
+    nothing (its instances are the same and pooled away), another one cuts the heaps of
+    bench-v1 tools scenes differently, and what stays never overlaps by more than the
+    pooling allows."""
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+
+    obs = make_scene(seed=EVAL_SEED_BASE, preset="tools").observation
+    base = LearnedSegmentConfig(heap_weights="heap-v4", score_threshold=0.0)
+    plain = [inst for inst, _ in LearnedSegmenter(base, StageContext(threads=1)).heap_instances(obs)]
+    own = (base.core_threshold, base.heap_embed_split, base.heap_embed_merge)
+    same = LearnedSegmenter(replace(base, heap_decodings=(own,)), StageContext(threads=1))
+    assert sorted((i.bbox_px, i.score) for i, _ in same.heap_instances(obs)) == sorted(
+        (i.bbox_px, i.score) for i in plain
+    )
+    other = LearnedSegmenter(replace(base, heap_decodings=((0.3, 1.2, 1.0),)), StageContext(threads=1))
+    pooled = [inst for inst, _ in other.heap_instances(obs)]
+    assert {i.bbox_px for i in pooled} != {i.bbox_px for i in plain}
+    for k, a in enumerate(pooled):
+        for b in pooled[k + 1 :]:
+            inter = int((a.mask & b.mask).sum())
+            assert inter <= LOOK_OVERLAP * min(int(a.mask.sum()), int(b.mask.sum()))
+    with pytest.raises(ConfigError, match=r"heap_decodings\[1\] must be"):
+        replace(base, heap_decodings=(own, (1.0, 1.2, 1.0))).validate()
+    first = _weights(tmp_path, "first", SMALL, 0)
+    no_embed = _weights(tmp_path, "plain", SMALL, 1)
+    no_steps = {"heap_embed_split": 0.0, "heap_embed_merge": 0.0}
+    with pytest.raises(ConfigError, match=r"embed_split and embed_merge of segment\.heap_decodings"):
+        LearnedSegmenter(
+            LearnedSegmentConfig(
+                weights=str(first), heap_weights=str(no_embed), heap_decodings=((0.4, 1.2, 0.0),), **no_steps
+            ),
+            StageContext(threads=1),
+        )
