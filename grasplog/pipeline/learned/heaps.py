@@ -26,7 +26,16 @@ import numpy.typing as npt
 
 from grasplog.pipeline.learned.inference import RawInstance
 
-__all__ = ["HEAP_KINDS", "LOOK_OVERLAP", "Heap", "find_heaps", "pool_looks", "replace_heaps", "shifted"]
+__all__ = [
+    "HEAP_KINDS",
+    "LOOK_OVERLAP",
+    "Heap",
+    "find_heaps",
+    "in_region",
+    "pool_looks",
+    "replace_heaps",
+    "shifted",
+]
 
 T = TypeVar("T")
 
@@ -203,6 +212,18 @@ def shifted(
     return out
 
 
+def in_region(heap: Heap, instances: Sequence[RawInstance]) -> list[bool]:
+    """Whether each of ``instances`` (frame coordinates) lies mostly (half its pixels or
+    more) inside the heap's region grown by the crop margin: a neighbour the crop cut
+    does not."""
+    kernel = np.ones((2 * _MARGIN_PX + 1, 2 * _MARGIN_PX + 1), np.uint8)
+    near = cv2.dilate(heap.region.astype(np.uint8), kernel) > 0
+    return [
+        bool((area := int(inst.mask.sum())) and int((inst.mask & near).sum()) >= 0.5 * area)
+        for inst in instances
+    ]
+
+
 def replace_heaps(
     instances: Sequence[RawInstance], heaps: Sequence[Heap], zoomed: Sequence[Sequence[RawInstance]]
 ) -> list[RawInstance]:
@@ -214,14 +235,8 @@ def replace_heaps(
     highest score first."""
     out: list[RawInstance] = []
     replaced: set[int] = set()
-    kernel = np.ones((2 * _MARGIN_PX + 1, 2 * _MARGIN_PX + 1), np.uint8)
     for heap, found in zip(heaps, zoomed, strict=True):
-        near = cv2.dilate(heap.region.astype(np.uint8), kernel) > 0
-        inside = [
-            inst
-            for inst in found
-            if (area := int(inst.mask.sum())) and int((inst.mask & near).sum()) >= 0.5 * area
-        ]
+        inside = [inst for inst, ok in zip(found, in_region(heap, found), strict=True) if ok]
         if len(inside) > len(heap.members):
             out.extend(inside)
             replaced.update(heap.members)

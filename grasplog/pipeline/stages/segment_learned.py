@@ -514,11 +514,11 @@ class LearnedSegmenter:
         the heap pass's instances that replace the first pass's, with their features."""
         import torch
 
-        from grasplog.pipeline.learned.heaps import find_heaps, pool_looks, replace_heaps, shifted
+        from grasplog.pipeline.learned.heaps import find_heaps, in_region, pool_looks, replace_heaps, shifted
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
         from grasplog.pipeline.learned.quality import instance_features
 
-        features: list[npt.NDArray[np.float64]] = []
+        candidates: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
 
         heap_pass = self._heap
         assert heap_pass is not None
@@ -585,12 +585,21 @@ class LearnedSegmenter:
             pooled = looks[0] if len(looks) == 1 else pool_looks(looks)
             zoomed.append(shifted([inst for inst, _ in pooled], heap.box, color.width, color.height))
             if collect is not None:
-                features.extend(f for _, f in pooled if f is not None)
+                every = [pair for look in looks for pair in look]
+                found = shifted([inst for inst, _ in every], heap.box, color.width, color.height)
+                candidates.append(list(zip(found, [f for _, f in every], strict=True)))
         out = replace_heaps(instances, heaps, zoomed)
         if collect is not None:
+            # every look's and decoding's instances of the heaps replaced, as the models
+            # see them before the looks are pooled (one look: the instances kept)
             kept = {id(inst.mask) for inst in out}
-            pairs = zip((inst for found in zoomed for inst in found), features, strict=True)
-            collect.extend((inst, f) for inst, f in pairs if id(inst.mask) in kept)
+            for heap, found, pairs in zip(heaps, zoomed, candidates, strict=True):
+                if not any(id(inst.mask) in kept for inst in found):
+                    continue
+                inside = in_region(heap, [inst for inst, _ in pairs])
+                collect.extend(
+                    (inst, f) for (inst, f), ok in zip(pairs, inside, strict=True) if ok and f is not None
+                )
         return out
 
     def heap_instances(self, observation: Observation) -> list[tuple[RawInstance, npt.NDArray[np.float64]]]:
