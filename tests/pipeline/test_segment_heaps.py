@@ -355,24 +355,29 @@ def test_shiny_tools_with_little_valid_depth_are_kept() -> None:
 
 def test_extra_decodings_are_pooled_with_the_look_s_own(tmp_path: Path) -> None:
     """segment.heap_decodings: each extra (core threshold, embed split, embed merge) decodes
-    the same network output again; an extra decoding equal to the heap pass's own adds
-    nothing (its instances are the same and pooled away), another one cuts the heaps of
-    bench-v1 tools scenes differently, and what stays never overlaps by more than the
+    the same network output again. An extra decoding equal to the heap pass's own adds
+    nothing (its instances are the same and pooled away; heap_instances, what the models
+    are fitted on, holds each twice); another one cuts the heaps of a tools scene
+    differently, and the heap pass's instances that stay never overlap by more than the
     pooling allows."""
     from grasplog.datasets.synthetic import make_scene
     from grasplog.datasets.training import EVAL_SEED_BASE
 
     obs = make_scene(seed=EVAL_SEED_BASE, preset="tools").observation
     base = LearnedSegmentConfig(heap_weights="heap-v4", score_threshold=0.0)
-    plain = [inst for inst, _ in LearnedSegmenter(base, StageContext(threads=1)).heap_instances(obs)]
+    plain_seg = LearnedSegmenter(base, StageContext(threads=1))
+    plain = {(d.bbox_px, d.score) for d in plain_seg.segment(obs)}
+    candidates = [(inst.bbox_px, inst.score) for inst, _ in plain_seg.heap_instances(obs)]
     own = (base.core_threshold, base.heap_embed_split, base.heap_embed_merge)
     same = LearnedSegmenter(replace(base, heap_decodings=(own,)), StageContext(threads=1))
-    assert sorted((i.bbox_px, i.score) for i, _ in same.heap_instances(obs)) == sorted(
-        (i.bbox_px, i.score) for i in plain
-    )
+    assert {(d.bbox_px, d.score) for d in same.segment(obs)} <= plain
+    assert sorted((i.bbox_px, i.score) for i, _ in same.heap_instances(obs)) == sorted(candidates * 2)
     other = LearnedSegmenter(replace(base, heap_decodings=((0.3, 1.2, 1.0),)), StageContext(threads=1))
-    pooled = [inst for inst, _ in other.heap_instances(obs)]
-    assert {i.bbox_px for i in pooled} != {i.bbox_px for i in plain}
+    dets = list(other.segment(obs))
+    assert {(d.bbox_px, d.score) for d in dets} != plain
+    heap_boxes = {inst.bbox_px for inst, _ in other.heap_instances(obs)}
+    pooled = [d for d in dets if d.bbox_px in heap_boxes]
+    assert len(pooled) >= 5
     for k, a in enumerate(pooled):
         for b in pooled[k + 1 :]:
             inter = int((a.mask & b.mask).sum())
