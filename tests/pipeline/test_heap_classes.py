@@ -135,7 +135,7 @@ def test_a_model_file_round_trips_and_reclassifies(tmp_path: Path) -> None:
         ({"format_version": 99}, "another grasplog version"),
         ({"features": ["bias"]}, "features are not"),
         ({"subcategories": []}, "subcategories must be a list"),
-        ({"output_weights": [[1.0]]}, "output_weights must be one list of 1 numbers per subcategory"),
+        ({"output_weights": [[1.0]]}, "output_weights must be one list of 1 numbers per output"),
         ({"output_bias": [1.0]}, "output_bias must be 3 finite"),
         ({"hidden_weights": []}, "hidden_weights must be"),
         ({"scale": None}, "scale must be"),

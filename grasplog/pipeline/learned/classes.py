@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,7 +33,7 @@ import numpy.typing as npt
 
 from grasplog.errors import ModelError
 from grasplog.models import read_fitted_json, shipped_fitted_for
-from grasplog.pipeline.learned.mlp import softmax, softmax_forward
+from grasplog.pipeline.learned.mlp import read_layers, softmax, softmax_forward
 from grasplog.pipeline.learned.quality import feature_names
 
 if TYPE_CHECKING:
@@ -210,38 +209,9 @@ def load_heap_classes(name_or_path: str) -> HeapClasses:
     if payload.get("features") != list(names):
         msg = f"{path}: its features are not the {len(names)} this grasplog computes; {fix}"
         raise ModelError(msg)
-    d, k = len(names), len(lists["subcategories"])
-
-    def numbers(values: Any, what: str, count: int) -> npt.NDArray[np.float64]:
-        if (
-            not isinstance(values, list)
-            or len(values) != count
-            or not all(isinstance(v, int | float) and math.isfinite(v) for v in values)
-        ):
-            msg = f"{path}: {what} must be {count} finite numbers; {fix}"
-            raise ModelError(msg)
-        return np.asarray(values, np.float64)
-
-    def rows(values: Any, what: str, count: int) -> list[Any]:
-        if not isinstance(values, list) or not values:
-            msg = f"{path}: {what} must be one list of {count} numbers per hidden unit; {fix}"
-            raise ModelError(msg)
-        return values
-
-    mean, scale = numbers(payload.get("mean"), "mean", d), numbers(payload.get("scale"), "scale", d)
-    if np.any(scale <= 0):
-        msg = f"{path}: scale must be positive; {fix}"
-        raise ModelError(msg)
-    hidden_rows = rows(payload.get("hidden_weights"), "hidden_weights", d)
-    hidden = len(hidden_rows)
-    w1 = np.stack([numbers(row, "each row of hidden_weights", d) for row in hidden_rows], axis=1)
-    b1 = numbers(payload.get("hidden_bias"), "hidden_bias", hidden)
-    output_rows = payload.get("output_weights")
-    if not isinstance(output_rows, list) or len(output_rows) != k:
-        msg = f"{path}: output_weights must be one list of {hidden} numbers per subcategory ({k}); {fix}"
-        raise ModelError(msg)
-    w2 = np.stack([numbers(row, "each row of output_weights", hidden) for row in output_rows], axis=1)
-    b2 = numbers(payload.get("output_bias"), "output_bias", k)
+    mean, scale, w1, b1, w2, b2 = read_layers(
+        payload, path=path, features=len(names), classes=len(lists["subcategories"]), fix=fix
+    )
     return HeapClasses(
         name=path.stem,
         kinds=lists["kinds"],

@@ -12,8 +12,9 @@ rows give the same model, bit for bit. No torch here.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +26,7 @@ __all__ = [
     "fit_mlp",
     "fit_softmax_mlp",
     "mlp_forward",
+    "read_layers",
     "sigmoid",
     "softmax",
     "softmax_forward",
@@ -180,3 +182,48 @@ def fit_softmax_mlp(
 
     w1, b1, w2, b2 = _adamw(params, gradients, settings)
     return mean, scale, w1, b1, w2, b2
+
+
+def read_layers(
+    payload: Mapping[str, Any], *, path: object, features: int, classes: int | None, fix: str
+) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """(mean, scale, hidden weights, hidden bias, output weights, output bias) of a fitted
+    file's ``payload``, checked: ``features`` numbers per hidden unit, one output (a list
+    of weights and one bias) when ``classes`` is None, else one list of weights per class
+    and a bias per class. Errors name ``path`` and end with ``fix``."""
+
+    def numbers(values: Any, what: str, count: int) -> Array:
+        if (
+            not isinstance(values, list)
+            or len(values) != count
+            or not all(isinstance(v, int | float) and math.isfinite(v) for v in values)
+        ):
+            msg = f"{path}: {what} must be {count} finite numbers; {fix}"
+            raise ModelError(msg)
+        return np.asarray(values, np.float64)
+
+    d = features
+    mean, scale = numbers(payload.get("mean"), "mean", d), numbers(payload.get("scale"), "scale", d)
+    if np.any(scale <= 0):
+        msg = f"{path}: scale must be positive; {fix}"
+        raise ModelError(msg)
+    rows = payload.get("hidden_weights")
+    if not isinstance(rows, list) or not rows:
+        msg = f"{path}: hidden_weights must be one list of {d} numbers per hidden unit; {fix}"
+        raise ModelError(msg)
+    hidden = len(rows)
+    w1 = np.stack([numbers(row, "each row of hidden_weights", d) for row in rows], axis=1)
+    b1 = numbers(payload.get("hidden_bias"), "hidden_bias", hidden)
+    if classes is None:
+        w2 = numbers(payload.get("output_weights"), "output_weights", hidden)
+        b2 = payload.get("output_bias")
+        if not isinstance(b2, int | float) or not math.isfinite(b2):
+            msg = f"{path}: output_bias must be a finite number; {fix}"
+            raise ModelError(msg)
+        return mean, scale, w1, b1, w2, np.array([float(b2)])
+    out_rows = payload.get("output_weights")
+    if not isinstance(out_rows, list) or len(out_rows) != classes:
+        msg = f"{path}: output_weights must be one list of {hidden} numbers per output ({classes}); {fix}"
+        raise ModelError(msg)
+    w2 = np.stack([numbers(row, "each row of output_weights", hidden) for row in out_rows], axis=1)
+    return mean, scale, w1, b1, w2, numbers(payload.get("output_bias"), "output_bias", classes)

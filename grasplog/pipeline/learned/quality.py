@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from grasplog.errors import ModelError
 from grasplog.models import read_fitted_json, shipped_fitted_for
-from grasplog.pipeline.learned.mlp import FitSettings, fit_mlp, mlp_forward, sigmoid
+from grasplog.pipeline.learned.mlp import FitSettings, fit_mlp, mlp_forward, read_layers, sigmoid
 
 if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import RawInstance
@@ -276,34 +276,7 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
     if payload.get("features") != list(names):
         msg = f"{path}: its features are not the {len(names)} this grasplog computes; {fix}"
         raise ModelError(msg)
-    d = len(names)
-
-    def numbers(values: Any, what: str, count: int) -> npt.NDArray[np.float64]:
-        if (
-            not isinstance(values, list)
-            or len(values) != count
-            or not all(isinstance(v, int | float) and math.isfinite(v) for v in values)
-        ):
-            msg = f"{path}: {what} must be {count} finite numbers; {fix}"
-            raise ModelError(msg)
-        return np.asarray(values, np.float64)
-
-    mean, scale = numbers(payload.get("mean"), "mean", d), numbers(payload.get("scale"), "scale", d)
-    if np.any(scale <= 0):
-        msg = f"{path}: scale must be positive; {fix}"
-        raise ModelError(msg)
-    rows = payload.get("hidden_weights")
-    if not isinstance(rows, list) or not rows:
-        msg = f"{path}: hidden_weights must be one list of {d} numbers per hidden unit; {fix}"
-        raise ModelError(msg)
-    hidden = len(rows)
-    w1 = np.stack([numbers(row, "each row of hidden_weights", d) for row in rows], axis=1)
-    b1 = numbers(payload.get("hidden_bias"), "hidden_bias", hidden)
-    w2 = numbers(payload.get("output_weights"), "output_weights", hidden)
-    b2 = payload.get("output_bias")
-    if not isinstance(b2, int | float) or not math.isfinite(b2):
-        msg = f"{path}: output_bias must be a finite number; {fix}"
-        raise ModelError(msg)
+    mean, scale, w1, b1, w2, b2 = read_layers(payload, path=path, features=len(names), classes=None, fix=fix)
     return MaskQuality(
         name=path.stem,
         kinds=tuple(kinds),
@@ -312,7 +285,7 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
         hidden_weights=w1,
         hidden_bias=b1,
         output_weights=w2,
-        output_bias=float(b2),
+        output_bias=float(b2[0]),
         sha256=hashlib.sha256(data).hexdigest(),
         provenance=payload.get("provenance", {}),
     )
