@@ -3,6 +3,7 @@ MODELS.md and models.json)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Mapping
 from importlib import resources
@@ -67,3 +68,12 @@ def read_fitted_json(
         msg = f"{path} is not a {noun} (expected format {fmt!r}); {fix}"
         raise ModelError(msg)
     return path, data, payload
+
+
+def write_fitted_json(path: Path, payload: Mapping[str, Any]) -> str:
+    """Write a fitted model's ``payload`` as sorted, indented JSON (the same payload, the
+    same bytes); returns the file's sha256."""
+    data = (json.dumps(payload, indent=1, sort_keys=True) + "\n").encode("utf-8")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return hashlib.sha256(data).hexdigest()

@@ -22,7 +22,6 @@ with its provenance: the segmenter and heap weights it was fitted for and the co
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -32,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
-from grasplog.models import read_fitted_json, shipped_fitted_for
+from grasplog.models import read_fitted_json, shipped_fitted_for, write_fitted_json
 from grasplog.pipeline.learned.mlp import read_layers, softmax, softmax_forward
 from grasplog.pipeline.learned.quality import feature_names
 
@@ -170,10 +169,7 @@ def save_heap_classes(
         "output_bias": [float(v) for v in output_bias],
         "provenance": dict(provenance),
     }
-    data = (json.dumps(payload, indent=1, sort_keys=True) + "\n").encode("utf-8")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(data)
-    return hashlib.sha256(data).hexdigest()
+    return write_fitted_json(path, payload)
 
 
 def shipped_classes_for(segmenter_sha256: str, heap_sha256: str) -> str | None:

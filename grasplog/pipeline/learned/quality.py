@@ -20,7 +20,6 @@ the segmenter and heap weights it was fitted for and the command. No torch here.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -32,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from grasplog.errors import ModelError
-from grasplog.models import read_fitted_json, shipped_fitted_for
+from grasplog.models import read_fitted_json, shipped_fitted_for, write_fitted_json
 from grasplog.pipeline.learned.mlp import FitSettings, fit_mlp, mlp_forward, read_layers, sigmoid
 
 if TYPE_CHECKING:
@@ -240,10 +239,7 @@ def save_mask_quality(
         "output_bias": float(output_bias),
         "provenance": dict(provenance),
     }
-    data = (json.dumps(payload, indent=1, sort_keys=True) + "\n").encode("utf-8")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(data)
-    return hashlib.sha256(data).hexdigest()
+    return write_fitted_json(path, payload)
 
 
 def shipped_quality_for(segmenter_sha256: str, heap_sha256: str) -> str | None:
