@@ -81,6 +81,7 @@ class _HeapRows:
     models: tuple[tuple[str, str], ...]
     kinds: tuple[str, ...]
     subcategories: tuple[str, ...]
+    looks: dict[str, object]
 
 
 def _heap_rows(
@@ -100,6 +101,7 @@ def _heap_rows(
     from grasplog.datasets.synthetic import render_scene
     from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
     from grasplog.pipeline.config import apply_overrides
+    from grasplog.pipeline.learned.quality import heap_looks
     from grasplog.pipeline.registry import get_stage
     from grasplog.pipeline.stages.segment_learned import LearnedSegmenter
     from grasplog.progress import progress
@@ -154,6 +156,9 @@ def _heap_rows(
         models=tuple(segmenter.model_info()),
         kinds=segmenter.spec.kinds,
         subcategories=segmenter.spec.subcategories,
+        looks=heap_looks(
+            segmenter.config.heap_scale, segmenter.config.heap_second_scale, segmenter.config.heap_decodings
+        ),
     )
 
 
@@ -170,8 +175,10 @@ def _provenance(
     command: str | None,
     target: str,
     counts: dict[str, int],
+    looks: dict[str, object] | None = None,
 ) -> dict[str, object]:
-    """What a fitted file records of where it came from."""
+    """What a fitted file records of where it came from (``looks``: the heap pass's
+    looks and decodings, recorded when there is more than one)."""
     from grasplog.datasets.confusion import fit_command
     from grasplog.datasets.training import QUALITY_SEED_BASE
     from grasplog.pipeline.stages.segment_learned import heap_model
@@ -191,6 +198,7 @@ def _provenance(
         "assignments": list(assignments),
         "fit": dataclasses.asdict(settings),
         **counts,
+        **({"looks": looks} if looks else {}),
         "command": command
         or fit_command(what, weights, scenes=scenes, threads=threads, assignments=assignments, output=output),
     }
@@ -249,6 +257,7 @@ def fit_quality_model(
             command=command,
             target="the instance's mask overlaps a ground-truth object at IoU >= 0.5",
             counts={"instances": int(positive.size), "whole": int(positive.sum())},
+            looks=rows.looks,
         ),
     )
     model_logits = mlp_forward((features - mean) / scale, w1, b1, w2, b2)[1]

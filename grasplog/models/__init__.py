@@ -26,10 +26,11 @@ def shipped_fitted_for(
     provenance: Callable[[str], Mapping[str, Any]],
     segmenter_sha256: str,
     heap_sha256: str | None,
+    accept: Callable[[Mapping[str, Any]], bool] | None = None,
 ) -> str | None:
     """The first shipped ``<prefix>*.json`` (by name) whose ``provenance(name)`` records
-    these segmenter and heap weights (``heap_sha256`` None: fitted without a heap pass),
-    or None."""
+    these segmenter and heap weights (``heap_sha256`` None: fitted without a heap pass)
+    and that ``accept`` accepts (when given), or None."""
     names = sorted(
         entry.name[: -len(".json")]
         for entry in resources.files(__name__).iterdir()
@@ -37,7 +38,10 @@ def shipped_fitted_for(
     )
     for name in names:
         fitted = provenance(name)
-        if (fitted.get("segmenter_sha256"), fitted.get("heap_sha256")) == (segmenter_sha256, heap_sha256):
+        if (fitted.get("segmenter_sha256"), fitted.get("heap_sha256")) == (
+            segmenter_sha256,
+            heap_sha256,
+        ) and (accept is None or accept(fitted)):
             return name
     return None
 

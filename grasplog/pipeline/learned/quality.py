@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
@@ -45,6 +45,7 @@ __all__ = [
     "MaskQuality",
     "feature_names",
     "fit_mlp",
+    "heap_looks",
     "instance_features",
     "load_mask_quality",
     "mlp_forward",
@@ -242,8 +243,40 @@ def save_mask_quality(
     return write_fitted_json(path, payload)
 
 
-def shipped_quality_for(segmenter_sha256: str, heap_sha256: str) -> str | None:
-    """The name of the shipped model fitted for these segmenter and heap weights, or None."""
+def heap_looks(scale: float, second_scale: float, decodings: Sequence[Sequence[float]]) -> dict[str, Any]:
+    """The heap-pass settings a model fitted with more than one look or decoding records
+    (``provenance["looks"]``): its instances are those of every look and decoding, and it
+    ranks them best for the same settings. ``{}`` for one look and one decoding (what
+    models fitted before the key existed were fitted with)."""
+    if second_scale == 0.0 and not decodings:
+        return {}
+    return {
+        "heap_scale": float(scale),
+        "heap_second_scale": float(second_scale),
+        "heap_decodings": [[float(v) for v in d] for d in decodings],
+    }
+
+
+def shipped_quality_for(
+    segmenter_sha256: str, heap_sha256: str, looks: Mapping[str, Any] | None = None
+) -> str | None:
+    """The name of the shipped model fitted for these segmenter and heap weights and, of
+    those, for these heap-pass ``looks`` (:func:`heap_looks`) if one was, else for one
+    look; None when none was fitted for the weights."""
+
+    def fitted_with(wanted: Mapping[str, Any]) -> Callable[[Mapping[str, Any]], bool]:
+        return lambda provenance: dict(provenance.get("looks", {})) == dict(wanted)
+
+    for wanted in (looks or {}, {}):
+        name = shipped_fitted_for(
+            SHIPPED_PREFIX,
+            lambda name: load_mask_quality(name).provenance,
+            segmenter_sha256,
+            heap_sha256,
+            accept=fitted_with(wanted),
+        )
+        if name is not None:
+            return name
     return shipped_fitted_for(
         SHIPPED_PREFIX, lambda name: load_mask_quality(name).provenance, segmenter_sha256, heap_sha256
     )

@@ -228,17 +228,24 @@ class _HeapPass:
 
 
 def _heap_quality(
-    value: str, segmenter_sha256: str, heap_sha256: str, heap_spec: ModelSpec
+    config: LearnedSegmentConfig, segmenter_sha256: str, heap_sha256: str, heap_spec: ModelSpec
 ) -> MaskQuality | None:
-    """The mask-quality model ``segment.heap_quality`` names for the heap pass, or None."""
-    from grasplog.pipeline.learned.quality import AUTO_QUALITY, load_mask_quality, shipped_quality_for
+    """The mask-quality model ``segment.heap_quality`` names for the heap pass, or None;
+    ``auto`` prefers the shipped model fitted with the config's looks and decodings."""
+    from grasplog.pipeline.learned.quality import (
+        AUTO_QUALITY,
+        heap_looks,
+        load_mask_quality,
+        shipped_quality_for,
+    )
 
+    looks = heap_looks(config.heap_scale, config.heap_second_scale, config.heap_decodings)
     return _heap_fitted(
-        value,
+        config.heap_quality,
         "segment.heap_quality",
         "grasplog train quality",
         auto=AUTO_QUALITY,
-        shipped_for=shipped_quality_for,
+        shipped_for=lambda first, heap: shipped_quality_for(first, heap, looks),
         load=load_mask_quality,
         shas=(segmenter_sha256, heap_sha256),
         heap_spec=heap_spec,
@@ -447,7 +454,7 @@ class LearnedSegmenter:
                 replace(heap_params, core_threshold=core, embed_split=split, embed_merge=merge)
                 for core, split, merge in config.heap_decodings
             )
-            quality = _heap_quality(config.heap_quality, self._sha256, heap_sha, heap_spec)
+            quality = _heap_quality(config, self._sha256, heap_sha, heap_spec)
             classes = _heap_classes(config.heap_classes, self._sha256, heap_sha, heap_spec)
             self._heap = _HeapPass(
                 heap_model, heap_spec, heap_params, heap_sha, heap_name, quality, extra, classes
