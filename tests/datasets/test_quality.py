@@ -42,6 +42,13 @@ def test_a_fit_is_reproducible_and_records_what_it_was_fitted_for(tmp_path: Path
     assert provenance["instances"] == first.instances > provenance["whole"] == first.whole > 0
     assert str(QUALITY_SEED_BASE) in provenance["seeds"]
     assert f"--set={HEAP}" in provenance["command"]
+    assert "looks" not in provenance  # one look, one decoding
+    looks = fit_quality_model(
+        tmp_path / "l.json", scenes=8, assignments=[HEAP, "segment.heap_second_scale=2.5"]
+    )
+    recorded = load_mask_quality(str(looks.path)).provenance
+    assert recorded["looks"] == {"heap_scale": 2.0, "heap_second_scale": 2.5, "heap_decodings": []}
+    assert looks.instances > first.instances  # every look's instances
     # in-sample, the model ranks the instances at least as well as the network's scores
     assert first.auc_model >= first.auc_network
 

@@ -16,6 +16,7 @@ from grasplog.pipeline.learned.quality import (
     FitSettings,
     feature_names,
     fit_mlp,
+    heap_looks,
     instance_features,
     load_mask_quality,
     mlp_forward,
@@ -223,3 +224,22 @@ def test_the_stage_scores_heap_instances_with_the_model(tmp_path: Path) -> None:
     other = _model(tmp_path, KINDS, fitted_for)
     with pytest.raises(ConfigError, match="other kinds"):
         LearnedSegmenter(replace(config, heap_quality=str(other)), StageContext(threads=1))
+
+
+def test_auto_prefers_the_model_fitted_with_the_same_looks() -> None:
+    """mask-quality-heap-v4 is fitted with one look, mask-quality-heap-v4-looks with a
+    second look at 2.5 and the extra decoding (0.3, 1.2, 1.0): auto picks the one fitted
+    with the config's looks, and the one-look model for any other."""
+    assert heap_looks(2.0, 0.0, ()) == {}
+    full = heap_looks(2.0, 2.5, ((0.3, 1.2, 1.0),))
+    assert full == {"heap_scale": 2.0, "heap_second_scale": 2.5, "heap_decodings": [[0.3, 1.2, 1.0]]}
+    first, heap = shipped("segmenter-v10").sha256, shipped("heap-v4").sha256
+    assert shipped_quality_for(first, heap, full) == "mask-quality-heap-v4-looks"
+    assert shipped_quality_for(first, heap) == "mask-quality-heap-v4"
+    assert shipped_quality_for(first, heap, heap_looks(2.0, 3.0, ())) == "mask-quality-heap-v4"
+    assert load_mask_quality("mask-quality-heap-v4-looks").provenance["looks"] == full
+    config = LearnedSegmentConfig(
+        heap_weights="heap-v4", heap_second_scale=2.5, heap_decodings=((0.3, 1.2, 1.0),)
+    )
+    names = [name for name, _ in LearnedSegmenter(config, StageContext(threads=1)).model_info()]
+    assert "segment.learned.heap_quality/mask-quality-heap-v4-looks" in names
