@@ -155,10 +155,12 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             return value
         msg = f"{where} must be one of {', '.join(repr(a) for a in args)}, got {value!r}"
         raise ConfigError(msg)
-    elif origin is tuple and isinstance(value, (list, tuple)):
-        if len(args) == 2 and args[1] is Ellipsis:
+    elif origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            pass  # a list was expected: the error below says so
+        elif len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(args) == len(value):
+        elif len(args) == len(value):
             return tuple(
                 _coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
             )
@@ -171,6 +173,8 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     else:
         return value
     name = getattr(annotation, "__name__", str(annotation))
+    if origin is tuple:
+        name = "a list" if len(args) == 2 and args[1] is Ellipsis else f"a list of {len(args)} values"
     msg = f"{where} must be {name}, got {value!r} ({type(value).__name__}); fix the value in your config or --set"
     raise ConfigError(msg)
 

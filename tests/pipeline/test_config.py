@@ -140,6 +140,21 @@ def test_set_ints_widen_to_floats_but_strings_do_not_pass_as_numbers() -> None:
         parse_set(["kernel_px=5"])
 
 
+def test_list_values_are_checked_element_by_element() -> None:
+    """A tuple key (segment.heap_decodings: triples) takes nested TOML lists and refuses
+    anything else with what it expected, never passing a wrong shape on."""
+    good = apply_overrides(segmenter="learned", assignments=["segment.heap_decodings=[[0.3, 1.2, 1]]"])
+    assert good.stage("segment").params.heap_decodings == ((0.3, 1.2, 1.0),)
+    for value, expected in (
+        ("3", r"segment\.heap_decodings must be a list, got 3 \(int\)"),
+        ("[1, 2]", r"segment\.heap_decodings\[0\] must be a list of 3 values, got 1 \(int\)"),
+        ("[[1, 2]]", r"segment\.heap_decodings\[0\] must be a list of 3 values, got \[1, 2\]"),
+        ('[[0.3, 1.2, "x"]]', r"segment\.heap_decodings\[0\]\[2\] must be float"),
+    ):
+        with pytest.raises(ConfigError, match=expected):
+            apply_overrides(segmenter="learned", assignments=[f"segment.heap_decodings={value}"])
+
+
 def test_precedence_set_over_file_over_session_over_defaults(tmp_path: Path) -> None:
     session = {"refine": {"kernel_px": 9, "erode_px": 1, "dilate_px": 2}, "pipeline": {"seed": 11}}
     path = tmp_path / "f.toml"
