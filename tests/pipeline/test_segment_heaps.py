@@ -97,6 +97,24 @@ def test_a_lone_instance_needs_the_lone_minimum_and_a_group_only_the_region_mini
     assert find_heaps(lone, KINDS, **{**kw, "min_area_px": 1001}, lone_min_area_px=10) == []
 
 
+def test_the_lone_minimum_applies_to_the_lone_kinds_only() -> None:
+    """A lone wrench of 1000 px is no heap under a lone minimum of 2000; a lone "screw"
+    that large is (no single screw is: a heap the first pass saw as one blob), unless the
+    lone kinds include screws, as sessions recorded before segment.heap_lone_kinds did."""
+    kw: dict[str, Any] = {"width": W, "height": H, "max_side_px": 128, "quantum_px": 16, "min_area_px": 500}
+    wrench = [_inst((100, 100, 150, 120), "wrench")]
+    blob = [_inst((100, 100, 150, 120), "screw")]
+    assert find_heaps(wrench, KINDS, **kw, lone_min_area_px=2000, lone_kinds=("wrench",)) == []
+    assert len(find_heaps(blob, KINDS, **kw, lone_min_area_px=2000, lone_kinds=("wrench",))) == 1
+    assert find_heaps(blob, KINDS, **kw, lone_min_area_px=2000) == []  # None: every kind
+    assert LearnedSegmentConfig().heap_lone_kinds == ("wrench",)
+    from grasplog.pipeline.stages.segment_learned import HEAP_KIND_NAMES
+
+    assert set(HEAP_KIND_NAMES) == set(HEAP_KINDS)
+    with pytest.raises(ConfigError, match=r"heap_lone_kinds must name heap kinds .*got knife"):
+        LearnedSegmentConfig(heap_lone_kinds=("wrench", "knife")).validate()
+
+
 def test_heap_area_minimums_must_not_be_negative() -> None:
     with pytest.raises(ConfigError, match="heap_lone_min_px"):
         LearnedSegmentConfig(heap_lone_min_px=-1).validate()

@@ -16,7 +16,7 @@ stage runs the network.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -119,11 +119,15 @@ def find_heaps(
     quantum_px: int,
     min_area_px: int = 0,
     lone_min_area_px: int = 0,
+    lone_kinds: Collection[str] | None = None,
 ) -> list[Heap]:
     """The regions of ``instances`` (first pass) to segment again: groups of instances
     whose boxes overlap (within a few pixels), mostly :data:`HEAP_KINDS` by area
     (``kinds``: the network's kind names), covering at least ``min_area_px`` frame pixels
-    together (``lone_min_area_px`` for a group of one instance), whose box is at most
+    together (``lone_min_area_px`` for a group of one instance of ``lone_kinds``, all
+    kinds when None; a lone instance of another heap kind needs ``min_area_px`` only: no
+    single screw, nut, washer or hex key is that large, so it is a heap the first pass
+    saw as one blob), whose box is at most
     ``max_side_px`` on either side; each crop is the box with a margin, its sides
     multiples of ``quantum_px``."""
     if not instances:
@@ -133,7 +137,8 @@ def find_heaps(
     for group in groups:
         area = np.array([instances[i].mask.sum() for i in group], np.float64)
         tools = np.array([kinds[instances[i].kind_index] in HEAP_KINDS for i in group])
-        least = max(min_area_px, lone_min_area_px) if len(group) == 1 else min_area_px
+        lone = len(group) == 1 and (lone_kinds is None or kinds[instances[group[0]].kind_index] in lone_kinds)
+        least = max(min_area_px, lone_min_area_px) if lone else min_area_px
         if area[tools].sum() < 0.5 * area.sum() or area.sum() < least:
             continue
         x0 = min(instances[i].bbox_px[0] for i in group) - _MARGIN_PX

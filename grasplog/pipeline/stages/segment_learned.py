@@ -51,6 +51,11 @@ __all__ = [
 ]
 
 
+#: The kinds the heap pass zooms into (``grasplog.pipeline.learned.heaps.HEAP_KINDS``, kept here so
+#: that checking a config imports neither torch nor OpenCV).
+HEAP_KIND_NAMES: tuple[str, ...] = ("screw", "nut", "washer", "hex_key", "wrench")
+
+
 @dataclass(frozen=True, slots=True)
 class LearnedSegmentConfig:
     """Parameters of the learned segmenter."""
@@ -109,6 +114,8 @@ class LearnedSegmentConfig:
     """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap; 1500, chosen on validation scenes: isolated 0.955 -> 0.957, tools unchanged, and fewer crops to run)."""
     heap_lone_min_px: int = 5000
     """With heap_weights: a region of one first-pass instance is left to the first pass when it covers fewer colour-frame pixels than this (a lone wrench, or a knife the first pass calls one, is 2600-4300 px and no heap; a heap the first pass sees as one blob is larger). 0 = only heap_min_px applies. 5000, chosen on validation scenes with heap-v1: isolated 0.937 -> 0.975 (3000: 0.933, 4000: 0.958, 6000: 0.975), tools unchanged at 0.332 (6000: 0.326)."""
+    heap_lone_kinds: tuple[str, ...] = field(default=("wrench",), metadata={ABSENT: HEAP_KIND_NAMES})
+    """With heap_weights: the predicted kinds whose lone first-pass instance needs heap_lone_min_px to be a heap. A lone wrench (or a knife the first pass calls one) is 2600-4300 px and no heap; no single screw, nut, washer or hex key covers heap_min_px, so a lone one that large is a heap the first pass saw as one blob (on 200 validation scenes of a second seed range, with the full heap setting: tools 0.715 -> 0.732, touching 0.629 -> 0.642, isolated unchanged; the first validation range unchanged throughout)."""
     heap_embed_split: float = 1.5
     """With heap_weights: segment.embed_split of the heap pass."""
     heap_embed_merge: float = 1.0
@@ -165,6 +172,10 @@ class LearnedSegmentConfig:
             raise ConfigError(msg)
         if self.heap_embed_split < 0 or self.heap_embed_merge < 0:
             msg = f"segment.heap_embed_split and segment.heap_embed_merge must be >= 0 (0 = off), got {self.heap_embed_split} and {self.heap_embed_merge}"
+            raise ConfigError(msg)
+        unknown = [k for k in self.heap_lone_kinds if k not in HEAP_KIND_NAMES]
+        if unknown:
+            msg = f'segment.heap_lone_kinds must name heap kinds ({", ".join(HEAP_KIND_NAMES)}), got {", ".join(unknown)}; try ["wrench"]'
             raise ConfigError(msg)
         if not (self.heap_core_threshold == -1.0 or 0.0 <= self.heap_core_threshold < 1.0):
             msg = f"segment.heap_core_threshold must be in [0, 1), or -1 for the first pass's, got {self.heap_core_threshold}; try 0.5"
@@ -541,6 +552,7 @@ class LearnedSegmenter:
             quantum_px=quantum,
             min_area_px=self.config.heap_min_px,
             lone_min_area_px=self.config.heap_lone_min_px,
+            lone_kinds=self.config.heap_lone_kinds,
         )
         if not heaps:
             return instances
