@@ -42,6 +42,8 @@ Usage::
 ``--validation`` evaluates on the validation scenes settings are chosen on (seeds from
 ``VALIDATION_SEED_BASE``) instead of the held-out ones; ``--scenario S`` keeps only the
 scenes bench-v1 draws as S (``--scenes`` of them), as MODELS.md's validation tables do.
+``--second-validation`` evaluates on the second validation range
+(``SECOND_VALIDATION_SEED_BASE``), which settings are checked on as well.
 
 The last line printed is one JSON object.
 """
@@ -68,6 +70,7 @@ from grasplog.datasets.synthetic import Scene, render_scene
 from grasplog.datasets.training import (
     EVAL_SEED_BASE,
     HELD_OUT_BACKGROUNDS,
+    SECOND_VALIDATION_SEED_BASE,
     VALIDATION_SEED_BASE,
     held_out_seeds,
 )
@@ -394,6 +397,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the validation scenes settings are chosen on (seeds from VALIDATION_SEED_BASE) instead of the held-out ones",
     )
     parser.add_argument(
+        "--second-validation",
+        action="store_true",
+        help="the second validation range (seeds from SECOND_VALIDATION_SEED_BASE): settings are checked on both ranges; it holds heaps the first pass sees as one blob, which the first range hardly has",
+    )
+    parser.add_argument(
         "--scenario",
         choices=SCENARIOS,
         default=None,
@@ -418,10 +426,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
     if not args.no_baseline:
         segmenters["classical"], models["classical"] = build_segmenter("classical", threads=args.threads)
-    seeds = scene_seeds(
-        args.scenes, first=VALIDATION_SEED_BASE if args.validation else EVAL_SEED_BASE, scenario=args.scenario
+    if args.validation and args.second_validation:
+        parser.error("--validation and --second-validation are two seed ranges; choose one")
+    first = (
+        SECOND_VALIDATION_SEED_BASE
+        if args.second_validation
+        else VALIDATION_SEED_BASE
+        if args.validation
+        else EVAL_SEED_BASE
     )
-    which = "validation" if args.validation else "held-out"
+    seeds = scene_seeds(args.scenes, first=first, scenario=args.scenario)
+    which = "second validation" if args.second_validation else "validation" if args.validation else "held-out"
     only = f" {args.scenario}" if args.scenario else ""
     print(
         f"{len(seeds)} {which}{only} bench-v1 scenes, seeds {seeds[0]}..{seeds[-1]}, tables {'/'.join(HELD_OUT_BACKGROUNDS)} (unseen in training)"

@@ -56,6 +56,7 @@ __all__ = [
     "HELD_OUT_BACKGROUNDS",
     "NO_HEIGHT",
     "QUALITY_SEED_BASE",
+    "SECOND_VALIDATION_SEED_BASE",
     "TRAIN_BACKGROUNDS",
     "TRAIN_PRESETS",
     "VALIDATION_SEED_BASE",
@@ -87,6 +88,11 @@ VALIDATION_SEED_BASE: Final = EVAL_SEED_BASE + 1_000_000
 #: scenes settings are chosen on (and the fused classifier's table is fitted on), so
 #: that validation figures of a rescored heap pass are not in-sample.
 QUALITY_SEED_BASE: Final = VALIDATION_SEED_BASE + 500_000
+#: bench-v1 seeds from here are a second validation range (``segmenter_accuracy.py
+#: --second-validation``), never trained, fitted or benchmarked on: settings chosen on
+#: the validation scenes are checked on it too (it holds heaps of small tools the first
+#: pass sees as one blob, which the first range hardly has).
+SECOND_VALIDATION_SEED_BASE: Final = VALIDATION_SEED_BASE + 250_000
 
 #: Table finishes of the synthetic cell used in training; ``cloth`` and ``clutter`` are
 #: held out, so that benchmarks can evaluate on backgrounds never seen in training.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import replace
@@ -459,3 +460,23 @@ def test_fine_tuning_can_reshape_the_embedding_branch(tmp_path: Path) -> None:
         cd.state_dict["stem.0.weight"], cb.state_dict["stem.0.weight"], rtol=0, atol=1e-6
     )
     assert not torch.allclose(cd.state_dict["embed_head.0.0.weight"], cb.state_dict["embed_head.0.0.weight"])
+
+
+def test_the_seed_ranges_never_overlap() -> None:
+    """Held-out, validation, second validation and quality-fitting scenes come from
+    disjoint seed ranges, each far larger than any benchmark or fit draws (a few
+    thousand seeds: 3000 scenes with a held-out table finish take ~8000), and all above
+    every seed training draws."""
+    from grasplog.datasets.training import (
+        EVAL_SEED_BASE,
+        QUALITY_SEED_BASE,
+        SECOND_VALIDATION_SEED_BASE,
+        VALIDATION_SEED_BASE,
+        held_out_seeds,
+    )
+
+    bases = [EVAL_SEED_BASE, VALIDATION_SEED_BASE, SECOND_VALIDATION_SEED_BASE, QUALITY_SEED_BASE]
+    assert bases == sorted(bases)
+    assert min(b - a for a, b in itertools.pairwise(bases)) >= 250_000
+    # 30 scenes with a held-out finish take a few times as many seeds, far under the gap
+    assert held_out_seeds(30, first=SECOND_VALIDATION_SEED_BASE)[-1] < SECOND_VALIDATION_SEED_BASE + 1_000
