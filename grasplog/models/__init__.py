@@ -47,11 +47,20 @@ def shipped_fitted_for(
 
 
 def read_fitted_json(
-    name_or_path: str, *, prefix: str, key: str, noun: str, kind: str, fmt: str, fix: str
+    name_or_path: str,
+    *,
+    prefix: str,
+    key: str,
+    noun: str,
+    kind: str,
+    fmt: str,
+    fix: str,
+    version: int | None = None,
 ) -> tuple[Path, bytes, dict[str, Any]]:
     """(path, bytes, payload) of a fitted JSON file: a shipped one by name (``<prefix>...``,
-    without a ``/``) or a file, checked to be JSON of format ``fmt``. ``key`` (the config
-    key naming it), ``noun`` (what it is) and ``fix`` (how to make one) go in the errors."""
+    without a ``/``) or a file, checked to be JSON of format ``fmt`` (and, when given, of
+    ``format_version`` ``version``). ``key`` (the config key naming it), ``noun`` (what it
+    is) and ``fix`` (how to make one) go in the errors."""
     path = (
         shipped_json_path(name_or_path)
         if "/" not in name_or_path and name_or_path.startswith(prefix)
@@ -70,6 +79,9 @@ def read_fitted_json(
         raise ModelError(msg) from err
     if not isinstance(payload, dict) or payload.get("format") != fmt:
         msg = f"{path} is not a {noun} (expected format {fmt!r}); {fix}"
+        raise ModelError(msg)
+    if version is not None and payload.get("format_version") != version:
+        msg = f"{path} was written by another grasplog version (format {payload.get('format_version')}, expected {version}); {fix}"
         raise ModelError(msg)
     return path, data, payload
 

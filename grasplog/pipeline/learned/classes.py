@@ -190,10 +190,8 @@ def load_heap_classes(name_or_path: str) -> HeapClasses:
         kind="model",
         fmt=FORMAT,
         fix=fix,
+        version=FORMAT_VERSION,
     )
-    if payload.get("format_version") != FORMAT_VERSION:
-        msg = f"{path} was written by another grasplog version (format {payload.get('format_version')}, expected {FORMAT_VERSION}); {fix}"
-        raise ModelError(msg)
     lists = {}
     for key, what in (("kinds", "kind"), ("subcategories", "subcategory")):
         names = payload.get(key)

@@ -293,10 +293,8 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
         kind="model",
         fmt=FORMAT,
         fix=fix,
+        version=FORMAT_VERSION,
     )
-    if payload.get("format_version") != FORMAT_VERSION:
-        msg = f"{path} was written by another grasplog version (format {payload.get('format_version')}, expected {FORMAT_VERSION}); {fix}"
-        raise ModelError(msg)
     kinds = payload.get("kinds")
     if not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds) or not kinds:
         msg = f"{path}: kinds must be a list of the network's kind names; {fix}"
