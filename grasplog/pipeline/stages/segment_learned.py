@@ -527,9 +527,12 @@ class LearnedSegmenter:
         collect: list[tuple[RawInstance, npt.NDArray[np.float64]]] | None = None,
     ) -> list[RawInstance]:
         """``instances`` with each heap of small tools segmented again by the heap weights
-        on its crop, zoomed ``heap_scale`` times (:mod:`grasplog.pipeline.learned.heaps`),
-        scored by the heap pass's mask-quality model when it has one. ``collect`` gets
-        the heap pass's instances that replace the first pass's, with their features."""
+        on its crop, zoomed ``heap_scale`` times (and ``heap_second_scale``, a second
+        look), each look's output decoded once per decoding (``heap_decodings``), every
+        instance given its classes by the class model and its score by the mask-quality
+        model when the pass has them, and the looks pooled
+        (:mod:`grasplog.pipeline.learned.heaps`). ``collect`` gets every look's and
+        decoding's instances of the heaps replaced, with their features."""
         import torch
 
         from grasplog.pipeline.learned.heaps import find_heaps, in_region, pool_looks, replace_heaps, shifted
@@ -622,10 +625,12 @@ class LearnedSegmenter:
         return out
 
     def heap_instances(self, observation: Observation) -> list[tuple[RawInstance, npt.NDArray[np.float64]]]:
-        """The heap pass's instances that replace the first pass's in this observation (frame
+        """The heap pass's instances of the heaps whose first-pass instances it replaces in
+        this observation, every look's and decoding's before they are pooled (with one
+        look and one decoding: the instances that replace the first pass's; frame
         coordinates, before the score threshold and the depth filters), each with its
         mask-quality features (:func:`~grasplog.pipeline.learned.quality.instance_features`):
-        what ``grasplog train quality`` fits on. Empty without a heap pass."""
+        what ``grasplog train quality`` and ``train classes`` fit on. Empty without a heap pass."""
         if self._heap is None:
             return []
         instances, height_m = self._first_pass(observation)
