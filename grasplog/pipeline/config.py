@@ -156,11 +156,11 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
         msg = f"{where} must be one of {', '.join(repr(a) for a in args)}, got {value!r}"
         raise ConfigError(msg)
     elif origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            pass  # a list was expected: the error below says so
-        elif len(args) == 2 and args[1] is Ellipsis:
+        # anything but a list of the right length falls through to the error below
+        is_list = isinstance(value, (list, tuple))
+        if is_list and len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        elif len(args) == len(value):
+        if is_list and len(args) == len(value):
             return tuple(
                 _coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
             )

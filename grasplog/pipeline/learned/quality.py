@@ -260,9 +260,9 @@ def heap_looks(scale: float, second_scale: float, decodings: Sequence[Sequence[f
 def shipped_quality_for(
     segmenter_sha256: str, heap_sha256: str, looks: Mapping[str, Any] | None = None
 ) -> str | None:
-    """The name of the shipped model fitted for these segmenter and heap weights and, of
-    those, for these heap-pass ``looks`` (:func:`heap_looks`) if one was, else for one
-    look; None when none was fitted for the weights."""
+    """The name of the shipped model fitted for these segmenter and heap weights with
+    these heap-pass ``looks`` (:func:`heap_looks`) if there is one, else the one fitted
+    for them with one look, else None."""
 
     def fitted_with(wanted: Mapping[str, Any]) -> Callable[[Mapping[str, Any]], bool]:
         return lambda provenance: dict(provenance.get("looks", {})) == dict(wanted)
@@ -277,9 +277,7 @@ def shipped_quality_for(
         )
         if name is not None:
             return name
-    return shipped_fitted_for(
-        SHIPPED_PREFIX, lambda name: load_mask_quality(name).provenance, segmenter_sha256, heap_sha256
-    )
+    return None
 
 
 def load_mask_quality(name_or_path: str) -> MaskQuality:
