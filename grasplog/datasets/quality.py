@@ -84,19 +84,56 @@ class _HeapRows:
     looks: dict[str, object]
 
 
-def _heap_rows(
-    *,
-    weights: str | None,
-    scenes: int,
-    threads: int,
-    assignments: Sequence[str],
-    show_progress: bool,
-    desc: str,
-    shipped_scenes: int,
-) -> tuple[str, _HeapRows]:
-    """(the segmenter weights, the rows) of the heap pass that ``assignments`` configure
-    on ``scenes`` bench-v1 scenes from QUALITY_SEED_BASE, run without its fitted models:
-    they learn from the network's own output."""
+@dataclass(frozen=True, slots=True)
+class _FitRun:
+    """One ``grasplog train quality|classes`` run: what it fits, on what, into which file."""
+
+    what: str
+    output: Path
+    weights: str
+    scenes: int
+    threads: int
+    assignments: tuple[str, ...]
+    settings: FitSettings
+    command: str | None
+
+    @classmethod
+    def of(
+        cls,
+        what: str,
+        output: Path,
+        *,
+        weights: str | None,
+        scenes: int,
+        threads: int,
+        assignments: Sequence[str],
+        settings: FitSettings | None,
+        command: str | None,
+    ) -> _FitRun:
+        """The run, its weights defaulting to the learned stage's; ``--scenes`` checked."""
+        if scenes < 1:
+            msg = f"--scenes must be >= 1, got {scenes}; the shipped model used 3000"
+            raise InputError(msg)
+        if weights is None:
+            from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
+
+            weights = LearnedSegmentConfig().weights
+        return cls(
+            what,
+            output,
+            weights,
+            scenes,
+            threads,
+            tuple(assignments),
+            FitSettings() if settings is None else settings,
+            command,
+        )
+
+
+def _heap_rows(run: _FitRun, *, show_progress: bool) -> _HeapRows:
+    """The rows of the heap pass that the run's assignments configure on its scenes
+    (bench-v1 from QUALITY_SEED_BASE), run without its fitted models: they learn from the
+    network's own output."""
     from grasplog.datasets.presets import scene_spec
     from grasplog.datasets.synthetic import render_scene
     from grasplog.datasets.training import QUALITY_SEED_BASE, held_out_seeds
@@ -108,19 +145,12 @@ def _heap_rows(
     from grasplog.replay.metrics import mask_iou_matrix
     from grasplog.types import SUBCATEGORIES
 
-    if weights is None:
-        from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
-
-        weights = LearnedSegmentConfig().weights
-    if scenes < 1:
-        msg = f"--scenes must be >= 1, got {scenes}; the shipped model used {shipped_scenes}"
-        raise InputError(msg)
     config = apply_overrides(
         segmenter="learned",
         assignments=[
-            f"pipeline.threads={threads}",
-            f'segment.weights="{weights}"',
-            *assignments,
+            f"pipeline.threads={run.threads}",
+            f'segment.weights="{run.weights}"',
+            *run.assignments,
             'segment.heap_quality=""',
             'segment.heap_classes=""',
         ],
@@ -135,7 +165,8 @@ def _heap_rows(
     instances: list[RawInstance] = []
     best_iou: list[float] = []
     truth_sub: list[int] = []
-    seeds = held_out_seeds(scenes, first=QUALITY_SEED_BASE)
+    seeds = held_out_seeds(run.scenes, first=QUALITY_SEED_BASE)
+    desc = f"fit {run.what}"
     for seed in progress(seeds, total=len(seeds), desc=desc, unit="scene", enabled=show_progress):
         scene = render_scene(scene_spec("bench-v1", seed=seed))
         found = segmenter.heap_instances(scene.observation)
@@ -148,7 +179,7 @@ def _heap_rows(
             instances.append(inst)
             best_iou.append(float(iou[row, j]) if j >= 0 else 0.0)
             truth_sub.append(SUBCATEGORIES.index(scene.truth[j].subcategory) if j >= 0 else -1)
-    return weights, _HeapRows(
+    return _HeapRows(
         features=features,
         instances=instances,
         best_iou=np.asarray(best_iou, np.float64),
@@ -162,23 +193,9 @@ def _heap_rows(
     )
 
 
-def _provenance(
-    rows: _HeapRows,
-    *,
-    what: str,
-    weights: str,
-    scenes: int,
-    threads: int,
-    assignments: Sequence[str],
-    settings: FitSettings,
-    output: Path,
-    command: str | None,
-    target: str,
-    counts: dict[str, int],
-    looks: dict[str, object] | None = None,
-) -> dict[str, object]:
-    """What a fitted file records of where it came from (``looks``: the heap pass's
-    looks and decodings, recorded when there is more than one)."""
+def _provenance(run: _FitRun, rows: _HeapRows, *, target: str, counts: dict[str, int]) -> dict[str, object]:
+    """What a fitted file records of where it came from (the heap pass's looks and
+    decodings when there is more than one)."""
     from grasplog.datasets.confusion import fit_command
     from grasplog.datasets.training import QUALITY_SEED_BASE
     from grasplog.pipeline.stages.segment_learned import heap_model
@@ -191,16 +208,23 @@ def _provenance(
         "segmenter_sha256": model_sha256,
         "heap": heap[0],
         "heap_sha256": heap[1],
-        "scenes": scenes,
-        "seeds": f"bench-v1, the first {scenes} from {QUALITY_SEED_BASE} with a held-out table finish",
+        "scenes": run.scenes,
+        "seeds": f"bench-v1, the first {run.scenes} from {QUALITY_SEED_BASE} with a held-out table finish",
         "target": target,
-        "threads": threads,
-        "assignments": list(assignments),
-        "fit": dataclasses.asdict(settings),
+        "threads": run.threads,
+        "assignments": list(run.assignments),
+        "fit": dataclasses.asdict(run.settings),
         **counts,
-        **({"looks": looks} if looks else {}),
-        "command": command
-        or fit_command(what, weights, scenes=scenes, threads=threads, assignments=assignments, output=output),
+        **({"looks": rows.looks} if rows.looks else {}),
+        "command": run.command
+        or fit_command(
+            run.what,
+            run.weights,
+            scenes=run.scenes,
+            threads=run.threads,
+            assignments=run.assignments,
+            output=run.output,
+        ),
     }
 
 
@@ -220,22 +244,23 @@ def fit_quality_model(
     from grasplog.pipeline.learned.quality import fit_mlp, mlp_forward, save_mask_quality
 
     start = time.perf_counter()
-    weights, rows = _heap_rows(
+    run = _FitRun.of(
+        "quality",
+        output,
         weights=weights,
         scenes=scenes,
         threads=threads,
         assignments=assignments,
-        show_progress=show_progress,
-        desc="fit quality",
-        shipped_scenes=3000,
+        settings=settings,
+        command=command,
     )
+    rows = _heap_rows(run, show_progress=show_progress)
     positive = rows.best_iou >= 0.5
     if positive.size == 0 or positive.all() or not positive.any():
         msg = f"the heap pass found {positive.size} instances on {scenes} scenes, {int(positive.sum())} of them whole objects; a fit needs both kinds: use more --scenes"
         raise InputError(msg)
     features = np.stack(rows.features)
-    settings = FitSettings() if settings is None else settings
-    mean, scale, w1, b1, w2, b2 = fit_mlp(features, positive.astype(np.float64), settings)
+    mean, scale, w1, b1, w2, b2 = fit_mlp(features, positive.astype(np.float64), run.settings)
     sha256 = save_mask_quality(
         output,
         kinds=rows.kinds,
@@ -246,18 +271,10 @@ def fit_quality_model(
         output_weights=w2,
         output_bias=b2,
         provenance=_provenance(
+            run,
             rows,
-            what="quality",
-            weights=weights,
-            scenes=scenes,
-            threads=threads,
-            assignments=assignments,
-            settings=settings,
-            output=output,
-            command=command,
             target="the instance's mask overlaps a ground-truth object at IoU >= 0.5",
             counts={"instances": int(positive.size), "whole": int(positive.sum())},
-            looks=rows.looks,
         ),
     )
     model_logits = mlp_forward((features - mean) / scale, w1, b1, w2, b2)[1]
@@ -315,15 +332,17 @@ def fit_class_model(
     from grasplog.pipeline.learned.mlp import fit_softmax_mlp, softmax_forward
 
     start = time.perf_counter()
-    weights, rows = _heap_rows(
+    run = _FitRun.of(
+        "classes",
+        output,
         weights=weights,
         scenes=scenes,
         threads=threads,
         assignments=assignments,
-        show_progress=show_progress,
-        desc="fit classes",
-        shipped_scenes=3000,
+        settings=settings,
+        command=command,
     )
+    rows = _heap_rows(run, show_progress=show_progress)
     whole = np.flatnonzero(rows.best_iou >= 0.5)
     if whole.size < 2:
         msg = f"the heap pass found {whole.size} whole objects on {scenes} scenes; a fit needs more: use more --scenes"
@@ -331,9 +350,7 @@ def fit_class_model(
     instances = [rows.instances[i] for i in whole.tolist()]
     features = class_features(instances, [rows.features[i] for i in whole.tolist()])
     labels = rows.truth_subcategory[whole]
-    settings = FitSettings() if settings is None else settings
-    classes = len(rows.subcategories)
-    mean, scale, w1, b1, w2, b2 = fit_softmax_mlp(features, labels, classes, settings)
+    mean, scale, w1, b1, w2, b2 = fit_softmax_mlp(features, labels, len(rows.subcategories), run.settings)
     sha256 = save_heap_classes(
         output,
         kinds=rows.kinds,
@@ -345,15 +362,8 @@ def fit_class_model(
         output_weights=w2,
         output_bias=b2,
         provenance=_provenance(
+            run,
             rows,
-            what="classes",
-            weights=weights,
-            scenes=scenes,
-            threads=threads,
-            assignments=assignments,
-            settings=settings,
-            output=output,
-            command=command,
             target="the subcategory of the ground-truth object the instance's mask overlaps at IoU >= 0.5",
             counts={
                 "instances": int(whole.size),
