@@ -82,6 +82,7 @@ class _HeapRows:
     kinds: tuple[str, ...]
     subcategories: tuple[str, ...]
     looks: dict[str, object]
+    heap_pass: dict[str, object]
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,12 +191,24 @@ def _heap_rows(run: _FitRun, *, show_progress: bool) -> _HeapRows:
         looks=heap_looks(
             segmenter.config.heap_scale, segmenter.config.heap_second_scale, segmenter.config.heap_decodings
         ),
+        heap_pass={
+            f.name: _plain(getattr(segmenter.config, f.name))
+            for f in dataclasses.fields(segmenter.config)
+            if f.name.startswith("heap_") and f.name not in ("heap_quality", "heap_classes")
+        },
     )
 
 
+def _plain(value: object) -> object:
+    """A config value as JSON holds it (tuples as lists)."""
+    return [_plain(v) for v in value] if isinstance(value, tuple) else value
+
+
 def _provenance(run: _FitRun, rows: _HeapRows, *, target: str, counts: dict[str, int]) -> dict[str, object]:
-    """What a fitted file records of where it came from (the heap pass's looks and
-    decodings when there is more than one)."""
+    """What a fitted file records of where it came from: the weights, scenes, command,
+    every resolved ``segment.heap_*`` key the rows were collected with (so that a change
+    of a default shows), and the heap pass's looks and decodings when there is more than
+    one (what ``auto`` matches on)."""
     from grasplog.datasets.confusion import fit_command
     from grasplog.datasets.training import QUALITY_SEED_BASE
     from grasplog.pipeline.stages.segment_learned import heap_model
@@ -216,6 +229,7 @@ def _provenance(run: _FitRun, rows: _HeapRows, *, target: str, counts: dict[str,
         "fit": dataclasses.asdict(run.settings),
         **counts,
         **({"looks": rows.looks} if rows.looks else {}),
+        "heap_pass": rows.heap_pass,
         "command": run.command
         or fit_command(
             run.what,

@@ -43,6 +43,11 @@ def test_a_fit_is_reproducible_and_records_what_it_was_fitted_for(tmp_path: Path
     assert str(QUALITY_SEED_BASE) in provenance["seeds"]
     assert f"--set={HEAP}" in provenance["command"]
     assert "looks" not in provenance  # one look, one decoding
+    # every resolved heap-pass key, defaults included, but not the models being fitted
+    assert provenance["heap_pass"]["heap_weights"] == "heap-v4"
+    assert provenance["heap_pass"]["heap_lone_kinds"] == ["wrench"]
+    assert provenance["heap_pass"]["heap_decodings"] == []
+    assert "heap_quality" not in provenance["heap_pass"]
     looks = fit_quality_model(
         tmp_path / "l.json", scenes=8, assignments=[HEAP, "segment.heap_second_scale=2.5"]
     )
