@@ -173,6 +173,11 @@ class Tally:
             "ap50_agnostic": ap50,
             "ap50_95_agnostic": ap,
             "recall50": found / n_truth if n_truth else math.nan,
+            "ap50_by_class": {
+                sub: round(ap, 4)
+                for sub, ap in zip(self.per_class, class_ap50, strict=True)
+                if not math.isnan(ap)
+            },
             "objects": n_truth,
             "latency_ms_median": float(np.median(self.latency_ms)) if self.latency_ms else math.nan,
         }
@@ -345,6 +350,14 @@ def print_tables(tallies: dict[str, dict[str, Tally]]) -> dict[str, dict[str, di
                 f"{group:<10} {n:<22} {_fmt(s['ap50']):>6} {_fmt(s['ap50_95']):>8} {_fmt(s['ap50_agnostic']):>7} "
                 f"{_fmt(s['ap50_95_agnostic']):>6} {_fmt(s['recall50']):>7} {s['objects']:>8} {s['latency_ms_median']:6.1f}"
             )
+    print("\nClass-aware mask AP50 per subcategory (the class-aware figure is their mean)")
+    for group in ("all", *SCENARIOS):
+        for n in names:
+            s = summary[n].get(group)
+            if s is None:
+                continue
+            cells = "  ".join(f"{sub} {ap:5.3f}" for sub, ap in sorted(s["ap50_by_class"].items()))
+            print(f"{group:<10} {n:<22} {cells}")
     print("\nRecognition rate (share matched at IoU >= 0.5 with the right subcategory) and mean score")
     keys = sorted({k for n in names for k in tallies[n]["all"].recognised})
     print(f"{'class':<22} {'n':>5} " + " ".join(f"{n[:18]:>20}" for n in names))
