@@ -325,13 +325,18 @@ def _train_fit(args: argparse.Namespace) -> int:
 
         fit, scenes = fit_fusion_table, 1200
     elif args.what == "quality":
+        from functools import partial
+
         from grasplog.datasets.quality import fit_quality_model
 
-        fit, scenes = fit_quality_model, 3000
+        fit, scenes = partial(fit_quality_model, agreement=args.agreement), 3000
     else:
         from grasplog.datasets.quality import fit_class_model
 
         fit, scenes = fit_class_model, 3000
+    if args.agreement and args.what != "quality":
+        msg = f"--agreement applies to `grasplog train quality` only, not to `{args.what}`"
+        raise InputError(msg)
     report = fit(
         Path(args.output),
         weights=args.weights,
@@ -711,6 +716,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-class-weights",
         action="store_true",
         help="with --instance-weights: leave the class terms unweighted (keeps big objects' classes)",
+    )
+    p.add_argument(
+        "--agreement",
+        action="store_true",
+        help="quality: also fit on each instance's agreement with the heap's other looks and decodings (needs a second look or extra decodings)",
     )
     p.add_argument(
         "--resume",

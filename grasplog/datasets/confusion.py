@@ -47,9 +47,17 @@ class FusionFitReport:
 
 
 def fit_command(
-    what: str, weights: str, *, scenes: int, threads: int, assignments: Sequence[str], output: Path
+    what: str,
+    weights: str,
+    *,
+    scenes: int,
+    threads: int,
+    assignments: Sequence[str],
+    output: Path,
+    flags: Sequence[str] = (),
 ) -> str:
-    """The ``grasplog train <what>`` command line that makes a fitted file, as recorded in it."""
+    """The ``grasplog train <what>`` command line that makes a fitted file, as recorded in
+    it (``flags``: what-specific ones, such as ``--agreement``)."""
     return shlex.join(
         [
             "grasplog",
@@ -61,6 +69,7 @@ def fit_command(
             str(scenes),
             "--threads",
             str(threads),
+            *flags,
             *[f"--set={a}" for a in assignments],
             "-o",
             str(output),

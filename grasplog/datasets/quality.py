@@ -97,6 +97,7 @@ class _FitRun:
     assignments: tuple[str, ...]
     settings: FitSettings
     command: str | None
+    agreement: bool = False
 
     @classmethod
     def of(
@@ -110,6 +111,7 @@ class _FitRun:
         assignments: Sequence[str],
         settings: FitSettings | None,
         command: str | None,
+        agreement: bool = False,
     ) -> _FitRun:
         """The run, its weights defaulting to the learned stage's; ``--scenes`` checked."""
         if scenes < 1:
@@ -128,6 +130,7 @@ class _FitRun:
             tuple(assignments),
             FitSettings() if settings is None else settings,
             command,
+            agreement,
         )
 
 
@@ -170,7 +173,7 @@ def _heap_rows(run: _FitRun, *, show_progress: bool) -> _HeapRows:
     desc = f"fit {run.what}"
     for seed in progress(seeds, total=len(seeds), desc=desc, unit="scene", enabled=show_progress):
         scene = render_scene(scene_spec("bench-v1", seed=seed))
-        found = segmenter.heap_instances(scene.observation)
+        found = segmenter.heap_instances(scene.observation, agreement=run.agreement)
         if not found:
             continue
         iou = mask_iou_matrix([inst.mask for inst, _ in found], [t.mask for t in scene.truth])
@@ -229,6 +232,7 @@ def _provenance(run: _FitRun, rows: _HeapRows, *, target: str, counts: dict[str,
         "fit": dataclasses.asdict(run.settings),
         **counts,
         **({"looks": rows.looks} if rows.looks else {}),
+        **({"agreement": True} if run.agreement else {}),
         "heap_pass": rows.heap_pass,
         "command": run.command
         or fit_command(
@@ -238,6 +242,7 @@ def _provenance(run: _FitRun, rows: _HeapRows, *, target: str, counts: dict[str,
             threads=run.threads,
             assignments=run.assignments,
             output=run.output,
+            flags=("--agreement",) if run.agreement else (),
         ),
     }
 
@@ -252,9 +257,13 @@ def fit_quality_model(
     settings: FitSettings | None = None,
     show_progress: bool = False,
     command: str | None = None,
+    agreement: bool = False,
 ) -> QualityFitReport:
     """Fit the mask-quality model of the heap pass that ``assignments`` configure (they
-    must name ``segment.heap_weights``) on ``weights``' first pass; write it to ``output``."""
+    must name ``segment.heap_weights``) on ``weights``' first pass; write it to ``output``.
+    With ``agreement`` the model sees each instance's agreement with the heap's other
+    looks and decodings too (:func:`~grasplog.pipeline.learned.quality.agreement_features`),
+    which needs more than one of them."""
     from grasplog.pipeline.learned.quality import fit_mlp, mlp_forward, save_mask_quality
 
     start = time.perf_counter()
@@ -267,8 +276,12 @@ def fit_quality_model(
         assignments=assignments,
         settings=settings,
         command=command,
+        agreement=agreement,
     )
     rows = _heap_rows(run, show_progress=show_progress)
+    if agreement and not rows.looks:
+        msg = "--agreement compares each instance with the heap's other looks and decodings, and this heap pass has one of each; add --set segment.heap_second_scale=2.5 or --set 'segment.heap_decodings=[[0.3,1.2,1.0]]'"
+        raise InputError(msg)
     positive = rows.best_iou >= 0.5
     if positive.size == 0 or positive.all() or not positive.any():
         msg = f"the heap pass found {positive.size} instances on {scenes} scenes, {int(positive.sum())} of them whole objects; a fit needs both kinds: use more --scenes"
@@ -284,6 +297,7 @@ def fit_quality_model(
         hidden_bias=b1,
         output_weights=w2,
         output_bias=b2,
+        agreement=agreement,
         provenance=_provenance(
             run,
             rows,

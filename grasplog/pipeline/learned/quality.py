@@ -38,11 +38,13 @@ if TYPE_CHECKING:
     from grasplog.pipeline.learned.inference import RawInstance
 
 __all__ = [
+    "AGREEMENT_FEATURES",
     "AUTO_QUALITY",
     "BASE_FEATURES",
     "FORMAT",
     "FitSettings",
     "MaskQuality",
+    "agreement_features",
     "feature_names",
     "fit_mlp",
     "heap_looks",
@@ -74,6 +76,14 @@ BASE_FEATURES: Final[tuple[str, ...]] = (
     "largest_part",
     "holes",
 )
+#: Features of an instance against the heap's other hypothesis sets (the other looks and
+#: decodings; see :func:`agreement_features`), after the others in a model fitted with
+#: them (``grasplog train quality --agreement``).
+AGREEMENT_FEATURES: Final[tuple[str, ...]] = ("agree_iou", "split_elsewhere", "part_elsewhere")
+#: An instance lies in another when this share of it does (:func:`agreement_features`).
+_INSIDE: Final = 0.8
+#: ... and is a part of it, or splits it, when at most this share of its area.
+_PART_AREA: Final = 0.7
 #: Per predicted kind: its indicator and these, multiplied by it.
 _PER_KIND: Final[tuple[str, ...]] = ("", "*log_area", "*log_area^2", "*elongation")
 #: A hole smaller than this (pixels) is noise in the mask, not a nut's or washer's hole.
@@ -82,9 +92,69 @@ _MIN_HOLE_PX: Final = 4
 _MAX_HOLES: Final = 3
 
 
-def feature_names(kinds: Sequence[str]) -> tuple[str, ...]:
-    """Names of the features :func:`instance_features` computes for a network's ``kinds``."""
-    return BASE_FEATURES + tuple(f"kind:{k}{suffix}" for suffix in _PER_KIND for k in kinds)
+def feature_names(kinds: Sequence[str], *, agreement: bool = False) -> tuple[str, ...]:
+    """Names of the features :func:`instance_features` computes for a network's ``kinds``,
+    then (``agreement``) the :data:`AGREEMENT_FEATURES`."""
+    names = BASE_FEATURES + tuple(f"kind:{k}{suffix}" for suffix in _PER_KIND for k in kinds)
+    return names + AGREEMENT_FEATURES if agreement else names
+
+
+def agreement_features(
+    sets: Sequence[Sequence[RawInstance]], shape: tuple[int, int]
+) -> list[npt.NDArray[np.float64]]:
+    """:data:`AGREEMENT_FEATURES` of every instance of one heap's hypothesis sets (each
+    set one look's decoding, its instances disjoint, on a crop of ``shape``), per set an
+    array (instances × 3), each feature a mean over the heap's *other* sets:
+
+    - ``agree_iou``: the best mask IoU with one of that set's instances (a mask every
+      decoding finds again is more likely an object than one only one of them cuts);
+    - ``split_elsewhere``: 1 when two or more of that set's instances lie in this one
+      (:data:`_INSIDE` of each), each at most :data:`_PART_AREA` of its area (another
+      decoding splits it: it may be two tools merged);
+    - ``part_elsewhere``: 1 when it lies in one of that set's instances at most
+      :data:`_PART_AREA` times as large (it may be a piece of one).
+
+    With one set every feature is 0. Intersections are counted exactly, from one label
+    map per set (``np.bincount`` of label pairs)."""
+    h, w = shape
+    labels: list[npt.NDArray[np.int64]] = []
+    areas: list[npt.NDArray[np.float64]] = []
+    for found in sets:
+        lab = np.zeros((h, w), np.int64)
+        for i, inst in enumerate(found):
+            x0, y0, x1, y1 = inst.bbox_px
+            window = lab[y0:y1, x0:x1]
+            window[inst.mask[y0:y1, x0:x1]] = i + 1
+        labels.append(lab.reshape(-1))
+        areas.append(np.bincount(labels[-1], minlength=len(found) + 1)[1:].astype(np.float64))
+    out = [np.zeros((len(found), len(AGREEMENT_FEATURES)), np.float64) for found in sets]
+    others = len(sets) - 1
+    if others == 0:
+        return out
+    for a, found_a in enumerate(sets):
+        if not found_a:
+            continue
+        area_a = np.maximum(areas[a], 1.0)
+        for b, found_b in enumerate(sets):
+            if b == a:
+                continue
+            na, nb = len(found_a) + 1, len(found_b) + 1
+            if nb == 1:
+                continue
+            inter = np.bincount(labels[a] * nb + labels[b], minlength=na * nb).reshape(na, nb)[1:, 1:]
+            area_b = np.maximum(areas[b], 1.0)
+            inter_f = inter.astype(np.float64)
+            iou = inter_f / (area_a[:, None] + area_b[None, :] - inter_f)
+            out[a][:, 0] += iou.max(axis=1)
+            b_in_a = (inter_f >= _INSIDE * area_b[None, :]) & (
+                area_b[None, :] <= _PART_AREA * area_a[:, None]
+            )
+            out[a][:, 1] += (b_in_a.sum(axis=1) >= 2).astype(np.float64)
+            a_in_b = (inter_f >= _INSIDE * area_a[:, None]) & (
+                area_a[:, None] <= _PART_AREA * area_b[None, :]
+            )
+            out[a][:, 2] += a_in_b.any(axis=1).astype(np.float64)
+    return [rows / others for rows in out]
 
 
 def instance_features(inst: RawInstance, kinds: Sequence[str]) -> npt.NDArray[np.float64]:
@@ -165,6 +235,7 @@ class MaskQuality:
         output_weights, output_bias: The output unit's weights (units) and bias.
         sha256: The file's sha256.
         provenance: The weights it was fitted for, the scenes and the command.
+        agreement: Whether its features end with the :data:`AGREEMENT_FEATURES`.
     """
 
     name: str
@@ -177,6 +248,7 @@ class MaskQuality:
     output_bias: float
     sha256: str
     provenance: Mapping[str, Any]
+    agreement: bool = False
 
     def logit(self, features: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """The output unit's logit for each row of ``features`` (n × features)."""
@@ -198,13 +270,17 @@ class MaskQuality:
         features: Sequence[npt.NDArray[np.float64]] | None = None,
     ) -> list[RawInstance]:
         """``instances`` scored as this model's probability times their class
-        probability, as the first pass scores seed strength times class confidence (on
+        probability, as the first pass scores seed strength times class confidence
+        (``features``: the rows of :func:`feature_names` with this model's ``agreement``; on
         validation scenes with heap-v4 and the first, logistic, model the product ranked
         better than the probability alone: tools 0.558 against 0.554, isolated 0.952
         against 0.940)."""
         if not instances:
             return []
         if features is None:
+            if self.agreement:
+                msg = f"mask-quality model {self.name} needs each instance's agreement features (agreement_features) beside its own"
+                raise ModelError(msg)
             features = [instance_features(inst, self.kinds) for inst in instances]
         p = self.probability(np.stack(features)).tolist()
         return [
@@ -224,14 +300,16 @@ def save_mask_quality(
     output_weights: npt.NDArray[np.float64],
     output_bias: float,
     provenance: Mapping[str, Any],
+    agreement: bool = False,
 ) -> str:
-    """Write a model; returns the file's sha256."""
+    """Write a model (its features ending with the agreement features when
+    ``agreement``); returns the file's sha256."""
     payload = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "target": "P(mask IoU >= 0.5 with a ground-truth object)",
         "kinds": list(kinds),
-        "features": list(feature_names(kinds)),
+        "features": list(feature_names(kinds, agreement=agreement)),
         "mean": [float(v) for v in mean],
         "scale": [float(v) for v in scale],
         "hidden_weights": [[float(v) for v in row] for row in hidden_weights.T],
@@ -297,9 +375,10 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
     if not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds) or not kinds:
         msg = f"{path}: kinds must be a list of the network's kind names; {fix}"
         raise ModelError(msg)
-    names = feature_names(kinds)
+    agreement = payload.get("features") == list(feature_names(kinds, agreement=True))
+    names = feature_names(kinds, agreement=agreement)
     if payload.get("features") != list(names):
-        msg = f"{path}: its features are not the {len(names)} this grasplog computes; {fix}"
+        msg = f"{path}: its features are not the {len(names)} this grasplog computes (nor those and the {len(AGREEMENT_FEATURES)} agreement features); {fix}"
         raise ModelError(msg)
     mean, scale, w1, b1, w2, b2 = read_layers(payload, path=path, features=len(names), classes=None, fix=fix)
     return MaskQuality(
@@ -313,4 +392,5 @@ def load_mask_quality(name_or_path: str) -> MaskQuality:
         output_bias=float(b2[0]),
         sha256=hashlib.sha256(data).hexdigest(),
         provenance=payload.get("provenance", {}),
+        agreement=agreement,
     )

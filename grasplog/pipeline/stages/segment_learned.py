@@ -525,6 +525,7 @@ class LearnedSegmenter:
         instances: list[RawInstance],
         height_m: npt.NDArray[np.float32] | None,
         collect: list[tuple[RawInstance, npt.NDArray[np.float64]]] | None = None,
+        collect_agreement: bool = False,
     ) -> list[RawInstance]:
         """``instances`` with each heap of small tools segmented again by the heap weights
         on its crop, zoomed ``heap_scale`` times (and ``heap_second_scale``, a second
@@ -532,12 +533,13 @@ class LearnedSegmenter:
         instance given its classes by the class model and its score by the mask-quality
         model when the pass has them, and the looks pooled
         (:mod:`grasplog.pipeline.learned.heaps`). ``collect`` gets every look's and
-        decoding's instances of the heaps replaced, with their features."""
+        decoding's instances of the heaps replaced, with their features (and their
+        agreement features after them with ``collect_agreement``)."""
         import torch
 
         from grasplog.pipeline.learned.heaps import find_heaps, in_region, pool_looks, replace_heaps, shifted
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
-        from grasplog.pipeline.learned.quality import instance_features
+        from grasplog.pipeline.learned.quality import agreement_features, instance_features
 
         candidates: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
 
@@ -572,9 +574,11 @@ class LearnedSegmenter:
         zoomed = []
         scales = (scale,) if self.config.heap_second_scale == 0.0 else (scale, self.config.heap_second_scale)
         scored = heap_pass.quality is not None or heap_pass.classes is not None
+        quality = heap_pass.quality
+        agreement = (quality is not None and quality.agreement) or collect_agreement
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
-            looks: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
+            sets: list[list[RawInstance]] = []  # one per look and decoding
             for look_scale in scales:
                 x = prepare_input(
                     heap_pass.spec,
@@ -591,19 +595,31 @@ class LearnedSegmenter:
                     raw = heap_pass.model(
                         torch.from_numpy(x)[None].contiguous(memory_format=torch.channels_last)
                     )
-                for params in (heap_pass.params, *heap_pass.extra_params):
-                    found = decode_outputs(
+                sets.extend(
+                    decode_outputs(
                         heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params
                     )
-                    if not (scored or collect is not None):
-                        looks.append([(inst, None) for inst in found])
-                        continue
+                    for params in (heap_pass.params, *heap_pass.extra_params)
+                )
+            looks: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
+            if not (scored or collect is not None):
+                looks = [[(inst, None) for inst in found] for found in sets]
+            else:
+                agree = agreement_features(sets, (y1 - y0, x1 - x0)) if agreement else None
+                for k, decoded in enumerate(sets):
+                    found = decoded
                     rows = [instance_features(inst, heap_pass.spec.kinds) for inst in found]
                     if heap_pass.classes is not None:
                         found = heap_pass.classes.reclassify(found, rows)
-                    if heap_pass.quality is not None:
-                        found = heap_pass.quality.rescore(found, rows)
-                    looks.append(list(zip(found, rows, strict=True)))
+                    # the rows of a model fitted with agreement features, and what its fit collects
+                    rows_agree = (
+                        rows
+                        if agree is None
+                        else [np.concatenate([r, a]) for r, a in zip(rows, agree[k], strict=True)]
+                    )
+                    if quality is not None:
+                        found = quality.rescore(found, rows_agree if quality.agreement else rows)
+                    looks.append(list(zip(found, rows_agree if collect_agreement else rows, strict=True)))
             pooled = looks[0] if len(looks) == 1 else pool_looks(looks)
             zoomed.append(shifted([inst for inst, _ in pooled], heap.box, color.width, color.height))
             if collect is not None:
@@ -624,18 +640,22 @@ class LearnedSegmenter:
                 )
         return out
 
-    def heap_instances(self, observation: Observation) -> list[tuple[RawInstance, npt.NDArray[np.float64]]]:
+    def heap_instances(
+        self, observation: Observation, *, agreement: bool = False
+    ) -> list[tuple[RawInstance, npt.NDArray[np.float64]]]:
         """The heap pass's instances of the heaps whose first-pass instances it replaces in
         this observation, every look's and decoding's before they are pooled (with one
         look and one decoding: the instances that replace the first pass's; frame
         coordinates, before the score threshold and the depth filters), each with its
         mask-quality features (:func:`~grasplog.pipeline.learned.quality.instance_features`):
-        what ``grasplog train quality`` and ``train classes`` fit on. Empty without a heap pass."""
+        what ``grasplog train quality`` and ``train classes`` fit on; with ``agreement``, each
+        row ends with the instance's agreement features
+        (:func:`~grasplog.pipeline.learned.quality.agreement_features`). Empty without a heap pass."""
         if self._heap is None:
             return []
         instances, height_m = self._first_pass(observation)
         collected: list[tuple[RawInstance, npt.NDArray[np.float64]]] = []
-        self._heap_pass(observation, instances, height_m, collect=collected)
+        self._heap_pass(observation, instances, height_m, collect=collected, collect_agreement=agreement)
         return collected
 
     def _first_pass(
