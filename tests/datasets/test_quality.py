@@ -58,6 +58,44 @@ def test_a_fit_is_reproducible_and_records_what_it_was_fitted_for(tmp_path: Path
     assert first.auc_model >= first.auc_network
 
 
+def test_a_fit_with_agreement_features_records_them_and_needs_more_than_one_look(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    looks = [HEAP, "segment.heap_second_scale=2.5"]
+    report = fit_quality_model(tmp_path / "a.json", scenes=8, assignments=looks, agreement=True)
+    model = load_mask_quality(str(report.path))
+    assert model.agreement
+    assert model.provenance["agreement"] is True
+    assert "--agreement" in model.provenance["command"]
+    plain = load_mask_quality(str(fit_quality_model(tmp_path / "p.json", scenes=8, assignments=looks).path))
+    assert not plain.agreement
+    assert "agreement" not in plain.provenance
+    assert "--agreement" not in plain.provenance["command"]
+    # the same instances, with three more features
+    assert report.instances == load_mask_quality(str(tmp_path / "p.json")).provenance["instances"]
+    assert model.hidden_weights.shape[0] == plain.hidden_weights.shape[0] + 3
+    with pytest.raises(InputError, match="other looks and decodings"):
+        fit_quality_model(tmp_path / "one.json", scenes=2, assignments=[HEAP], agreement=True)
+    assert (
+        main(
+            [
+                "train",
+                "classes",
+                "--agreement",
+                "--scenes",
+                "2",
+                f"--set={HEAP}",
+                "-o",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "--agreement applies to `grasplog train quality` only" in err
+    assert err.count("\n") == 1
+
+
 def test_a_fit_needs_a_heap_pass_and_instances_of_both_kinds(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"name its weights with --set segment\.heap_weights"):
         fit_quality_model(tmp_path / "q.json", scenes=1)

@@ -12,8 +12,10 @@ import pytest
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.quality import (
+    AGREEMENT_FEATURES,
     BASE_FEATURES,
     FitSettings,
+    agreement_features,
     feature_names,
     fit_mlp,
     heap_looks,
@@ -75,6 +77,68 @@ def test_features_tell_a_whole_nut_from_two_merged_and_a_piece() -> None:
     assert _feature(long_, "kind:screw") == 1.0
     assert _feature(long_, "kind:nut") == _feature(long_, "kind:nut*log_area") == 0.0
     assert _feature(long_, "kind:screw*log_area^2") == pytest.approx(_feature(long_, "log_area") ** 2)
+
+
+def test_agreement_features_tell_a_merged_pair_and_its_pieces_from_a_tool_every_set_finds() -> None:
+    """Three hypothesis sets of one crop: two cut a pair of screws apart, one merges
+    them; a nut beside them is found alike by all three."""
+    shape = (40, 60)
+    left, right, nut = (np.zeros(shape, bool) for _ in range(3))
+    left[5:10, 5:25] = True
+    right[5:10, 25:45] = True
+    nut[20:35, 40:55] = True
+    nut_shifted = np.roll(nut, 1, axis=1)  # nearly the same mask
+    apart = [_inst(left, "screw"), _inst(right, "screw"), _inst(nut)]
+    merged = [_inst(left | right, "screw"), _inst(nut_shifted)]
+    rows = agreement_features([apart, list(apart), merged], shape)
+    assert [r.shape for r in rows] == [(3, len(AGREEMENT_FEATURES)), (3, 3), (2, 3)]
+    agree, split, part = (
+        AGREEMENT_FEATURES.index(n) for n in ("agree_iou", "split_elsewhere", "part_elsewhere")
+    )
+    # the merged mask: half as large as each piece's IoU with it, split by both other sets
+    assert rows[2][0, agree] == pytest.approx(0.5)
+    assert rows[2][0, split] == 1.0
+    assert rows[2][0, part] == 0.0
+    # each piece: found again by the other apart set (IoU 1), part of the merged mask
+    assert rows[0][0, agree] == pytest.approx((1.0 + 0.5) / 2)
+    assert rows[0][0, part] == pytest.approx(0.5)
+    assert rows[0][0, split] == 0.0
+    # the nut: found by every set, neither split nor a part
+    nut_iou = (nut & nut_shifted).sum() / (nut | nut_shifted).sum()
+    assert rows[0][2, agree] == pytest.approx((1.0 + nut_iou) / 2)
+    assert rows[2][1].tolist() == pytest.approx([nut_iou, 0.0, 0.0])
+    # one set: nothing to agree with
+    assert agreement_features([apart], shape)[0].tolist() == [[0.0, 0.0, 0.0]] * 3
+    assert agreement_features([[], merged], shape)[1].tolist() == [[0.0, 0.0, 0.0]] * 2
+
+
+def test_a_model_with_agreement_features_round_trips_and_needs_them(tmp_path: Path) -> None:
+    names = feature_names(KINDS, agreement=True)
+    assert names == feature_names(KINDS) + AGREEMENT_FEATURES
+    n = len(names)
+    path = tmp_path / "mask-quality-agree.json"
+    save_mask_quality(
+        path,
+        kinds=KINDS,
+        mean=np.zeros(n),
+        scale=np.ones(n),
+        hidden_weights=np.eye(n, 1, k=-names.index("agree_iou")),  # one unit: agree_iou
+        hidden_bias=np.zeros(1),
+        output_weights=np.ones(1),
+        output_bias=0.0,
+        provenance={},
+        agreement=True,
+    )
+    model = load_mask_quality(str(path))
+    assert model.agreement
+    assert not load_mask_quality(str(_model(tmp_path, KINDS, {}))).agreement
+    mask = np.zeros((20, 20), bool)
+    mask[2:8, 2:8] = True
+    inst = _inst(mask)
+    row = np.concatenate([instance_features(inst, KINDS), [0.9, 0.0, 0.0]])
+    assert model.rescore([inst], [row])[0].score == pytest.approx(0.8 / (1 + np.exp(-0.9)))
+    with pytest.raises(ModelError, match="agreement features"):
+        model.rescore([inst])
 
 
 def test_the_fit_ranks_by_what_separates_the_rows_and_is_repeatable() -> None:
@@ -224,6 +288,49 @@ def test_the_stage_scores_heap_instances_with_the_model(tmp_path: Path) -> None:
     other = _model(tmp_path, KINDS, fitted_for)
     with pytest.raises(ConfigError, match="other kinds"):
         LearnedSegmenter(replace(config, heap_quality=str(other)), StageContext(threads=1))
+
+
+def test_the_stage_gives_a_model_with_agreement_features_each_instance_s_agreement(tmp_path: Path) -> None:
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+
+    obs = make_scene(seed=EVAL_SEED_BASE, preset="tools").observation
+    config = LearnedSegmentConfig(
+        heap_weights="heap-v4", heap_quality="", heap_classes="", heap_second_scale=2.5, score_threshold=0.0
+    )
+    plain = LearnedSegmenter(config, StageContext(threads=1))
+    rows = plain.heap_instances(obs, agreement=True)
+    base = plain.heap_instances(obs)
+    n = len(feature_names(plain.spec.kinds))
+    assert all(f.shape == (n + len(AGREEMENT_FEATURES),) for _, f in rows)
+    assert all(np.array_equal(f[:n], g) for (_, f), (_, g) in zip(rows, base, strict=True))
+    agree = np.stack([f[n:] for _, f in rows])
+    assert agree[:, 0].max() > 0.8  # the two looks find some tools alike
+    assert ((agree >= 0) & (agree <= 1)).all()
+    names = feature_names(plain.spec.kinds, agreement=True)
+    w1 = np.zeros((len(names), 1))
+    w1[names.index("agree_iou"), 0] = 4.0
+    path = tmp_path / "mask-quality-agree.json"
+    save_mask_quality(
+        path,
+        kinds=plain.spec.kinds,
+        mean=np.zeros(len(names)),
+        scale=np.ones(len(names)),
+        hidden_weights=w1,
+        hidden_bias=np.zeros(1),
+        output_weights=np.ones(1),
+        output_bias=-2.0,
+        provenance={
+            "segmenter_sha256": shipped("segmenter-v10").sha256,
+            "heap_sha256": shipped("heap-v4").sha256,
+        },
+        agreement=True,
+    )
+    scored = LearnedSegmenter(replace(config, heap_quality=str(path)), StageContext(threads=1))
+    again = scored.heap_instances(obs)
+    expected = load_mask_quality(str(path)).probability(np.stack([f for _, f in rows]))
+    expected *= [inst.subcategory_prob for inst, _ in rows]
+    assert [inst.score for inst, _ in again] == pytest.approx(expected.tolist())
 
 
 def test_auto_prefers_the_model_fitted_with_the_same_looks() -> None:
