@@ -375,6 +375,15 @@ def print_tables(tallies: dict[str, dict[str, Tally]]) -> dict[str, dict[str, di
     return summary
 
 
+def _rounded(value: Any) -> Any:
+    """A figure for the JSON line: 4 decimals, NaN as null, dicts of figures alike."""
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, float):
+        return None if math.isnan(value) else round(value, 4)
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -483,12 +492,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "real_captures_iou": {n: {c: r.iou for c, r in by.items()} for n, by in real.items()},
         "real_captures_pieces": {n: {c: r.pieces for c, r in by.items()} for n, by in real.items()},
         "by_scenario": {
-            n: {
-                g: {
-                    k: (None if isinstance(v, float) and math.isnan(v) else round(v, 4)) for k, v in s.items()
-                }
-                for g, s in groups.items()
-            }
+            n: {g: {k: _rounded(v) for k, v in s.items()} for g, s in groups.items()}
             for n, groups in summary.items()
         },
     }
