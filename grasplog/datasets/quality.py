@@ -192,7 +192,10 @@ def _heap_rows(run: _FitRun, *, show_progress: bool) -> _HeapRows:
         kinds=segmenter.spec.kinds,
         subcategories=segmenter.spec.subcategories,
         looks=heap_looks(
-            segmenter.config.heap_scale, segmenter.config.heap_second_scale, segmenter.config.heap_decodings
+            segmenter.config.heap_scale,
+            segmenter.config.heap_second_scale,
+            segmenter.config.heap_decodings,
+            segmenter.config.heap_flips,
         ),
         heap_pass={
             f.name: _plain(getattr(segmenter.config, f.name))

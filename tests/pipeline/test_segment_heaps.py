@@ -13,12 +13,15 @@ import torch
 
 from grasplog.errors import ConfigError
 from grasplog.pipeline.learned.heaps import (
+    FLIPS,
     HEAP_KINDS,
     LOOK_OVERLAP,
     find_heaps,
+    flipped,
     pool_looks,
     replace_heaps,
     shifted,
+    unflipped,
 )
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.model import DEFAULT_KINDS, ModelSpec, build_model
@@ -412,3 +415,63 @@ def test_extra_decodings_are_pooled_with_the_look_s_own(tmp_path: Path) -> None:
             ),
             StageContext(threads=1),
         )
+
+
+def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
+    ys, xs = np.nonzero(mask)
+    return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+
+
+@pytest.mark.parametrize("flip", FLIPS)
+def test_instances_of_a_flipped_crop_flip_back_onto_the_crop(flip: str) -> None:
+    """What a look decodes on the flipped crop, flipped back, covers the same pixels as
+    on the crop itself, boxes and all; flipping twice is the identity."""
+    image = np.arange(H * W * 3, dtype=np.int32).reshape(H, W, 3)
+    assert np.array_equal(flipped(flipped(image, flip), flip), image)
+    assert flipped(image, flip).flags.c_contiguous
+    inst = _inst((10, 30, 50, 45), "hex_key")
+    foot = replace(inst, mask=inst.mask & (np.arange(W)[None, :] < 20 + np.arange(H)[:, None] // 2))
+    on_flipped = replace(foot, mask=flipped(foot.mask, flip), bbox_px=_box_of(flipped(foot.mask, flip)))
+    (back,) = unflipped([on_flipped], flip, W, H)
+    assert np.array_equal(back.mask, foot.mask)
+    assert back.bbox_px == _box_of(foot.mask)
+    assert (back.score, back.kind_index) == (foot.score, foot.kind_index)
+    with pytest.raises(ValueError, match="flip must be one of lr, ud, rot180"):
+        flipped(image, "x")
+
+
+def test_heap_flips_must_be_distinct_known_flips() -> None:
+    for bad in (("x",), ("lr", "lr")):
+        with pytest.raises(
+            ConfigError, match=r"segment\.heap_flips must be distinct flips of lr, ud, rot180"
+        ):
+            LearnedSegmentConfig(heap_flips=bad).validate()
+    LearnedSegmentConfig(heap_flips=FLIPS).validate()
+
+
+def test_a_flipped_look_adds_the_same_tools_cut_again() -> None:
+    """segment.heap_flips: a look at the flipped crop adds its instances, flipped back, to
+    the heap's hypotheses: they lie on the scene's tools as well as the unflipped look's
+    do (a mask left flipped, or off by a few pixels, would not: shifted 7 px these fall
+    from 0.44 to 0.16), with boxes that fit their masks; the stage stays deterministic."""
+    from grasplog.datasets.synthetic import make_scene
+    from grasplog.datasets.training import EVAL_SEED_BASE
+
+    scene = make_scene(seed=EVAL_SEED_BASE, preset="tools")
+    obs = scene.observation
+
+    def truth_iou(mask: np.ndarray) -> float:
+        return max(float((mask & t.mask).sum() / (mask | t.mask).sum()) for t in scene.truth)
+
+    base = LearnedSegmentConfig(heap_weights="heap-v4", score_threshold=0.0)
+    plain = [inst for inst, _ in LearnedSegmenter(base, StageContext(threads=1)).heap_instances(obs)]
+    seg = LearnedSegmenter(replace(base, heap_flips=("lr",)), StageContext(threads=1))
+    plain_keys = {(inst.bbox_px, inst.score) for inst in plain}
+    added = [inst for inst, _ in seg.heap_instances(obs) if (inst.bbox_px, inst.score) not in plain_keys]
+    assert len(added) >= 5
+    assert all(inst.bbox_px == _box_of(inst.mask) for inst in added)
+    on_tools = float(np.median([truth_iou(inst.mask) for inst in added]))
+    assert on_tools >= max(0.3, 0.8 * float(np.median([truth_iou(inst.mask) for inst in plain])))
+    again = LearnedSegmenter(replace(base, heap_flips=("lr",)), StageContext(threads=1))
+    first, second = seg.segment(obs), again.segment(obs)
+    assert [(d.bbox_px, d.score) for d in first] == [(d.bbox_px, d.score) for d in second]

@@ -16,6 +16,7 @@ stage runs the network.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
@@ -27,17 +28,24 @@ import numpy.typing as npt
 from grasplog.pipeline.learned.inference import RawInstance
 
 __all__ = [
+    "FLIPS",
     "HEAP_KINDS",
     "LOOK_OVERLAP",
     "Heap",
     "find_heaps",
+    "flipped",
     "in_region",
     "pool_looks",
     "replace_heaps",
     "shifted",
+    "unflipped",
 ]
 
 T = TypeVar("T")
+G = TypeVar("G", bound=np.generic)
+
+#: The flips a heap look can see its crop with (``segment.heap_flips``).
+FLIPS = ("lr", "ud", "rot180")
 
 #: Object kinds of the synthetic cell's ``tools`` heaps: a region whose first-pass
 #: instances are mostly these (by area) is segmented again, zoomed.
@@ -214,6 +222,31 @@ def shifted(
                 subcategory_probs=inst.subcategory_probs,
             )
         )
+    return out
+
+
+def flipped(image: npt.NDArray[G], flip: str) -> npt.NDArray[G]:
+    """``image`` (h×w or h×w×C) flipped as a look of ``segment.heap_flips`` sees it:
+    ``lr`` left to right, ``ud`` upside down, ``rot180`` both (contiguous)."""
+    if flip not in FLIPS:
+        msg = f"a heap look's flip must be one of {', '.join(FLIPS)}, got {flip!r}"
+        raise ValueError(msg)
+    rows = slice(None, None, -1) if flip in ("ud", "rot180") else slice(None)
+    cols = slice(None, None, -1) if flip in ("lr", "rot180") else slice(None)
+    return np.ascontiguousarray(image[rows, cols])
+
+
+def unflipped(instances: Sequence[RawInstance], flip: str, width: int, height: int) -> list[RawInstance]:
+    """Instances decoded on a ``width``×``height`` crop flipped by ``flip`` (see
+    :func:`flipped`), as instances of the crop itself: masks and boxes flipped back."""
+    out = []
+    for inst in instances:
+        x0, y0, x1, y1 = inst.bbox_px
+        if flip in ("lr", "rot180"):
+            x0, x1 = width - x1, width - x0
+        if flip in ("ud", "rot180"):
+            y0, y1 = height - y1, height - y0
+        out.append(dataclasses.replace(inst, mask=flipped(inst.mask, flip), bbox_px=(x0, y0, x1, y1)))
     return out
 
 
