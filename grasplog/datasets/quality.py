@@ -195,7 +195,7 @@ def _heap_rows(run: _FitRun, *, show_progress: bool) -> _HeapRows:
             segmenter.config.heap_scale,
             segmenter.config.heap_second_scale,
             segmenter.config.heap_decodings,
-            segmenter.config.heap_flips,
+            segmenter.config.heap_orientations,
         ),
         heap_pass={
             f.name: _plain(getattr(segmenter.config, f.name))

@@ -13,21 +13,21 @@ import torch
 
 from grasplog.errors import ConfigError
 from grasplog.pipeline.learned.heaps import (
-    FLIPS,
     HEAP_KINDS,
     LOOK_OVERLAP,
+    ORIENTATIONS,
     find_heaps,
-    flipped,
+    oriented,
     pool_looks,
     replace_heaps,
     shifted,
-    unflipped,
+    unoriented,
 )
 from grasplog.pipeline.learned.inference import RawInstance
 from grasplog.pipeline.learned.model import DEFAULT_KINDS, ModelSpec, build_model
 from grasplog.pipeline.learned.weights import save_checkpoint, sha256_file
 from grasplog.pipeline.registry import StageContext
-from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig, LearnedSegmenter
+from grasplog.pipeline.stages.segment_learned import HEAP_ORIENTATIONS, LearnedSegmentConfig, LearnedSegmenter
 from grasplog.types import CameraCalibration, CameraIntrinsics, ColorImage, DepthImage, Observation
 
 W, H = 320, 240
@@ -422,38 +422,54 @@ def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
 
 
-@pytest.mark.parametrize("flip", FLIPS)
-def test_instances_of_a_flipped_crop_flip_back_onto_the_crop(flip: str) -> None:
-    """What a look decodes on the flipped crop, flipped back, covers the same pixels as
-    on the crop itself, boxes and all; flipping twice is the identity."""
+@pytest.mark.parametrize("orientation", ORIENTATIONS)
+def test_instances_of_a_turned_crop_turn_back_onto_the_crop(orientation: str) -> None:
+    """What a look decodes on the mirrored or turned crop, turned back, covers the same
+    pixels as on the crop itself, boxes and all."""
     image = np.arange(H * W * 3, dtype=np.int32).reshape(H, W, 3)
-    assert np.array_equal(flipped(flipped(image, flip), flip), image)
-    assert flipped(image, flip).flags.c_contiguous
+    seen = oriented(image, orientation)
+    assert seen.flags.c_contiguous
+    assert seen.shape == ((W, H, 3) if orientation in ("rot90", "rot270") else image.shape)
+    # the four corners go where the orientation takes them (rot90: anticlockwise)
+    corners = {
+        "lr": (image[0, -1], image[-1, -1]),
+        "ud": (image[-1, 0], image[0, 0]),
+        "rot90": (image[0, -1], image[0, 0]),
+        "rot180": (image[-1, -1], image[0, -1]),
+        "rot270": (image[-1, 0], image[-1, -1]),
+    }[orientation]
+    assert np.array_equal(seen[0, 0], corners[0])
+    assert np.array_equal(seen[-1, 0], corners[1])
     inst = _inst((10, 30, 50, 45), "hex_key")
     foot = replace(inst, mask=inst.mask & (np.arange(W)[None, :] < 20 + np.arange(H)[:, None] // 2))
-    on_flipped = replace(foot, mask=flipped(foot.mask, flip), bbox_px=_box_of(flipped(foot.mask, flip)))
-    (back,) = unflipped([on_flipped], flip, W, H)
+    on_seen = replace(
+        foot, mask=oriented(foot.mask, orientation), bbox_px=_box_of(oriented(foot.mask, orientation))
+    )
+    (back,) = unoriented([on_seen], orientation, W, H)
     assert np.array_equal(back.mask, foot.mask)
     assert back.bbox_px == _box_of(foot.mask)
     assert (back.score, back.kind_index) == (foot.score, foot.kind_index)
-    with pytest.raises(ValueError, match="flip must be one of lr, ud, rot180"):
-        flipped(image, "x")
+    with pytest.raises(ValueError, match="orientation must be one of lr, ud, rot90, rot180, rot270"):
+        oriented(image, "x")
 
 
-def test_heap_flips_must_be_distinct_known_flips() -> None:
+def test_heap_orientations_must_be_distinct_known_ones() -> None:
     for bad in (("x",), ("lr", "lr")):
         with pytest.raises(
-            ConfigError, match=r"segment\.heap_flips must be distinct flips of lr, ud, rot180"
+            ConfigError, match=r"segment\.heap_orientations must be distinct orientations of lr, ud, rot90"
         ):
-            LearnedSegmentConfig(heap_flips=bad).validate()
-    LearnedSegmentConfig(heap_flips=FLIPS).validate()
+            LearnedSegmentConfig(heap_orientations=bad).validate()
+    LearnedSegmentConfig(heap_orientations=ORIENTATIONS).validate()
+    assert HEAP_ORIENTATIONS == ORIENTATIONS
 
 
-def test_a_flipped_look_adds_the_same_tools_cut_again() -> None:
-    """segment.heap_flips: a look at the flipped crop adds its instances, flipped back, to
-    the heap's hypotheses: they lie on the scene's tools as well as the unflipped look's
-    do (a mask left flipped, or off by a few pixels, would not: shifted 7 px these fall
-    from 0.44 to 0.16), with boxes that fit their masks; the stage stays deterministic."""
+@pytest.mark.parametrize("orientation", ["lr", "rot90"])
+def test_a_turned_look_adds_the_same_tools_cut_again(orientation: str) -> None:
+    """segment.heap_orientations: a look at the mirrored or turned crop adds its instances,
+    turned back, to the heap's hypotheses: they lie on the scene's tools as well as the
+    first look's do (a mask left mirrored, or off by a few pixels, would not: the
+    mirrored look's, shifted 7 px, fall from 0.44 to 0.16), with boxes that fit their
+    masks; the stage stays deterministic."""
     from grasplog.datasets.synthetic import make_scene
     from grasplog.datasets.training import EVAL_SEED_BASE
 
@@ -465,13 +481,13 @@ def test_a_flipped_look_adds_the_same_tools_cut_again() -> None:
 
     base = LearnedSegmentConfig(heap_weights="heap-v4", score_threshold=0.0)
     plain = [inst for inst, _ in LearnedSegmenter(base, StageContext(threads=1)).heap_instances(obs)]
-    seg = LearnedSegmenter(replace(base, heap_flips=("lr",)), StageContext(threads=1))
+    seg = LearnedSegmenter(replace(base, heap_orientations=(orientation,)), StageContext(threads=1))
     plain_keys = {(inst.bbox_px, inst.score) for inst in plain}
     added = [inst for inst, _ in seg.heap_instances(obs) if (inst.bbox_px, inst.score) not in plain_keys]
     assert len(added) >= 5
     assert all(inst.bbox_px == _box_of(inst.mask) for inst in added)
     on_tools = float(np.median([truth_iou(inst.mask) for inst in added]))
     assert on_tools >= max(0.3, 0.8 * float(np.median([truth_iou(inst.mask) for inst in plain])))
-    again = LearnedSegmenter(replace(base, heap_flips=("lr",)), StageContext(threads=1))
+    again = LearnedSegmenter(replace(base, heap_orientations=(orientation,)), StageContext(threads=1))
     first, second = seg.segment(obs), again.segment(obs)
     assert [(d.bbox_px, d.score) for d in first] == [(d.bbox_px, d.score) for d in second]

@@ -28,24 +28,24 @@ import numpy.typing as npt
 from grasplog.pipeline.learned.inference import RawInstance
 
 __all__ = [
-    "FLIPS",
     "HEAP_KINDS",
     "LOOK_OVERLAP",
+    "ORIENTATIONS",
     "Heap",
     "find_heaps",
-    "flipped",
     "in_region",
+    "oriented",
     "pool_looks",
     "replace_heaps",
     "shifted",
-    "unflipped",
+    "unoriented",
 ]
 
 T = TypeVar("T")
 G = TypeVar("G", bound=np.generic)
 
-#: The flips a heap look can see its crop with (``segment.heap_flips``).
-FLIPS = ("lr", "ud", "rot180")
+#: The orientations a heap look can see its crop in (``segment.heap_orientations``).
+ORIENTATIONS = ("lr", "ud", "rot90", "rot180", "rot270")
 
 #: Object kinds of the synthetic cell's ``tools`` heaps: a region whose first-pass
 #: instances are mostly these (by area) is segmented again, zoomed.
@@ -225,28 +225,38 @@ def shifted(
     return out
 
 
-def flipped(image: npt.NDArray[G], flip: str) -> npt.NDArray[G]:
-    """``image`` (h×w or h×w×C) flipped as a look of ``segment.heap_flips`` sees it:
-    ``lr`` left to right, ``ud`` upside down, ``rot180`` both (contiguous)."""
-    if flip not in FLIPS:
-        msg = f"a heap look's flip must be one of {', '.join(FLIPS)}, got {flip!r}"
+def oriented(image: npt.NDArray[G], orientation: str) -> npt.NDArray[G]:
+    """``image`` (h×w or h×w×C) as a look of ``segment.heap_orientations`` sees it
+    (contiguous): ``lr`` mirrored left to right, ``ud`` upside down, ``rot90``,
+    ``rot180``, ``rot270`` turned that many degrees anticlockwise (``rot90`` and
+    ``rot270`` swap width and height)."""
+    if orientation not in ORIENTATIONS:
+        msg = f"a heap look's orientation must be one of {', '.join(ORIENTATIONS)}, got {orientation!r}"
         raise ValueError(msg)
-    rows = slice(None, None, -1) if flip in ("ud", "rot180") else slice(None)
-    cols = slice(None, None, -1) if flip in ("lr", "rot180") else slice(None)
-    return np.ascontiguousarray(image[rows, cols])
+    if orientation.startswith("rot"):
+        return np.ascontiguousarray(np.rot90(image, int(orientation[3:]) // 90, axes=(0, 1)))
+    return np.ascontiguousarray(image[:, ::-1] if orientation == "lr" else image[::-1])
 
 
-def unflipped(instances: Sequence[RawInstance], flip: str, width: int, height: int) -> list[RawInstance]:
-    """Instances decoded on a ``width``×``height`` crop flipped by ``flip`` (see
-    :func:`flipped`), as instances of the crop itself: masks and boxes flipped back."""
+def unoriented(
+    instances: Sequence[RawInstance], orientation: str, width: int, height: int
+) -> list[RawInstance]:
+    """Instances decoded on a ``width``×``height`` crop seen with ``orientation`` (see
+    :func:`oriented`), as instances of the crop itself: masks and boxes turned back."""
+    back = {"rot90": "rot270", "rot270": "rot90"}.get(orientation, orientation)
     out = []
     for inst in instances:
-        x0, y0, x1, y1 = inst.bbox_px
-        if flip in ("lr", "rot180"):
-            x0, x1 = width - x1, width - x0
-        if flip in ("ud", "rot180"):
-            y0, y1 = height - y1, height - y0
-        out.append(dataclasses.replace(inst, mask=flipped(inst.mask, flip), bbox_px=(x0, y0, x1, y1)))
+        x0, y0, x1, y1 = inst.bbox_px  # on the oriented crop
+        box = {
+            "lr": (width - x1, y0, width - x0, y1),
+            "ud": (x0, height - y1, x1, height - y0),
+            "rot180": (width - x1, height - y1, width - x0, height - y0),
+            # rot90: oriented (x, y) = (y, width - 1 - x) of the crop
+            "rot90": (width - y1, x0, width - y0, x1),
+            # rot270: oriented (x, y) = (height - 1 - y, x) of the crop
+            "rot270": (y0, height - x1, y1, height - x0),
+        }[orientation]
+        out.append(dataclasses.replace(inst, mask=oriented(inst.mask, back), bbox_px=box))
     return out
 
 

@@ -322,22 +322,22 @@ def save_mask_quality(
 
 
 def heap_looks(
-    scale: float, second_scale: float, decodings: Sequence[Sequence[float]], flips: Sequence[str] = ()
+    scale: float, second_scale: float, decodings: Sequence[Sequence[float]], orientations: Sequence[str] = ()
 ) -> dict[str, Any]:
     """The heap-pass settings a model fitted with more than one look or decoding records
     (``provenance["looks"]``): its instances are those of every look and decoding, and it
     ranks them best for the same settings. ``{}`` for one look and one decoding (what
-    models fitted before the key existed were fitted with); ``heap_flips`` only with
-    flipped looks (models fitted before it existed had none)."""
-    if second_scale == 0.0 and not decodings and not flips:
+    models fitted before the key existed were fitted with); ``heap_orientations``
+    only with looks at the heap turned or mirrored (models fitted before it existed had none)."""
+    if second_scale == 0.0 and not decodings and not orientations:
         return {}
     looks: dict[str, Any] = {
         "heap_scale": float(scale),
         "heap_second_scale": float(second_scale),
         "heap_decodings": [[float(v) for v in d] for d in decodings],
     }
-    if flips:
-        looks["heap_flips"] = list(flips)
+    if orientations:
+        looks["heap_orientations"] = list(orientations)
     return looks
 
 

@@ -54,6 +54,8 @@ __all__ = [
 #: The kinds the heap pass zooms into (``grasplog.pipeline.learned.heaps.HEAP_KINDS``, kept here so
 #: that checking a config imports neither torch nor OpenCV).
 HEAP_KIND_NAMES: tuple[str, ...] = ("screw", "nut", "washer", "hex_key", "wrench")
+#: segment.heap_orientations' values (grasplog.pipeline.learned.heaps.ORIENTATIONS, which needs torch).
+HEAP_ORIENTATIONS: tuple[str, ...] = ("lr", "ud", "rot90", "rot180", "rot270")
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,8 +132,8 @@ class LearnedSegmentConfig:
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
     heap_second_scale: float = 0.0
     """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins: heap-v4 at 2.0 and 2.5 scores held-out tools 0.459 against 0.443 with one look (class-agnostic 0.546 against 0.513), isolated 0.955 against 0.945. The heap pass then costs about twice as much."""
-    heap_flips: tuple[str, ...] = ()
-    """With heap_weights: more looks at each heap at heap_scale, its crop flipped (lr: left to right, ud: upside down, rot180: both), their instances flipped back and pooled with the other looks' (heap_second_scale): the network cuts a flipped heap differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
+    heap_orientations: tuple[str, ...] = ()
+    """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
     heap_classes: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the class model that gives the heap pass's instances their subcategory probabilities from their masks' shape and the network's probabilities (grasplog.pipeline.learned.classes): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train classes`; "" = the network's own. It tells screws from hex keys, which the network confuses."""
     heap_decodings: tuple[tuple[float, float, float], ...] = ()
@@ -188,10 +190,11 @@ class LearnedSegmentConfig:
         if not (self.heap_vote_merge_px == -1.0 or self.heap_vote_merge_px >= 0.0):
             msg = f"segment.heap_vote_merge_px must be >= 0 frame pixels (0 = never), or -1 for the first pass's, got {self.heap_vote_merge_px}; try 0"
             raise ConfigError(msg)
-        flips = ("lr", "ud", "rot180")  # grasplog.pipeline.learned.heaps.FLIPS, without torch's imports
-        bad = [f for f in self.heap_flips if f not in flips]
-        if bad or len(set(self.heap_flips)) != len(self.heap_flips):
-            msg = f'segment.heap_flips must be distinct flips of {", ".join(flips)}, got {list(self.heap_flips)}; try ["lr"]'
+        known = HEAP_ORIENTATIONS
+        if any(o not in known for o in self.heap_orientations) or len(set(self.heap_orientations)) != len(
+            self.heap_orientations
+        ):
+            msg = f'segment.heap_orientations must be distinct orientations of {", ".join(known)}, got {list(self.heap_orientations)}; try ["lr"]'
             raise ConfigError(msg)
         if not (self.heap_second_scale == 0.0 or 0.5 <= self.heap_second_scale <= 4.0):
             msg = f"segment.heap_second_scale must be 0 (one look) or in [0.5, 4] network pixels per frame pixel, got {self.heap_second_scale}; try 2.5"
@@ -257,7 +260,9 @@ def _heap_quality(
         shipped_quality_for,
     )
 
-    looks = heap_looks(config.heap_scale, config.heap_second_scale, config.heap_decodings, config.heap_flips)
+    looks = heap_looks(
+        config.heap_scale, config.heap_second_scale, config.heap_decodings, config.heap_orientations
+    )
     return _heap_fitted(
         config.heap_quality,
         "segment.heap_quality",
@@ -550,7 +555,7 @@ class LearnedSegmenter:
             pool_looks,
             replace_heaps,
             shifted,
-            unflipped,
+            unoriented,
         )
         from grasplog.pipeline.learned.inference import decode_outputs, prepare_input
         from grasplog.pipeline.learned.quality import agreement_features, instance_features
@@ -586,23 +591,24 @@ class LearnedSegmenter:
                 height_m = table_heights_m(observation, seed=self._seed)
         rgb = color.rgb()
         zoomed = []
-        # (zoom, flip) of each look, "" = as it is
+        # (zoom, orientation) of each look, "" = as it is
         views = [(scale, "")]
         if self.config.heap_second_scale != 0.0:
             views.append((self.config.heap_second_scale, ""))
-        views.extend((scale, flip) for flip in self.config.heap_flips)
+        views.extend((scale, orientation) for orientation in self.config.heap_orientations)
         scored = heap_pass.quality is not None or heap_pass.classes is not None
         quality = heap_pass.quality
         agreement = (quality is not None and quality.agreement) or collect_agreement
         for heap in heaps:
             x0, y0, x1, y1 = heap.box
             sets: list[list[RawInstance]] = []  # one per look and decoding
-            for look_scale, flip in views:
+            for look_scale, orientation in views:
                 crop_rgb, crop_depth_m, crop_height_m = (
-                    None if image is None else _crop(image, heap.box, flip)
+                    None if image is None else _crop(image, heap.box, orientation)
                     for image in (rgb, depth_m, height_m)
                 )
                 assert crop_rgb is not None
+                crop_h, crop_w = crop_rgb.shape[:2]  # turned by rot90 and rot270
                 x = prepare_input(
                     heap_pass.spec,
                     crop_rgb,
@@ -610,8 +616,8 @@ class LearnedSegmenter:
                     height_m=crop_height_m,
                     # zoomed, both sides multiples of 32 (the network's stride)
                     size=(
-                        max(32, round((x1 - x0) * look_scale / 32) * 32),
-                        max(32, round((y1 - y0) * look_scale / 32) * 32),
+                        max(32, round(crop_w * look_scale / 32) * 32),
+                        max(32, round(crop_h * look_scale / 32) * 32),
                     ),
                 )
                 with torch.inference_mode():
@@ -620,9 +626,11 @@ class LearnedSegmenter:
                     )
                 for params in (heap_pass.params, *heap_pass.extra_params):
                     decoded = decode_outputs(
-                        heap_pass.spec, raw, frame_width=x1 - x0, frame_height=y1 - y0, params=params
+                        heap_pass.spec, raw, frame_width=crop_w, frame_height=crop_h, params=params
                     )
-                    sets.append(unflipped(decoded, flip, x1 - x0, y1 - y0) if flip else decoded)
+                    sets.append(
+                        unoriented(decoded, orientation, x1 - x0, y1 - y0) if orientation else decoded
+                    )
             looks: list[list[tuple[RawInstance, npt.NDArray[np.float64] | None]]] = []
             if not (scored or collect is not None):
                 looks = [[(inst, None) for inst in found] for found in sets]
@@ -744,13 +752,13 @@ class LearnedSegmenter:
         )
 
 
-def _crop(image: npt.NDArray[Any], box: tuple[int, int, int, int], flip: str) -> npt.NDArray[Any]:
-    """``image[y0:y1, x0:x1]`` of ``box``, flipped as a heap look with ``flip`` sees it ("" = not)."""
-    from grasplog.pipeline.learned.heaps import flipped
+def _crop(image: npt.NDArray[Any], box: tuple[int, int, int, int], orientation: str) -> npt.NDArray[Any]:
+    """``image[y0:y1, x0:x1]`` of ``box`` as a heap look with ``orientation`` sees it ("" = as it is)."""
+    from grasplog.pipeline.learned.heaps import oriented
 
     x0, y0, x1, y1 = box
     crop = image[y0:y1, x0:x1]
-    return flipped(crop, flip) if flip else crop
+    return oriented(crop, orientation) if orientation else crop
 
 
 def _load_network(weights: str) -> tuple[Path, SegmenterNet, ModelSpec, str, str]:
