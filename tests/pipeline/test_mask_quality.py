@@ -344,14 +344,14 @@ def test_auto_prefers_the_model_fitted_with_the_same_looks() -> None:
     assert shipped_quality_for(first, heap, full) == "mask-quality-heap-v4-looks"
     assert shipped_quality_for(first, heap) == "mask-quality-heap-v4"
     assert shipped_quality_for(first, heap, heap_looks(2.0, 3.0, ())) == "mask-quality-heap-v4"
-    flipped = heap_looks(2.0, 0.0, (), ("lr",))
-    assert flipped == {
+    mirrored = heap_looks(2.0, 0.0, (), ("lr",))
+    assert mirrored == {
         "heap_scale": 2.0,
         "heap_second_scale": 0.0,
         "heap_decodings": [],
-        "heap_flips": ["lr"],
+        "heap_orientations": ["lr"],
     }
-    assert shipped_quality_for(first, heap, flipped) == "mask-quality-heap-v4"
+    assert shipped_quality_for(first, heap, mirrored) == "mask-quality-heap-v4"
     assert load_mask_quality("mask-quality-heap-v4-looks").provenance["looks"] == full
     config = LearnedSegmentConfig(
         heap_weights="heap-v4", heap_second_scale=2.5, heap_decodings=((0.3, 1.2, 1.0),)
