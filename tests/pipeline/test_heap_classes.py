@@ -189,15 +189,16 @@ def test_the_stage_gives_heap_instances_the_model_s_classes(tmp_path: Path) -> N
         LearnedSegmenter(replace(config, heap_classes=str(elsewhere)), StageContext(threads=1))
 
 
-def test_the_shipped_model_goes_with_heap_v4_and_is_named_in_the_session() -> None:
-    first, heap = shipped("segmenter-v10").sha256, shipped("heap-v4").sha256
+@pytest.mark.parametrize("heap_name", ["heap-v4", "heap-v5"])
+def test_the_shipped_model_goes_with_its_heap_weights_and_is_named_in_the_session(heap_name: str) -> None:
+    first, heap = shipped("segmenter-v10").sha256, shipped(heap_name).sha256
     name = shipped_classes_for(first, heap)
-    assert name == "heap-classes-heap-v4"
+    assert name == f"heap-classes-{heap_name}"
     model = load_heap_classes(name)
     assert model.provenance["heap_sha256"] == heap
     assert "grasplog train classes" in model.provenance["command"]
     assert shipped_classes_for(first, shipped("heap-v3").sha256) is None
-    seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights="heap-v4"), StageContext(threads=1))
+    seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights=heap_name), StageContext(threads=1))
     assert seg.model_info()[-1] == (f"segment.learned.heap_classes/{name}", model.sha256)
     # heap-v3 has no class model: auto leaves its network's classes
     v3 = LearnedSegmenter(LearnedSegmentConfig(heap_weights="heap-v3"), StageContext(threads=1))

@@ -230,15 +230,16 @@ def test_a_bad_model_file_says_what_is_wrong(tmp_path: Path, edit: dict[str, obj
         load_mask_quality(str(tmp_path / "missing.json"))
 
 
-def test_the_shipped_model_goes_with_heap_v4_and_is_named_in_the_session() -> None:
-    first, heap = shipped("segmenter-v10").sha256, shipped("heap-v4").sha256
+@pytest.mark.parametrize("heap_name", ["heap-v4", "heap-v5"])
+def test_the_shipped_model_goes_with_its_heap_weights_and_is_named_in_the_session(heap_name: str) -> None:
+    first, heap = shipped("segmenter-v10").sha256, shipped(heap_name).sha256
     name = shipped_quality_for(first, heap)
-    assert name == "mask-quality-heap-v4"
+    assert name == f"mask-quality-{heap_name}"
     model = load_mask_quality(name)
     assert model.provenance["heap_sha256"] == heap
     assert "grasplog train quality" in model.provenance["command"]
     assert shipped_quality_for(first, shipped("heap-v3").sha256) is None
-    seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights="heap-v4"), StageContext(threads=1))
+    seg = LearnedSegmenter(LearnedSegmentConfig(heap_weights=heap_name), StageContext(threads=1))
     assert seg.model_info()[2] == (f"segment.learned.heap_quality/{name}", model.sha256)
     off = LearnedSegmenter(
         LearnedSegmentConfig(heap_weights="heap-v4", heap_quality="", heap_classes=""),
@@ -358,3 +359,20 @@ def test_auto_prefers_the_model_fitted_with_the_same_looks() -> None:
     )
     names = [name for name, _ in LearnedSegmenter(config, StageContext(threads=1)).model_info()]
     assert "segment.learned.heap_quality/mask-quality-heap-v4-looks" in names
+
+
+def test_auto_picks_the_model_fitted_with_the_turned_looks() -> None:
+    """mask-quality-heap-v5-turns is fitted on the instances of the five turned and
+    mirrored looks beside the heap's own: auto picks it for that setting, the one-look
+    model for heap-v5 otherwise, and its provenance records the looks."""
+    every = ("lr", "ud", "rot90", "rot180", "rot270")
+    first, heap = shipped("segmenter-v10").sha256, shipped("heap-v5").sha256
+    turns = heap_looks(2.0, 0.0, (), every)
+    assert shipped_quality_for(first, heap, turns) == "mask-quality-heap-v5-turns"
+    assert shipped_quality_for(first, heap, heap_looks(2.0, 0.0, (), ("lr",))) == "mask-quality-heap-v5"
+    model = load_mask_quality("mask-quality-heap-v5-turns")
+    assert model.provenance["looks"] == turns
+    assert "heap_orientations" in model.provenance["command"]
+    config = LearnedSegmentConfig(heap_weights="heap-v5", heap_orientations=every)
+    names = [name for name, _ in LearnedSegmenter(config, StageContext(threads=1)).model_info()]
+    assert "segment.learned.heap_quality/mask-quality-heap-v5-turns" in names

@@ -325,6 +325,7 @@ def _matched(config: LearnedSegmentConfig, seeds: range) -> tuple[int, int]:
         ("heap-v3", 0.0, 11),
         ("heap-v4", 0.0, 14),
         ("heap-v4", 2.5, 14),
+        ("heap-v5", 0.0, 14),
     ],
 )
 def test_the_shipped_heap_weights_find_more_tools_of_a_heap(
@@ -333,7 +334,7 @@ def test_the_shipped_heap_weights_find_more_tools_of_a_heap(
     """The heap pass on three heaps of same-colour tools: the first pass (segmenter-v10)
     matches 6 of their 27 tools one to one at mask IoU >= 0.5, with heap-v1 16, with
     heap-v2 18, with heap-v3 19, with heap-v4 22 (scored by mask-quality-heap-v4, as
-    auto picks it, or not), with heap-v4 and a second look at 2.5 21."""
+    auto picks it, or not), with heap-v4 and a second look at 2.5 21, with heap-v5 22."""
     from grasplog.datasets.training import EVAL_SEED_BASE
 
     seeds = range(EVAL_SEED_BASE, EVAL_SEED_BASE + 3)

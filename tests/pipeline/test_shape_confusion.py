@@ -156,7 +156,7 @@ def test_auto_picks_the_table_fitted_with_the_same_heap_pass() -> None:
         shipped_table_for(shipped("segmenter-v10").sha256, shipped("heap-v1").sha256)
         == "shape-confusion-heap-v1"
     )
-    for heap_name in ("heap-v2", "heap-v3", "heap-v4"):
+    for heap_name in ("heap-v2", "heap-v3", "heap-v4", "heap-v5"):
         assert (
             tables(f'segment.heap_weights="{heap_name}"')[0][0]
             == f"classify.fused/shape-confusion-{heap_name}"
