@@ -54,7 +54,12 @@ def _add(sub: Any, name: str, help_text: str, example: str, handler: Handler) ->
 
 
 def _config_args(p: argparse.ArgumentParser, *, segmenter: bool = True) -> None:
-    p.add_argument("--config", metavar="FILE", help="partial TOML pipeline config (see `grasplog config`)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="partial TOML pipeline config (see `grasplog config`), or a shipped one by name: "
+        + ", ".join(sorted(p.stem for p in (Path(__file__).parent / "configs").glob("*.toml"))),
+    )
     p.add_argument(
         "--set",
         dest="assignments",

@@ -37,6 +37,7 @@ __all__ = [
     "load_config_file",
     "parse_set",
     "resolve_config",
+    "shipped_configs",
 ]
 
 #: The implementation each slot uses unless configured otherwise; the classifier's
@@ -291,14 +292,26 @@ def _default_of(cls: type[Any], name: str) -> Any:
     return None
 
 
+#: The partial configs shipped with grasplog, which ``--config NAME`` takes by name.
+SHIPPED_CONFIGS_DIR: Final = Path(__file__).resolve().parent.parent / "configs"
+
+
+def shipped_configs() -> list[str]:
+    """The names of the shipped partial configs (``grasplog/configs/NAME.toml``)."""
+    return sorted(p.stem for p in SHIPPED_CONFIGS_DIR.glob("*.toml"))
+
+
 def load_config_file(path: str | Path) -> dict[str, Any]:
-    """Read a (partial) TOML config file."""
+    """Read a (partial) TOML config file, or a shipped one by name (``heap-pass``) when
+    no file of that name exists."""
     p = Path(path)
+    if not p.exists() and isinstance(path, str) and path in shipped_configs():
+        p = SHIPPED_CONFIGS_DIR / f"{path}.toml"
     try:
         with p.open("rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError as err:
-        msg = f"config file {p} does not exist; write one with `grasplog config > {p.name}`"
+        msg = f"config file {p} does not exist; write one with `grasplog config > {p.name}`, or name a shipped one: {', '.join(shipped_configs())}"
         raise ConfigError(msg) from err
     except tomllib.TOMLDecodeError as err:
         msg = f"config file {p} is not valid TOML: {err}"

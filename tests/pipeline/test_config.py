@@ -20,6 +20,7 @@ from grasplog.pipeline.config import (
     load_config_file,
     parse_set,
     resolve_config,
+    shipped_configs,
 )
 from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, shipped
 from grasplog.pipeline.registry import SLOTS, get_stage
@@ -101,6 +102,25 @@ def test_bad_toml_and_missing_file_are_config_errors(tmp_path: Path) -> None:
         load_config_file(bad)
     with pytest.raises(ConfigError, match="does not exist"):
         load_config_file(tmp_path / "none.toml")
+
+
+def test_shipped_configs_load_by_name_and_resolve(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--config heap-pass-turns` takes the shipped partial config of that name (a file of
+    that name, if there is one, wins); each shipped one resolves to a valid config, and a
+    name that is neither a file nor a shipped config says which ones there are."""
+    names = shipped_configs()
+    assert {"heap-pass", "heap-pass-turns"} <= set(names)
+    for name in names:
+        layer = load_config_file(name)
+        assert layer["segment"]["heap_weights"]
+        config = apply_overrides(config_file=name)
+        assert config.stage("segment").params.heap_weights == layer["segment"]["heap_weights"]
+    turns = apply_overrides(config_file="heap-pass-turns").stage("segment").params
+    assert turns.heap_orientations == ("lr", "ud", "rot90", "rot180", "rot270")
+    with pytest.raises(ConfigError, match="or name a shipped one: heap-pass, heap-pass-turns"):
+        load_config_file("heap-pas")
+    assert main(["config", "--config", "heap-pass-turns"]) == 0
+    assert 'heap_orientations = ["lr", "ud", "rot90", "rot180", "rot270"]' in capsys.readouterr().out
 
 
 def test_set_values_are_toml_typed() -> None:
