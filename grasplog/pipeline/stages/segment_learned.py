@@ -107,7 +107,7 @@ class LearnedSegmentConfig:
     embed_merge: float = 0.0
     """With core and weights with an embedding branch (0 = off): two instances of one foreground region whose mean embeddings lie within this distance merge (the pieces of a covered tool either side of the one on top)."""
     heap_weights: str = ""
-    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there when it finds more of them (grasplog.pipeline.learned.heaps; heap-v4, the weights to use: held-out tools 0.075 -> 0.391, isolated 0.953 -> 0.951; heap-v3: 0.363 and 0.952; heap-v2: 0.349 and 0.941; heap-v1: 0.218 and 0.931; off by default: it costs ~35 ms more on a frame with a heap, 95 ms in all on this host)."""
+    """The heap pass ("" = off): weights (shipped name or file) that segment again, zoomed, each foreground region whose instances are mostly small tools (screws, nuts, washers, hex keys, wrenches), in place of the first pass's instances there when it finds more of them (grasplog.pipeline.learned.heaps; heap-v5, the weights to use, with its fitted models: held-out tools 0.08 -> 0.61, isolated 0.95, 0.72 with heap_orientations; `--config heap-pass` and `--config heap-pass-turns` set them; off by default: a frame with a heap costs ~100 ms instead of ~46 on one core, over the 60 ms budget; grasplog/models/MODELS.md has every figure)."""
     heap_scale: float = 2.0
     """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
     heap_max_px: int = 256
@@ -131,7 +131,7 @@ class LearnedSegmentConfig:
     heap_vote_merge_px: float = -1.0
     """With heap_weights: segment.vote_merge_px of the heap pass, in colour-frame pixels (-1 = the first pass's; the crop is zoomed, so they are heap_scale/0.8 times as many network pixels there as in the first pass)."""
     heap_second_scale: float = 0.0
-    """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins: heap-v4 at 2.0 and 2.5 scores held-out tools 0.459 against 0.443 with one look (class-agnostic 0.546 against 0.513), isolated 0.955 against 0.945. The heap pass then costs about twice as much."""
+    """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins (heap-v4 with its models, a second look at 2.5 and the extra decoding (0.3, 1.2, 1.0): validation tools 0.641 -> 0.713; heap_orientations gain more for the same cost). The heap pass then costs about twice as much."""
     heap_orientations: tuple[str, ...] = ()
     """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
     heap_classes: str = field(default="auto", metadata={ABSENT: ""})
@@ -139,7 +139,7 @@ class LearnedSegmentConfig:
     heap_decodings: tuple[tuple[float, float, float], ...] = ()
     """With heap_weights: extra decodings of each look's network output, each (core_threshold, embed_split, embed_merge) of the heap pass (embed 0 = off); their instances are pooled with the look's own as the looks are (heap_second_scale), the best-scoring first. Each decoding cuts the heap differently, and the mask-quality model keeps the better mask of each tool. () = the one decoding."""
     heap_quality: str = field(default="auto", metadata={ABSENT: ""})
-    """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). With heap-v4 (mask-quality-heap-v4), held-out tools AP50 0.391 -> 0.443, class-agnostic 0.426 -> 0.513."""
+    """With heap_weights: the mask-quality model that scores the heap pass's instances (grasplog.pipeline.learned.quality): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train quality`; "" = the network's own scores (seed strength x class confidence). auto prefers the model fitted with the same looks (heap_second_scale, heap_decodings, heap_orientations: mask-quality-heap-v5-turns for the five orientations), else the one-look model."""
 
     def validate(self) -> None:
         for name in (
