@@ -75,7 +75,7 @@ from grasplog.datasets.training import (
     held_out_seeds,
 )
 from grasplog.errors import ConfigError
-from grasplog.pipeline.config import apply_overrides
+from grasplog.pipeline.config import apply_overrides, layer_assignments, load_config_file
 from grasplog.pipeline.registry import get_stage
 from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 from grasplog.progress import progress
@@ -414,6 +414,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
     )
     parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="partial TOML config or a shipped one by name (heap-pass, heap-pass-turns); --set wins",
+    )
+    parser.add_argument(
         "--validation",
         action="store_true",
         help="the validation scenes settings are chosen on (seeds from VALIDATION_SEED_BASE) instead of the held-out ones",
@@ -430,6 +435,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="only scenes bench-v1 draws as this scenario (--scenes of them), as MODELS.md's validation figures",
     )
     args = parser.parse_args(argv)
+    if args.config:
+        args.set = [*layer_assignments(load_config_file(args.config)), *args.set]
 
     segmenters: dict[str, Segment] = {}
     models: dict[str, Any] = {}

@@ -31,7 +31,7 @@ import numpy as np
 
 from grasplog.datasets.presets import scene_spec
 from grasplog.datasets.synthetic import render_scene
-from grasplog.pipeline.config import apply_overrides
+from grasplog.pipeline.config import apply_overrides, layer_assignments, load_config_file
 from grasplog.pipeline.registry import get_stage
 from grasplog.pipeline.stages.segment_learned import LearnedSegmentConfig
 
@@ -53,8 +53,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--set", action="append", default=[], metavar="segment.K=V", help="learned stage parameter"
     )
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="partial TOML config or a shipped one by name (heap-pass, heap-pass-turns); --set wins",
+    )
     parser.add_argument("--preset", default="bench-v1", help="scene preset of the frames (default bench-v1)")
     args = parser.parse_args(argv)
+    if args.config:
+        args.set = [*layer_assignments(load_config_file(args.config)), *args.set]
 
     import torch
 

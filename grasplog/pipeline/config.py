@@ -34,6 +34,7 @@ __all__ = [
     "complete_recorded",
     "default_config",
     "field_docs",
+    "layer_assignments",
     "load_config_file",
     "parse_set",
     "resolve_config",
@@ -333,6 +334,19 @@ def parse_set(assignments: Iterable[str]) -> dict[str, Any]:
             value = raw.strip()  # a bare word is a string: --set segment.impl=learned
         layer.setdefault(section, {})[name] = value
     return layer
+
+
+def layer_assignments(layer: Mapping[str, Any]) -> list[str]:
+    """A (partial) config layer as ``stage.param=value`` assignments (TOML-typed, the
+    inverse of :func:`parse_set`): how a tool that takes ``--set`` only, like the
+    benchmarks, takes ``--config``."""
+    out: list[str] = []
+    for section, params in layer.items():
+        if not isinstance(params, Mapping):
+            msg = f"a config layer holds [stage] tables of parameters, got {section} = {params!r}"
+            raise ConfigError(msg)
+        out.extend(f"{section}.{name}={json.dumps(value)}" for name, value in params.items())
+    return out
 
 
 def classifier_for(segment_impl: str) -> str:

@@ -17,6 +17,7 @@ from grasplog.pipeline.config import (
     PipelineConfig,
     apply_overrides,
     default_config,
+    layer_assignments,
     load_config_file,
     parse_set,
     resolve_config,
@@ -121,6 +122,15 @@ def test_shipped_configs_load_by_name_and_resolve(capsys: pytest.CaptureFixture[
         load_config_file("heap-pas")
     assert main(["config", "--config", "heap-pass-turns"]) == 0
     assert 'heap_orientations = ["lr", "ud", "rot90", "rot180", "rot270"]' in capsys.readouterr().out
+
+
+def test_a_layer_as_assignments_parses_back_to_itself() -> None:
+    layer = load_config_file("heap-pass-turns")
+    layer["refine"] = {"kernel_px": 5, "matte_full_difference": 12.5, "matte": True}
+    layer["segment"]["heap_decodings"] = [[0.3, 1.2, 1.0]]
+    assert parse_set(layer_assignments(layer)) == layer
+    with pytest.raises(ConfigError, match=r"\[stage\] tables"):
+        layer_assignments({"segment": 3})
 
 
 def test_set_values_are_toml_typed() -> None:
