@@ -430,7 +430,7 @@ def test_instances_of_a_turned_crop_turn_back_onto_the_crop(orientation: str) ->
     image = np.arange(H * W * 3, dtype=np.int32).reshape(H, W, 3)
     seen = oriented(image, orientation)
     assert seen.flags.c_contiguous
-    assert seen.shape == ((W, H, 3) if orientation in ("rot90", "rot270") else image.shape)
+    assert seen.shape == ((W, H, 3) if orientation in ("rot90", "rot270", "tr", "atr") else image.shape)
     # the four corners go where the orientation takes them (rot90: anticlockwise)
     corners = {
         "lr": (image[0, -1], image[-1, -1]),
@@ -438,6 +438,8 @@ def test_instances_of_a_turned_crop_turn_back_onto_the_crop(orientation: str) ->
         "rot90": (image[0, -1], image[0, 0]),
         "rot180": (image[-1, -1], image[0, -1]),
         "rot270": (image[-1, 0], image[-1, -1]),
+        "tr": (image[0, 0], image[0, -1]),
+        "atr": (image[-1, -1], image[-1, 0]),
     }[orientation]
     assert np.array_equal(seen[0, 0], corners[0])
     assert np.array_equal(seen[-1, 0], corners[1])
@@ -450,7 +452,7 @@ def test_instances_of_a_turned_crop_turn_back_onto_the_crop(orientation: str) ->
     assert np.array_equal(back.mask, foot.mask)
     assert back.bbox_px == _box_of(foot.mask)
     assert (back.score, back.kind_index) == (foot.score, foot.kind_index)
-    with pytest.raises(ValueError, match="orientation must be one of lr, ud, rot90, rot180, rot270"):
+    with pytest.raises(ValueError, match="orientation must be one of lr, ud, rot90, rot180, rot270, tr, atr"):
         oriented(image, "x")
 
 

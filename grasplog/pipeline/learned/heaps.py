@@ -45,7 +45,7 @@ T = TypeVar("T")
 G = TypeVar("G", bound=np.generic)
 
 #: The orientations a heap look can see its crop in (``segment.heap_orientations``).
-ORIENTATIONS = ("lr", "ud", "rot90", "rot180", "rot270")
+ORIENTATIONS = ("lr", "ud", "rot90", "rot180", "rot270", "tr", "atr")
 
 #: Object kinds of the synthetic cell's ``tools`` heaps: a region whose first-pass
 #: instances are mostly these (by area) is segmented again, zoomed.
@@ -228,13 +228,16 @@ def shifted(
 def oriented(image: npt.NDArray[G], orientation: str) -> npt.NDArray[G]:
     """``image`` (h×w or h×w×C) as a look of ``segment.heap_orientations`` sees it
     (contiguous): ``lr`` mirrored left to right, ``ud`` upside down, ``rot90``,
-    ``rot180``, ``rot270`` turned that many degrees anticlockwise (``rot90`` and
-    ``rot270`` swap width and height)."""
+    ``rot180``, ``rot270`` turned that many degrees anticlockwise, ``tr`` mirrored about
+    the main diagonal (transposed), ``atr`` about the other one (``rot90``, ``rot270``,
+    ``tr`` and ``atr`` swap width and height)."""
     if orientation not in ORIENTATIONS:
         msg = f"a heap look's orientation must be one of {', '.join(ORIENTATIONS)}, got {orientation!r}"
         raise ValueError(msg)
     if orientation.startswith("rot"):
         return np.ascontiguousarray(np.rot90(image, int(orientation[3:]) // 90, axes=(0, 1)))
+    if orientation in ("tr", "atr"):
+        return np.ascontiguousarray(np.swapaxes(image if orientation == "tr" else image[::-1, ::-1], 0, 1))
     return np.ascontiguousarray(image[:, ::-1] if orientation == "lr" else image[::-1])
 
 
@@ -255,6 +258,9 @@ def unoriented(
             "rot90": (width - y1, x0, width - y0, x1),
             # rot270: oriented (x, y) = (height - 1 - y, x) of the crop
             "rot270": (y0, height - x1, y1, height - x0),
+            # tr: oriented (x, y) = (y, x); atr: (height - 1 - y, width - 1 - x)
+            "tr": (y0, x0, y1, x1),
+            "atr": (width - y1, height - x1, width - y0, height - x0),
         }[orientation]
         out.append(dataclasses.replace(inst, mask=oriented(inst.mask, back), bbox_px=box))
     return out

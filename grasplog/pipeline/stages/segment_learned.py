@@ -55,7 +55,7 @@ __all__ = [
 #: that checking a config imports neither torch nor OpenCV).
 HEAP_KIND_NAMES: tuple[str, ...] = ("screw", "nut", "washer", "hex_key", "wrench")
 #: segment.heap_orientations' values (grasplog.pipeline.learned.heaps.ORIENTATIONS, which needs torch).
-HEAP_ORIENTATIONS: tuple[str, ...] = ("lr", "ud", "rot90", "rot180", "rot270")
+HEAP_ORIENTATIONS: tuple[str, ...] = ("lr", "ud", "rot90", "rot180", "rot270", "tr", "atr")
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,7 +133,7 @@ class LearnedSegmentConfig:
     heap_second_scale: float = 0.0
     """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins (heap-v4 with its models, a second look at 2.5 and the extra decoding (0.3, 1.2, 1.0): validation tools 0.641 -> 0.713; heap_orientations gain more for the same cost). The heap pass then costs about twice as much."""
     heap_orientations: tuple[str, ...] = ()
-    """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
+    """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down, tr and atr: about either diagonal) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
     heap_classes: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the class model that gives the heap pass's instances their subcategory probabilities from their masks' shape and the network's probabilities (grasplog.pipeline.learned.classes): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train classes`; "" = the network's own. It tells screws from hex keys, which the network confuses."""
     heap_decodings: tuple[tuple[float, float, float], ...] = ()
@@ -608,7 +608,7 @@ class LearnedSegmenter:
                     for image in (rgb, depth_m, height_m)
                 )
                 assert crop_rgb is not None
-                crop_h, crop_w = crop_rgb.shape[:2]  # turned by rot90 and rot270
+                crop_h, crop_w = crop_rgb.shape[:2]  # swapped by rot90, rot270, tr, atr
                 x = prepare_input(
                     heap_pass.spec,
                     crop_rgb,
