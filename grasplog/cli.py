@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from grasplog import __version__
+from grasplog.configs import shipped_configs
 from grasplog.errors import GrasplogError, InputError
 
 if TYPE_CHECKING:
@@ -58,7 +59,7 @@ def _config_args(p: argparse.ArgumentParser, *, segmenter: bool = True) -> None:
         "--config",
         metavar="FILE",
         help="partial TOML pipeline config (see `grasplog config`), or a shipped one by name: "
-        + ", ".join(sorted(p.stem for p in (Path(__file__).parent / "configs").glob("*.toml"))),
+        + ", ".join(shipped_configs()),
     )
     p.add_argument(
         "--set",

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
+from grasplog.configs import SHIPPED_CONFIGS_DIR, shipped_configs
 from grasplog.errors import ConfigError
 from grasplog.pipeline.registry import ABSENT, SLOTS, StageContext, get_stage
 
@@ -38,7 +39,6 @@ __all__ = [
     "load_config_file",
     "parse_set",
     "resolve_config",
-    "shipped_configs",
 ]
 
 #: The implementation each slot uses unless configured otherwise; the classifier's
@@ -291,15 +291,6 @@ def _default_of(cls: type[Any], name: str) -> Any:
             if f.default_factory is not dataclasses.MISSING:
                 return f.default_factory()
     return None
-
-
-#: The partial configs shipped with grasplog, which ``--config NAME`` takes by name.
-SHIPPED_CONFIGS_DIR: Final = Path(__file__).resolve().parent.parent / "configs"
-
-
-def shipped_configs() -> list[str]:
-    """The names of the shipped partial configs (``grasplog/configs/NAME.toml``)."""
-    return sorted(p.stem for p in SHIPPED_CONFIGS_DIR.glob("*.toml"))
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from grasplog.cli import main
+from grasplog.configs import shipped_configs
 from grasplog.errors import ConfigError, ModelError
 from grasplog.pipeline.config import (
     DEFAULT_IMPLEMENTATIONS,
@@ -21,7 +22,6 @@ from grasplog.pipeline.config import (
     load_config_file,
     parse_set,
     resolve_config,
-    shipped_configs,
 )
 from grasplog.pipeline.learned.weights import SHIPPED_WEIGHTS, shipped
 from grasplog.pipeline.registry import SLOTS, get_stage

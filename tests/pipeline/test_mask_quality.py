@@ -113,22 +113,8 @@ def test_agreement_features_tell_a_merged_pair_and_its_pieces_from_a_tool_every_
 
 
 def test_a_model_with_agreement_features_round_trips_and_needs_them(tmp_path: Path) -> None:
-    names = feature_names(KINDS, agreement=True)
-    assert names == feature_names(KINDS) + AGREEMENT_FEATURES
-    n = len(names)
-    path = tmp_path / "mask-quality-agree.json"
-    save_mask_quality(
-        path,
-        kinds=KINDS,
-        mean=np.zeros(n),
-        scale=np.ones(n),
-        hidden_weights=np.eye(n, 1, k=-names.index("agree_iou")),  # one unit: agree_iou
-        hidden_bias=np.zeros(1),
-        output_weights=np.ones(1),
-        output_bias=0.0,
-        provenance={},
-        agreement=True,
-    )
+    assert feature_names(KINDS, agreement=True) == feature_names(KINDS) + AGREEMENT_FEATURES
+    path = _model(tmp_path, KINDS, {}, feature="agree_iou", weight=1.0, agreement=True)
     model = load_mask_quality(str(path))
     assert model.agreement
     assert not load_mask_quality(str(_model(tmp_path, KINDS, {}))).agreement
@@ -170,12 +156,22 @@ def test_the_fit_ranks_by_what_separates_the_rows_and_is_repeatable() -> None:
         fit_mlp(np.zeros((0, 3)), np.zeros(0))
 
 
-def _model(tmp_path: Path, kinds: tuple[str, ...], provenance: dict[str, object]) -> Path:
-    """A model of one hidden unit whose logit is twice the log area: the larger, the likelier."""
-    d = len(feature_names(kinds))
+def _model(
+    tmp_path: Path,
+    kinds: tuple[str, ...],
+    provenance: dict[str, object],
+    *,
+    feature: str = "log_area",
+    weight: float = 2.0,
+    agreement: bool = False,
+) -> Path:
+    """A model of one hidden unit whose logit is ``weight`` times one feature (by default
+    twice the log area: the larger, the likelier)."""
+    names = feature_names(kinds, agreement=agreement)
+    d = len(names)
     w1 = np.zeros((d, 1))
-    w1[feature_names(kinds).index("log_area"), 0] = 2.0
-    path = tmp_path / "mask-quality-test.json"
+    w1[names.index(feature), 0] = weight
+    path = tmp_path / ("mask-quality-test-agreement.json" if agreement else "mask-quality-test.json")
     save_mask_quality(
         path,
         kinds=kinds,
@@ -186,6 +182,7 @@ def _model(tmp_path: Path, kinds: tuple[str, ...], provenance: dict[str, object]
         output_weights=np.ones(1),
         output_bias=0.0,
         provenance=provenance,
+        agreement=agreement,
     )
     return path
 

@@ -190,11 +190,9 @@ class LearnedSegmentConfig:
         if not (self.heap_vote_merge_px == -1.0 or self.heap_vote_merge_px >= 0.0):
             msg = f"segment.heap_vote_merge_px must be >= 0 frame pixels (0 = never), or -1 for the first pass's, got {self.heap_vote_merge_px}; try 0"
             raise ConfigError(msg)
-        known = HEAP_ORIENTATIONS
-        if any(o not in known for o in self.heap_orientations) or len(set(self.heap_orientations)) != len(
-            self.heap_orientations
-        ):
-            msg = f'segment.heap_orientations must be distinct orientations of {", ".join(known)}, got {list(self.heap_orientations)}; try ["lr"]'
+        orientations = self.heap_orientations
+        if not set(orientations) <= set(HEAP_ORIENTATIONS) or len(set(orientations)) != len(orientations):
+            msg = f'segment.heap_orientations must be distinct orientations of {", ".join(HEAP_ORIENTATIONS)}, got {list(orientations)}; try ["lr"]'
             raise ConfigError(msg)
         if not (self.heap_second_scale == 0.0 or 0.5 <= self.heap_second_scale <= 4.0):
             msg = f"segment.heap_second_scale must be 0 (one look) or in [0.5, 4] network pixels per frame pixel, got {self.heap_second_scale}; try 2.5"
