@@ -118,6 +118,7 @@ def test_shipped_configs_load_by_name_and_resolve(capsys: pytest.CaptureFixture[
         assert config.stage("segment").params.heap_weights == layer["segment"]["heap_weights"]
     turns = apply_overrides(config_file="heap-pass-turns").stage("segment").params
     assert turns.heap_orientations == ("lr", "ud", "rot90", "rot180", "rot270")
+    assert (turns.heap_max_px, turns.heap_replace_score) == (384, 0.3)
     with pytest.raises(ConfigError, match="or name a shipped one: heap-pass, heap-pass-turns"):
         load_config_file("heap-pas")
     assert main(["config", "--config", "heap-pass-turns"]) == 0

@@ -151,6 +151,15 @@ def test_heap_instances_replace_the_members_and_neighbours_cut_by_the_crop_are_d
     # a heap pass that finds no more instances than the first pass leaves the region to it
     kept = replace_heaps(first, [heap], [zoomed[:1] + zoomed[2:]])
     assert kept == sorted(first, key=lambda i: -i.score)
+    # with min_score only the confident ones count: one (0.6) is not more than one member
+    assert replace_heaps(first, [heap], [zoomed], min_score=0.5) == sorted(first, key=lambda i: -i.score)
+    # both count at 0.3, and then both replace it, the less confident one too
+    assert [i.score for i in replace_heaps(first, [heap], [zoomed], min_score=0.3)] == [0.9, 0.6, 0.3]
+
+
+def test_heap_replace_score_must_be_a_probability_below_one() -> None:
+    with pytest.raises(ConfigError, match="heap_replace_score"):
+        LearnedSegmentConfig(heap_replace_score=1.0).validate()
 
 
 def test_two_looks_pool_the_best_scoring_and_drop_what_lies_in_them() -> None:

@@ -279,7 +279,11 @@ def in_region(heap: Heap, instances: Sequence[RawInstance]) -> list[bool]:
 
 
 def replace_heaps(
-    instances: Sequence[RawInstance], heaps: Sequence[Heap], zoomed: Sequence[Sequence[RawInstance]]
+    instances: Sequence[RawInstance],
+    heaps: Sequence[Heap],
+    zoomed: Sequence[Sequence[RawInstance]],
+    *,
+    min_score: float = 0.0,
 ) -> list[RawInstance]:
     """The first pass's instances with each heap's members replaced by the heap pass's
     instances (``zoomed[k]``, frame coordinates) that lie mostly inside the heap's region
@@ -291,7 +295,7 @@ def replace_heaps(
     replaced: set[int] = set()
     for heap, found in zip(heaps, zoomed, strict=True):
         inside = [inst for inst, ok in zip(found, in_region(heap, found), strict=True) if ok]
-        if len(inside) > len(heap.members):
+        if sum(inst.score >= min_score for inst in inside) > len(heap.members):
             out.extend(inside)
             replaced.update(heap.members)
     out.extend(inst for i, inst in enumerate(instances) if i not in replaced)

@@ -134,6 +134,8 @@ class LearnedSegmentConfig:
     """With heap_weights (0 = off): each heap is segmented a second time, its crop zoomed this many times, and the two looks' instances are pooled, the best-scoring first, an instance dropped when more than 0.3 of it (or of the one kept) lies in one kept before it. With the mask-quality model the better look of each tool wins (heap-v4 with its models, a second look at 2.5 and the extra decoding (0.3, 1.2, 1.0): validation tools 0.641 -> 0.713; heap_orientations gain more for the same cost). The heap pass then costs about twice as much."""
     heap_orientations: tuple[str, ...] = ()
     """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down, tr and atr: about either diagonal) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
+    heap_replace_score: float = 0.0
+    """With heap_weights: the heap pass's instances of a heap replace the first pass's when more of them than the first pass has there score at least this (0 = count them all)."""
     heap_classes: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the class model that gives the heap pass's instances their subcategory probabilities from their masks' shape and the network's probabilities (grasplog.pipeline.learned.classes): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train classes`; "" = the network's own. It tells screws from hex keys, which the network confuses."""
     heap_decodings: tuple[tuple[float, float, float], ...] = ()
@@ -201,6 +203,9 @@ class LearnedSegmentConfig:
             if not (0.0 <= core < 1.0 and split >= 0.0 and merge >= 0.0):
                 msg = f"segment.heap_decodings[{k}] must be (core_threshold in [0, 1), embed_split >= 0, embed_merge >= 0), got {(core, split, merge)}; try [[0.4, 1.2, 1.0]]"
                 raise ConfigError(msg)
+        if not 0.0 <= self.heap_replace_score < 1.0:
+            msg = f"segment.heap_replace_score must be in [0, 1) (0 = count every instance), got {self.heap_replace_score}; try 0.3"
+            raise ConfigError(msg)
         if self.heap_embed_merge_gap_px < 0:
             msg = f"segment.heap_embed_merge_gap_px must be >= 0 frame pixels (0 = anywhere in the region), got {self.heap_embed_merge_gap_px}; try 16"
             raise ConfigError(msg)
@@ -654,7 +659,7 @@ class LearnedSegmenter:
                 every = [pair for look in looks for pair in look]
                 found = shifted([inst for inst, _ in every], heap.box, color.width, color.height)
                 candidates.append(list(zip(found, [f for _, f in every], strict=True)))
-        out = replace_heaps(instances, heaps, zoomed)
+        out = replace_heaps(instances, heaps, zoomed, min_score=self.config.heap_replace_score)
         if collect is not None:
             # every look's and decoding's instances of the heaps replaced, as the models
             # see them before the looks are pooled (one look: the instances kept)
