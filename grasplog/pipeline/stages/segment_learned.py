@@ -111,7 +111,7 @@ class LearnedSegmentConfig:
     heap_scale: float = 2.0
     """With heap_weights: network input pixels per colour-frame pixel in the heap pass (the first pass has 0.8 at 512 px wide)."""
     heap_max_px: int = 256
-    """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared)."""
+    """With heap_weights: regions larger than this (colour-frame pixels, either side) are left to the first pass (the heap pass costs the crop's area times heap_scale squared). `--config heap-pass-turns` sets 384 with heap_replace_score 0.3 (held-out tools 0.722 -> 0.754); with one look 384 scores lower on validation."""
     heap_min_px: int = 1500
     """With heap_weights: regions whose first-pass instances cover fewer colour-frame pixels than this are left to the first pass (a lone nut or washer is no heap; 1500, chosen on validation scenes: isolated 0.955 -> 0.957, tools unchanged, and fewer crops to run)."""
     heap_lone_min_px: int = 5000
@@ -135,7 +135,7 @@ class LearnedSegmentConfig:
     heap_orientations: tuple[str, ...] = ()
     """With heap_weights: more looks at each heap at heap_scale, its crop mirrored (lr: left to right, ud: upside down, tr and atr: about either diagonal) or turned anticlockwise (rot90, rot180, rot270), their instances turned back and pooled with the other looks' (heap_second_scale): the network cuts a heap seen otherwise differently, and the mask-quality model keeps the better mask of each tool. Each costs one more network pass and decoding per heap. () = none."""
     heap_replace_score: float = 0.0
-    """With heap_weights: the heap pass's instances of a heap replace the first pass's when more of them than the first pass has there score at least this (0 = count them all)."""
+    """With heap_weights: the heap pass's instances of a heap replace the first pass's when more of them than the first pass has there score at least this (0 = count them all; all of them replace it then). A region of touching knives or scissors that the first pass calls wrenches is cut by the heap network into pieces it is unsure of; 0.3 keeps such regions to the first pass (`--config heap-pass-turns`, with heap_max_px 384)."""
     heap_classes: str = field(default="auto", metadata={ABSENT: ""})
     """With heap_weights: the class model that gives the heap pass's instances their subcategory probabilities from their masks' shape and the network's probabilities (grasplog.pipeline.learned.classes): auto = the shipped model fitted for these segment and heap weights, none if there is none; a shipped name or a file from `grasplog train classes`; "" = the network's own. It tells screws from hex keys, which the network confuses."""
     heap_decodings: tuple[tuple[float, float, float], ...] = ()
