@@ -288,9 +288,10 @@ def replace_heaps(
     """The first pass's instances with each heap's members replaced by the heap pass's
     instances (``zoomed[k]``, frame coordinates) that lie mostly inside the heap's region
     grown by the crop margin (a neighbour the crop cut is left to the first pass), when
-    the heap pass finds more instances there than the first pass (it is there to split
-    heaps; a lone tool keeps the first pass's instance and its calibrated score);
-    highest score first."""
+    the heap pass finds more instances there than the first pass, counting only those
+    scoring ``min_score`` or more (it is there to split heaps; a lone tool keeps the first
+    pass's instance and its calibrated score, and a region the heap network only cuts
+    into pieces it is unsure of stays the first pass's); highest score first."""
     out: list[RawInstance] = []
     replaced: set[int] = set()
     for heap, found in zip(heaps, zoomed, strict=True):
